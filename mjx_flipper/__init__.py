@@ -1,0 +1,12 @@
+"""mjx_flipper: learned flipper control for a crawler robot on MuJoCo XLA."""
+
+import os as _os
+
+# XLA on CPU can hang at random inside chained MJX steps (all threads idle) with its
+# concurrency-optimized scheduler; turning it off fixed it (probe, jax 0.10.2). This must be set
+# before JAX starts its CPU backend, so it lives at the package's import. Harmless on GPU.
+_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
+  _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+
+__version__ = "0.1.0"

@@ -1,0 +1,88 @@
+"""Plain MuJoCo (C, CPU) simulation of one robot on one stair, with a controller callback."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import mujoco
+import numpy as np
+
+from mjx_flipper import measure, world
+from terrains import stairs as stairs_lib
+
+
+class Command(NamedTuple):
+  """What a controller asks for: flipper angles (deg) and the operator's drive command."""
+
+  front_deg: float
+  rear_deg: float
+  speed: float = 0.3  # m/s, forward.
+  yaw_rate: float = 0.0  # rad/s, positive turns left.
+
+
+Controller = Callable[[float, measure.Measurement], Command]
+
+
+@dataclasses.dataclass
+class Trace:
+  """What happened in a run, sampled every control period.
+
+  Attributes:
+    t: times (n,), s.  pos: base positions (n, 3).  roll, pitch, yaw: (n,) deg.
+  """
+
+  t: np.ndarray
+  pos: np.ndarray
+  roll: np.ndarray
+  pitch: np.ndarray
+  yaw: np.ndarray
+
+
+class CpuSim:
+  """A robot on a stair stepped by C MuJoCo.
+
+  A fresh model is compiled per stair (`world.compile_with_stair`).
+  """
+
+  def __init__(self, stair: stairs_lib.Stair, cfg: world.WorldConfig = world.WorldConfig(),
+               x_offset: float = 0.0, yaw: float = 0.0):
+    self.stair = stair
+    self.cfg = cfg = dataclasses.replace(cfg, n_boxes=stair.n_boxes)
+    self.model = world.compile_with_stair(cfg, stair)
+    self.ids = world.Ids.of(self.model)
+    self.data = mujoco.MjData(self.model)
+    self.data.qpos[:7] = world.start_pose(stair, cfg.robot, x_offset, yaw)
+    mujoco.mj_forward(self.model, self.data)
+
+  def apply(self, cmd: Command) -> None:
+    d, ids = self.data, self.ids
+    d.ctrl[ids.drive_actuators] = world.drive_ctrl(ids, cmd.speed, cmd.yaw_rate, self.cfg.robot)
+    d.ctrl[ids.front_flipper_actuators] = np.deg2rad(cmd.front_deg)
+    d.ctrl[ids.rear_flipper_actuators] = np.deg2rad(cmd.rear_deg)
+
+  def measurement(self) -> measure.Measurement:
+    return measure.from_sensordata(self.data.sensordata.copy(), self.ids)
+
+  def run(self, controller: Controller, duration: float, control_dt: float = 0.1,
+          stop: Callable[[measure.Measurement], bool] | None = None) -> Trace:
+    """Steps for `duration` s, asking `controller` every `control_dt` s; returns the trace."""
+    n_sub = max(1, round(control_dt / self.model.opt.timestep))
+    rows = []
+    for _ in range(int(round(duration / control_dt))):
+      meas = self.measurement()
+      rows.append((self.data.time, meas.pos, meas.roll, meas.pitch, meas.yaw))
+      if stop is not None and stop(meas):
+        break
+      self.apply(controller(self.data.time, meas))
+      mujoco.mj_step(self.model, self.data, nstep=n_sub)
+    t, pos, roll, pitch, yaw = (np.array(c) for c in zip(*rows))
+    return Trace(t, pos, roll, pitch, yaw)
+
+  def reached_goal(self, meas: measure.Measurement) -> bool:
+    return bool(meas.pos[0] > self.stair.last_edge + world.GOAL_MARGIN)
+
+
+def fixed(front_deg: float = 45.0, rear_deg: float = 45.0, speed: float = 0.3) -> Controller:
+  """The paper's baseline: flippers held at fixed angles, driving forward."""
+  return lambda t, meas: Command(front_deg, rear_deg, speed)

@@ -1,0 +1,153 @@
+"""A robot on a stair: the one MuJoCo model that C MuJoCo and MJX both step.
+
+The terrain is a floor plane plus `n_boxes` stair boxes (`terrains.stairs`); a stair is put into
+a compiled model by writing the boxes' `geom_pos` (`set_stair`), never by recompiling.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+
+import mujoco
+import numpy as np
+
+from mjx_flipper import robot
+from terrains import stairs as stairs_lib
+
+START_GAP = 0.5  # m from the robot's front rollers to the first step edge at reset.
+GOAL_MARGIN = 0.45  # m the base must pass the last step edge to count as on the goal landing.
+
+
+def box_name(i: int) -> str:
+  return f"stair_box{i}"
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldConfig:
+  robot: robot.RobotConfig = robot.RobotConfig()
+  n_boxes: int = stairs_lib.RANDOM_STEPS
+  max_contact_points: int = 64  # MJX only: the 64 deepest contacts (identical results, faster).
+
+
+def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
+  spec = mujoco.MjSpec()
+  spec.modelname = "mjx_flipper"
+  spec.compiler.degree = False  # Every angle in this code is in radians.
+  rc = cfg.robot
+  spec.option.timestep = rc.timestep
+  spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+  spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+  spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL  # Elliptic cones were 6x slower in MJX.
+  spec.option.iterations = rc.solver_iterations
+  spec.option.ls_iterations = rc.ls_iterations
+  # MJX rangefinders crash on a model without any material; this one also colours the stairs.
+  spec.add_material(name="stair", rgba=[0.6, 0.6, 0.65, 1])
+  spec.add_material(name="floor", rgba=[0.35, 0.4, 0.35, 1])
+  spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+  spec.worldbody.add_geom(
+      name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="floor",
+      contype=robot.TERRAIN_CONTYPE, conaffinity=robot.TERRAIN_CONAFFINITY)
+  half = [stairs_lib.BOX_LENGTH / 2, stairs_lib.BOX_WIDTH / 2, stairs_lib.BOX_HEIGHT / 2]
+  for i in range(cfg.n_boxes):
+    # Start every box deep below the floor; `set_stair` places them.
+    spec.worldbody.add_geom(
+        name=box_name(i), type=mujoco.mjtGeom.mjGEOM_BOX, size=half, material="stair",
+        pos=[0, 0, -10.0 - i], contype=robot.TERRAIN_CONTYPE,
+        conaffinity=robot.TERRAIN_CONAFFINITY)
+  robot.add_robot(spec, rc)
+  spec.add_numeric(name="max_contact_points", data=[cfg.max_contact_points])
+  track = spec.worldbody.add_camera(name="side", pos=[0.5, -3.5, 1.2], xyaxes=[1, 0, 0, 0, 0.3, 1])
+  track.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
+  return spec
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(cfg: WorldConfig) -> mujoco.MjModel:
+  return build_spec(cfg).compile()
+
+
+def build_model(cfg: WorldConfig = WorldConfig()) -> mujoco.MjModel:
+  """A fresh copy of the compiled world (robot + floor + `n_boxes` boxes, no stair placed)."""
+  return _copy_model(_compiled(cfg))
+
+
+def _copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
+  return copy.copy(m)
+
+
+@dataclasses.dataclass(frozen=True)
+class Ids:
+  """Indices into a compiled world, looked up once."""
+
+  box_geoms: np.ndarray  # (n_boxes,)
+  rangefinder_adr: np.ndarray  # (12,) sensordata addresses
+  quat_adr: int
+  gps_adr: int
+  flipper_angle_adr: np.ndarray  # (4,)
+  drive_actuators: np.ndarray  # (n_rollers,)
+  drive_is_left: np.ndarray  # (n_rollers,) bool: roller on the robot's left (+y) side
+  front_flipper_actuators: np.ndarray  # (2,)
+  rear_flipper_actuators: np.ndarray  # (2,)
+  base_qpos_adr: int
+  base_qvel_adr: int
+
+  @staticmethod
+  def of(m: mujoco.MjModel) -> "Ids":
+    def sadr(name):
+      return int(m.sensor_adr[m.sensor(name).id])
+    n_boxes = sum(1 for i in range(m.ngeom) if m.geom(i).name.startswith("stair_box"))
+    drive = [i for i in range(m.nu) if "roller" in m.actuator(i).name]
+    left = [robot.roller_is_left(m.actuator(i).name) for i in drive]
+    return Ids(
+        box_geoms=np.array([m.geom(box_name(i)).id for i in range(n_boxes)]),
+        rangefinder_adr=np.array([sadr(n) for n in robot.RANGEFINDER_NAMES]),
+        quat_adr=sadr("imu_quat"),
+        gps_adr=sadr("gps"),
+        flipper_angle_adr=np.array([sadr(f"{n}_angle") for n in robot.FLIPPERS]),
+        drive_actuators=np.array(drive),
+        drive_is_left=np.array(left, dtype=bool),
+        front_flipper_actuators=np.array([m.actuator(n).id for n in robot.FRONT_FLIPPERS]),
+        rear_flipper_actuators=np.array([m.actuator(n).id for n in robot.REAR_FLIPPERS]),
+        base_qpos_adr=int(m.jnt_qposadr[m.joint(robot.BASE).id]),
+        base_qvel_adr=int(m.jnt_dofadr[m.joint(robot.BASE).id]),
+    )
+
+
+def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjModel:
+  """A model compiled with the stair in place, for C MuJoCo.
+
+  C MuJoCo caches static-geom bounding data at compile time: moving the stair boxes of a
+  compiled model silently breaks their collisions (the robot drives through), so every C world
+  is compiled with its stair (about 2 ms). MJX has no such cache and uses `set_stair`.
+  """
+  if stair.n_boxes != cfg.n_boxes:
+    raise ValueError(f"stair has {stair.n_boxes} boxes, world has {cfg.n_boxes}")
+  spec = build_spec(cfg)
+  for i, pos in enumerate(stair.box_centers()):
+    spec.geom(box_name(i)).pos = pos
+  return spec.compile()
+
+
+def set_stair(m: mujoco.MjModel, stair: stairs_lib.Stair) -> None:
+  """Places the stair's boxes in a compiled model (in place); for MJX models only."""
+  ids = Ids.of(m)
+  if stair.n_boxes != len(ids.box_geoms):
+    raise ValueError(f"stair has {stair.n_boxes} boxes, model has {len(ids.box_geoms)}")
+  m.geom_pos[ids.box_geoms] = stair.box_centers()
+
+
+def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = robot.RobotConfig(),
+               x_offset: float = 0.0, yaw: float = 0.0) -> np.ndarray:
+  """Free-joint qpos (7,) that sets the robot down on the start landing, facing +x."""
+  x = -START_GAP - cfg.chassis_length / 2 - cfg.roller_radius + x_offset
+  # Base centre above the ground: rollers sit at -h/2 + 0.02 under it.
+  z = stair.start_height + cfg.roller_radius + cfg.chassis_height / 2 - 0.02 + 0.01
+  return np.array([x, 0.0, z, np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def drive_ctrl(ids: Ids, speed: float, yaw_rate: float, cfg: robot.RobotConfig) -> np.ndarray:
+  """Surface speed per drive actuator (n_rollers,) for a forward speed and a yaw rate."""
+  half_track = cfg.track_y
+  return np.where(ids.drive_is_left, speed - yaw_rate * half_track, speed + yaw_rate * half_track)

@@ -1,0 +1,1 @@
+"""Terrain builders: stairs made of boxes, and (later) terrains reconstructed from scans."""

@@ -1,0 +1,124 @@
+"""Stairs as a fixed set of boxes whose positions are data.
+
+A stair is a profile of `n_boxes` vertical edges along +x with a top height behind each edge.
+Every stair (any rise, tread, step count up to `n_boxes`, either direction) is the same set of
+equally sized, overlapping boxes placed differently, so one compiled MJX model serves all of
+them: only `geom_pos` changes per world. Units are metres; the robot drives along +x.
+
+Climb: box i spans x in [edge_i, edge_i + BOX_LENGTH] with top tops_i (rising). The floor
+plane z = 0 is the start landing, the last box the goal landing.
+Descend: box i spans x in [edge_i - BOX_LENGTH, edge_i] with top tops_i (falling). Box 0 is the
+start landing, the floor plane the goal landing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+Direction = Literal["climb", "descend"]
+DIRECTIONS: tuple[Direction, ...] = ("climb", "descend")
+
+BOX_LENGTH = 4.0  # Long enough to hold the start landing and the goal landing.
+BOX_WIDTH = 3.0
+BOX_HEIGHT = 3.0  # Reaches below the floor for every top height used here (<= 2.1 m).
+
+# Paper's training distribution (method section): rise U(0, 0.3) m, tread U(0.15, 0.2) m.
+RANDOM_RISE = (0.0, 0.3)
+RANDOM_TREAD = (0.15, 0.2)
+RANDOM_STEPS = 5
+
+# Found by a sweep of single steps 0.18-0.30 m (C MuJoCo, default robot): with both flipper
+# pairs fixed at 45 deg the robot stalls at the edge from 0.18 to 0.24 m and flips backwards
+# above; the scripted sequence of tests/test_robot.py (front +40, then rear -40) climbs all.
+SINGLE_STEP_RISE = 0.22
+# A building stair (rise 0.16 m, tread 0.28 m: 29.7 deg), five steps.
+MULTI_STEP = dict(n_steps=5, rise=0.16, tread=0.28)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stair:
+  """One stair world.
+
+  Attributes:
+    edges: x of each box's step edge (n_boxes,), m.
+    tops: top height of each box (n_boxes,), m.
+    direction: "climb" or "descend".
+    rise, tread: the nominal step size (m), for logs; 0 where not meaningful.
+  """
+
+  edges: np.ndarray
+  tops: np.ndarray
+  direction: Direction
+  rise: float = 0.0
+  tread: float = 0.0
+
+  @property
+  def n_boxes(self) -> int:
+    return len(self.edges)
+
+  @property
+  def start_height(self) -> float:
+    """Height of the start landing."""
+    return float(self.tops[0]) if self.direction == "descend" else 0.0
+
+  @property
+  def goal_height(self) -> float:
+    return float(self.tops[-1]) if self.direction == "climb" else 0.0
+
+  @property
+  def last_edge(self) -> float:
+    return float(self.edges[-1])
+
+  def box_centers(self) -> np.ndarray:
+    """Centres of the boxes (n_boxes, 3), for `geom_pos`."""
+    offset = BOX_LENGTH / 2 if self.direction == "climb" else -BOX_LENGTH / 2
+    return np.stack(
+        [self.edges + offset, np.zeros_like(self.edges), self.tops - BOX_HEIGHT / 2], axis=1)
+
+  def height_at(self, x: np.ndarray | float) -> np.ndarray:
+    """Terrain height under x (the highest box covering x, or the floor)."""
+    x = np.asarray(x, dtype=float)[..., None]
+    if self.direction == "climb":
+      covers = (x >= self.edges) & (x <= self.edges + BOX_LENGTH)
+    else:
+      covers = (x <= self.edges) & (x >= self.edges - BOX_LENGTH)
+    return np.max(np.where(covers, self.tops, 0.0), axis=-1, initial=0.0)
+
+
+def stairs(n_steps: int, rise: float, tread: float, direction: Direction = "climb",
+           n_boxes: int | None = None) -> Stair:
+  """A regular stair of `n_steps` steps, padded to `n_boxes` boxes.
+
+  Padding repeats the last box, so a 1-step stair and a 5-step stair share one structure.
+  """
+  n_boxes = max(n_steps, RANDOM_STEPS) if n_boxes is None else n_boxes
+  if not 1 <= n_steps <= n_boxes:
+    raise ValueError(f"n_steps must be in [1, {n_boxes}], got {n_steps}")
+  if rise < 0 or tread <= 0:
+    raise ValueError(f"need rise >= 0 and tread > 0, got rise={rise}, tread={tread}")
+  if direction not in DIRECTIONS:
+    raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
+  i = np.minimum(np.arange(n_boxes), n_steps - 1)
+  edges = i * tread
+  tops = (i + 1) * rise if direction == "climb" else (n_steps - i) * rise
+  return Stair(edges.astype(float), tops.astype(float), direction, float(rise), float(tread))
+
+
+def random_stairs(rng: np.random.Generator, direction: Direction, n_boxes: int = RANDOM_STEPS,
+                  rise_range=RANDOM_RISE, tread_range=RANDOM_TREAD) -> Stair:
+  """A stair from the paper's training distribution, deterministic for `rng`."""
+  rise = rng.uniform(*rise_range)
+  tread = rng.uniform(*tread_range)
+  return stairs(RANDOM_STEPS, rise, tread, direction, n_boxes=max(n_boxes, RANDOM_STEPS))
+
+
+def preset(name: str, direction: Direction = "climb", n_boxes: int = RANDOM_STEPS) -> Stair:
+  """Named evaluation stairs: "single-step" or "multi-step"."""
+  if name == "single-step":
+    return stairs(1, SINGLE_STEP_RISE, 0.3, direction, n_boxes=n_boxes)
+  if name == "multi-step":
+    return stairs(direction=direction, n_boxes=max(n_boxes, MULTI_STEP["n_steps"]), **MULTI_STEP)
+  raise ValueError(f"unknown stair preset {name!r}; choose single-step or multi-step")
