@@ -1,0 +1,242 @@
+"""What happens between physics ticks, identical for every physics backend.
+
+Each control tick, every env's sensors are read; an env *decides* when its base has moved
+`decision_distance` since its last decision, after `decision_timeout`, or when its episode ends.
+A deciding env closes its transition (reward, TD error) and picks a new flipper action by
+Boltzmann sampling; the Q-table gets one masked, averaged scatter per tick. Envs whose episode
+ended (goal, tip-over, time limit, or a non-finite state) are flagged for reset with a freshly
+sampled stair. The physics backends (`mjx_backend`, `cpu_backend`) only step the worlds.
+
+Everything here is written for a batch of n envs (leading axis) and is jittable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_flipper import measure, qlearning, reward, spec, world
+from terrains import stairs as stairs_lib
+
+CLIMB, DESCEND = 0, 1
+SCHEDULES = ("paper", "mixed", "climb", "descend")
+TERRAINS = ("random", "single-step", "multi-step")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  """Task settings shared by both backends (seconds, metres, degrees)."""
+
+  state: spec.StateSpec = spec.StateSpec()
+  reward: reward.RewardConfig = reward.RewardConfig()
+  q: qlearning.QConfig = qlearning.QConfig()
+  world: world.WorldConfig = world.WorldConfig()
+  control_dt: float = 0.1  # One control tick.
+  decision_distance: float = 0.3  # Decide each time the base moved this far ...
+  decision_timeout: float = 3.0  # ... or after this long.
+  flipper_settled_deg: float = 3.0  # The flipper move ends within this of the target ...
+  flipper_move_timeout: float = 1.5  # ... or after this long.
+  episode_time: float = 40.0  # Time limit of an episode.
+  speed: float = 0.3  # Operator's forward command (m/s).
+  schedule: str = "paper"  # paper: Table I blocks; mixed: climb or descend per episode.
+  block_episodes: int = 100  # Table I: climb/descend blocks of this many completed episodes.
+  terrain: str = "random"
+
+  @property
+  def substeps(self) -> int:
+    return max(1, round(self.control_dt / self.world.robot.timestep))
+
+
+class Stairs(NamedTuple):
+  """Per-env stair parameters (n,): step count, rise, tread (m), direction (0 climb)."""
+
+  n_steps: jax.Array
+  rise: jax.Array
+  tread: jax.Array
+  direction: jax.Array
+
+
+class EnvState(NamedTuple):
+  """Per-env learner bookkeeping; every field has a leading env axis (n, ...)."""
+
+  stair: Stairs
+  state: jax.Array  # int32 state index at the last decision
+  action: jax.Array  # int32 current action; -1 before the first decision
+  decision_pos: jax.Array  # (n, 3) base position at the last decision
+  decision_yaw: jax.Array
+  decision_pitch: jax.Array
+  settle_pitch: jax.Array  # pitch when the flipper move ended
+  settled: jax.Array  # bool
+  since_decision: jax.Array  # s
+  episode_time: jax.Array  # s
+  episode_return: jax.Array
+  decisions: jax.Array  # int32, this episode
+
+
+class TrainState(NamedTuple):
+  """Q-table, RNG and counters: everything learning carries between ticks."""
+
+  q: jax.Array  # (n_states, 25) float32
+  key: jax.Array
+  episodes: jax.Array  # int32, completed episodes
+  successes: jax.Array
+  tips: jax.Array
+  bad_resets: jax.Array  # envs reset for a NaN/inf or exploded state
+  decisions: jax.Array
+  ticks: jax.Array
+
+
+class Episodes(NamedTuple):
+  """Per-env record of episodes that ended this tick (valid where `done`)."""
+
+  done: jax.Array
+  direction: jax.Array
+  rise: jax.Array
+  tread: jax.Array
+  decisions: jax.Array
+  ret: jax.Array
+  success: jax.Array
+  tipped: jax.Array
+  bad: jax.Array
+  time: jax.Array
+
+
+def init_train_state(cfg: EnvConfig, key) -> TrainState:
+  zero = lambda: jnp.zeros((), jnp.int32)  # One buffer each: the train state is donated.
+  q = jnp.zeros((cfg.state.n_states, spec.N_ACTIONS), jnp.float32)
+  return TrainState(q, key, zero(), zero(), zero(), zero(), zero(), zero())
+
+
+def sample_stairs(cfg: EnvConfig, key, n: int, episodes_done) -> Stairs:
+  """New stairs for n envs: the terrain's geometry and the schedule's direction."""
+  k_rise, k_tread, k_dir = jax.random.split(key, 3)
+  if cfg.terrain == "random":
+    rise = jax.random.uniform(k_rise, (n,), minval=stairs_lib.RANDOM_RISE[0],
+                              maxval=stairs_lib.RANDOM_RISE[1])
+    tread = jax.random.uniform(k_tread, (n,), minval=stairs_lib.RANDOM_TREAD[0],
+                               maxval=stairs_lib.RANDOM_TREAD[1])
+    n_steps = jnp.full((n,), stairs_lib.RANDOM_STEPS, jnp.int32)
+  else:
+    s = stairs_lib.preset(cfg.terrain, n_boxes=cfg.world.n_boxes)
+    n_steps = jnp.full((n,), int(jnp.sum(jnp.diff(s.edges) > 0)) + 1, jnp.int32)
+    rise, tread = jnp.full((n,), s.rise), jnp.full((n,), s.tread)
+  if cfg.schedule == "paper":  # Table I: blocks of climbs, then descents, alternating.
+    direction = jnp.full((n,), (episodes_done // cfg.block_episodes) % 2, jnp.int32)
+  elif cfg.schedule == "mixed":
+    direction = jax.random.bernoulli(k_dir, 0.5, (n,)).astype(jnp.int32)
+  else:
+    direction = jnp.full((n,), CLIMB if cfg.schedule == "climb" else DESCEND, jnp.int32)
+  return Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction)
+
+
+def box_centers(stair: Stairs, n_boxes: int):
+  """Stair box centres (n, n_boxes, 3), as `terrains.stairs.Stair.box_centers` in JAX."""
+  i = jnp.minimum(jnp.arange(n_boxes)[None, :], stair.n_steps[:, None] - 1)
+  edges = i * stair.tread[:, None]
+  climb = stair.direction[:, None] == CLIMB
+  tops = jnp.where(climb, (i + 1), stair.n_steps[:, None] - i) * stair.rise[:, None]
+  x = edges + jnp.where(climb, 0.5, -0.5) * stairs_lib.BOX_LENGTH
+  return jnp.stack([x, jnp.zeros_like(x), tops - stairs_lib.BOX_HEIGHT / 2], axis=-1)
+
+
+def goal_x(stair: Stairs):
+  return (stair.n_steps - 1) * stair.tread + world.GOAL_MARGIN
+
+
+def init_env_state(stair: Stairs, pos) -> EnvState:
+  n = stair.rise.shape[0]
+  zf = jnp.zeros((n,), jnp.float32)
+  zi = jnp.zeros((n,), jnp.int32)
+  return EnvState(stair, zi, zi - 1, pos, zf, zf, zf, jnp.zeros((n,), bool),
+                  jnp.full((n,), 1e3, jnp.float32), zf, zf, zi)
+
+
+def flipper_targets(env: EnvState):
+  """Front and rear targets (n,) deg; 0/0 before the first decision."""
+  front, rear = spec.action_angles(jnp.maximum(env.action, 0))
+  first = env.action < 0
+  return jnp.where(first, 0.0, front), jnp.where(first, 0.0, rear)
+
+
+def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measurement,
+         finite) -> tuple[TrainState, EnvState, Episodes, jax.Array]:
+  """Advances the learner by one control tick, after the physics has been stepped.
+
+  Args:
+    meas: the sensors after this tick's physics, each with leading axis (n,).
+    finite: (n,) bool, False where the physics state is NaN/inf or exploded.
+
+  Returns:
+    (train, env, episodes, reset): `reset` (n,) flags the envs whose world must be reset; their
+    `env.stair` already holds the new stair and the rest of their env state is fresh after
+    `reset_envs`.
+  """
+  rcfg = cfg.reward
+  n = env.action.shape[0]
+  dt = cfg.control_dt
+  since = env.since_decision + dt
+  ep_time = env.episode_time + dt
+  front_t, rear_t = flipper_targets(env)
+  flipper_err = jnp.maximum(jnp.max(jnp.abs(meas.flippers[:, :2] - front_t[:, None]), -1),
+                            jnp.max(jnp.abs(meas.flippers[:, 2:] - rear_t[:, None]), -1))
+  newly_settled = ~env.settled & ((flipper_err < cfg.flipper_settled_deg)
+                                  | (since >= cfg.flipper_move_timeout))
+  settle_pitch = jnp.where(newly_settled, meas.pitch, env.settle_pitch)
+  settled = env.settled | newly_settled
+
+  progress = meas.pos[:, 0] - env.decision_pos[:, 0]
+  moved = jnp.linalg.norm(meas.pos[:, :2] - env.decision_pos[:, :2], axis=-1)
+  success = finite & (meas.pos[:, 0] > goal_x(env.stair))
+  tipped = finite & ((jnp.abs(meas.roll) > rcfg.roll_limit)
+                     | (jnp.abs(meas.pitch) > rcfg.pitch_limit))
+  timeout = ep_time >= cfg.episode_time
+  done = success | tipped | timeout | ~finite
+  first = env.action < 0
+  decide = (moved >= cfg.decision_distance) | (since >= cfg.decision_timeout) | done | first
+
+  # Close the transition of every env that decides (not at its first decision).
+  moved_forward = progress > 0
+  safe = lambda x: jnp.where(finite, x, 0.0)  # Keep NaNs out of the table's arithmetic.
+  s_next = cfg.state.index(jnp.where(finite[:, None], meas.ranges, jnp.inf), safe(meas.roll),
+                           safe(meas.pitch), moved_forward)
+  r = reward.total(rcfg, safe(progress), safe(meas.roll), safe(meas.pitch),
+                   safe(meas.yaw - env.decision_yaw),
+                   jnp.where(settled, settle_pitch, safe(meas.pitch)) - env.decision_pitch,
+                   safe(meas.pitch) - jnp.where(settled, settle_pitch, safe(meas.pitch)))
+  learn = decide & ~first & finite
+  a_prev = jnp.maximum(env.action, 0)
+  terminal = success | tipped  # The time limit truncates: it still bootstraps.
+  delta = qlearning.td_errors(train.q, env.state, a_prev, r, s_next, terminal, cfg.q.gamma)
+  q = qlearning.apply_updates(train.q, env.state, a_prev, delta, learn, cfg.q.alpha)
+
+  key, k_act, k_stair = jax.random.split(train.key, 3)
+  new_action = qlearning.select_actions(k_act, q[s_next], cfg.q.temperature)
+  ret = env.episode_return + jnp.where(learn, r, 0.0)
+  decisions = env.decisions + learn.astype(jnp.int32)
+  episodes = Episodes(done, env.stair.direction, env.stair.rise, env.stair.tread, decisions,
+                      ret, success, tipped, done & ~finite, ep_time)
+
+  stepped = EnvState(
+      env.stair,
+      jnp.where(decide, s_next, env.state),
+      jnp.where(decide, new_action, env.action),
+      jnp.where(decide[:, None], meas.pos, env.decision_pos),
+      jnp.where(decide, meas.yaw, env.decision_yaw),
+      jnp.where(decide, meas.pitch, env.decision_pitch),
+      jnp.where(decide, meas.pitch, settle_pitch),
+      jnp.where(decide, False, settled),
+      jnp.where(decide, 0.0, since),
+      ep_time, ret, decisions)
+  new_stairs = sample_stairs(cfg, k_stair, n, train.episodes)
+  fresh = init_env_state(new_stairs, meas.pos)
+  env_next = jax.tree.map(
+      lambda f, s: jnp.where(done.reshape((n,) + (1,) * (s.ndim - 1)), f, s), fresh, stepped)
+  count = lambda x: jnp.sum(x).astype(jnp.int32)
+  train_next = TrainState(
+      q, key, train.episodes + count(done), train.successes + count(success),
+      train.tips + count(tipped), train.bad_resets + count(done & ~finite),
+      train.decisions + count(learn), train.ticks + 1)
+  return train_next, env_next, episodes, done

@@ -1,0 +1,132 @@
+"""MJX physics: every env's world in one batched MJX model, the whole tick in one jit.
+
+Each env's stair is its own `geom_pos` rows (`randomize`), so one compiled model serves all
+stairs; a reset writes new rows and a fresh robot state for that env only.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from mjx_flipper import learner, measure, world
+from terrains import stairs as stairs_lib
+
+
+class Carry(NamedTuple):
+  train: learner.TrainState
+  env: learner.EnvState
+  geom_pos: jax.Array  # (n, ngeom, 3) per-env geometry (stair boxes differ)
+  data: mjx.Data  # batched (n, ...)
+
+
+def randomize(mx: mjx.Model, geom_pos):
+  """The batched model for per-env `geom_pos` (n, ngeom, 3) and its vmap `in_axes`."""
+  in_axes = jax.tree.map(lambda _: None, mx)
+  in_axes = in_axes.tree_replace({"geom_pos": 0})
+  return mx.tree_replace({"geom_pos": geom_pos}), in_axes
+
+
+class MjxBackend:
+  """Steps n worlds with MJX; `run` advances `n_ticks` control ticks in one jitted scan."""
+
+  name = "mjx"
+
+  def __init__(self, cfg: learner.EnvConfig, num_envs: int):
+    self.cfg, self.n = cfg, num_envs
+    self.model = world.build_model(cfg.world)
+    self.ids = world.Ids.of(self.model)
+    self.mx = mjx.put_model(self.model)
+    self.template = mjx.make_data(self.mx)
+    self.rcfg = cfg.world.robot
+    self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
+
+  # -- state --------------------------------------------------------------------------------
+  def _start_qpos(self, stair: learner.Stairs):
+    """qpos (n, nq) that sets each robot on its start landing (see `world.start_pose`)."""
+    rc = self.rcfg
+    start_h = jnp.where(stair.direction == learner.DESCEND, stair.n_steps * stair.rise, 0.0)
+    base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), rc)  # Pose on flat ground.
+    qpos = jnp.broadcast_to(self.template.qpos, (stair.rise.shape[0], self.model.nq))
+    qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
+    return qpos.at[:, 2].add(start_h)
+
+  def _geom_pos(self, stair: learner.Stairs):
+    boxes = learner.box_centers(stair, self.cfg.world.n_boxes)
+    pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
+    return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
+
+  def _fresh_data(self, stair):
+    n = stair.rise.shape[0]
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
+    return data.replace(qpos=self._start_qpos(stair))
+
+  def init(self, key) -> Carry:
+    k_train, k_stair = jax.random.split(key)
+    train = learner.init_train_state(self.cfg, k_train)
+    stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
+    data = self._fresh_data(stair)
+    env = learner.init_env_state(stair, data.qpos[:, :3])
+    return self._typed(Carry(train, env, self._geom_pos(stair), data))
+
+  # -- one tick -----------------------------------------------------------------------------
+  def _ctrl(self, env: learner.EnvState):
+    ids = self.ids
+    front, rear = learner.flipper_targets(env)
+    ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
+    drive = jnp.asarray(world.drive_ctrl(ids, self.cfg.speed, 0.0, self.rcfg), jnp.float32)
+    ctrl = ctrl.at[:, ids.drive_actuators].set(drive)
+    ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
+    return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
+
+  def physics(self, geom_pos, data: mjx.Data, ctrl):
+    """Steps every world `substeps` times with its own stair; returns the batched data."""
+    model, in_axes = randomize(self.mx, geom_pos)
+
+    def one_world(m, d, c):
+      d = d.replace(ctrl=c)
+      return jax.lax.fori_loop(0, self.cfg.substeps, lambda _, x: mjx.step(m, x), d)
+
+    return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
+
+  def _tick(self, carry: Carry, _):
+    data = self.physics(carry.geom_pos, carry.data, self._ctrl(carry.env))
+    finite = (jnp.all(jnp.isfinite(data.qpos), -1) & jnp.all(jnp.abs(data.qvel) < 1e3, -1)
+              & (data.qpos[:, 2] > -2.0))
+    meas = measure.from_sensordata(data.sensordata, self.ids)
+    train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite)
+    fresh = self._fresh_data(env.stair)
+    pick = lambda f, x: jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
+    data = jax.tree.map(pick, fresh, data)
+    geom_pos = pick(self._geom_pos(env.stair), carry.geom_pos)
+    return Carry(train, env, geom_pos, data), episodes
+
+  def _scan(self, carry: Carry, n_ticks: int):
+    return jax.lax.scan(self._tick, carry, None, length=n_ticks)
+
+  def run(self, carry: Carry, n_ticks: int):
+    """Advances `n_ticks` ticks; returns the carry and the stacked `Episodes` (n_ticks, n)."""
+    return self._run(carry, n_ticks)
+
+  # -- checkpoint ---------------------------------------------------------------------------
+  PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "time", "qacc_warmstart")
+
+  def physics_state(self, carry: Carry) -> dict:
+    return {"geom_pos": carry.geom_pos,
+            **{f: getattr(carry.data, f) for f in self.PHYSICS_FIELDS}}
+
+  def restore(self, train, env, physics: dict) -> Carry:
+    data = self._fresh_data(env.stair).replace(
+        **{f: jnp.asarray(physics[f]) for f in self.PHYSICS_FIELDS})
+    return self._typed(Carry(train, env, jnp.asarray(physics["geom_pos"]), data))
+
+  def _typed(self, carry: Carry) -> Carry:
+    """Gives the carry the scan's output types (else the second call recompiles) and its
+    own buffers (the scan donates its carry; shared or broadcast leaves cannot be donated)."""
+    out = jax.eval_shape(lambda c: self._scan(c, 1), carry)[0]
+    return jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)

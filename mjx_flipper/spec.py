@@ -1,0 +1,102 @@
+"""The coarse-grained state of the method and the 25 flipper actions.
+
+State: each chosen rangefinder is binned (horizontal ones into 4 distance levels, tilted ones
+into 2), roll and pitch into 9 bins over +-90 deg, plus one bit "the GPS moved forward since
+the last decision". The digits are combined by mixed radix into one integer state index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_flipper import robot
+
+# Flipper angles of the method (deg, + = tip raised); an action is a (front, rear) pair.
+FLIPPER_ANGLES = (40.0, 20.0, 0.0, -20.0, -40.0)
+N_ACTIONS = len(FLIPPER_ANGLES) ** 2  # 25
+FIXED_BASELINE_DEG = 45.0  # The paper's baseline holds both pairs here.
+
+
+def action_angles(action):
+  """Front and rear flipper targets (deg) of action indices (...,) -> ((...,), (...,))."""
+  angles = jnp.asarray(FLIPPER_ANGLES)
+  n = len(FLIPPER_ANGLES)
+  return angles[action // n], angles[action % n]
+
+
+def action_of(front_deg: float, rear_deg: float) -> int:
+  """The action index of a (front, rear) pair of the method's angles."""
+  n = len(FLIPPER_ANGLES)
+  return FLIPPER_ANGLES.index(front_deg) * n + FLIPPER_ANGLES.index(rear_deg)
+
+
+@dataclasses.dataclass(frozen=True)
+class StateSpec:
+  """How measurements become a state index. The default is the paper's full spec.
+
+  Attributes:
+    rangefinders: indices into `robot.RANGEFINDERS` that are part of the state.
+    horizontal_edges: bin edges (m) of horizontal rangefinders: <0.3, <0.6, <1.0, >=1.0.
+    tilted_edges: bin edges (m) of the 15 deg up / 30 deg down rangefinders: <1, >=1.
+    attitude_edges: bin edges (deg) for roll and pitch: 9 bins of 20 deg over +-90.
+    gps: whether the "moved forward since last decision" bit is part of the state.
+  """
+
+  rangefinders: tuple[int, ...] = tuple(range(len(robot.RANGEFINDERS)))
+  horizontal_edges: tuple[float, ...] = (0.3, 0.6, 1.0)
+  tilted_edges: tuple[float, ...] = (1.0,)
+  attitude_edges: tuple[float, ...] = (-70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0)
+  gps: bool = True
+
+  def _range_edges(self, i: int) -> tuple[float, ...]:
+    return self.horizontal_edges if i in robot.HORIZONTAL_RANGEFINDERS else self.tilted_edges
+
+  @property
+  def radices(self) -> tuple[int, ...]:
+    r = [len(self._range_edges(i)) + 1 for i in self.rangefinders]
+    r += [len(self.attitude_edges) + 1] * 2
+    return tuple(r + ([2] if self.gps else []))
+
+  @property
+  def n_states(self) -> int:
+    return math.prod(self.radices)
+
+  def table_bytes(self, itemsize: int = 4) -> int:
+    return self.n_states * N_ACTIONS * itemsize
+
+  def describe(self) -> str:
+    return (f"Q-table {self.n_states:,} states x {N_ACTIONS} actions = "
+            f"{self.table_bytes() / 2**20:,.1f} MiB (float32)")
+
+  def digits(self, ranges, roll, pitch, moved_forward):
+    """Per-feature bins (..., n_features) of a measurement; see class docstring."""
+    cols = [jnp.searchsorted(jnp.asarray(self._range_edges(i)), ranges[..., i], side="right")
+            for i in self.rangefinders]
+    att = jnp.asarray(self.attitude_edges)
+    cols += [jnp.searchsorted(att, roll, side="right"), jnp.searchsorted(att, pitch, side="right")]
+    if self.gps:
+      cols.append(moved_forward.astype(jnp.int32))
+    return jnp.stack([jnp.asarray(c, jnp.int32) for c in cols], axis=-1)
+
+  def index(self, ranges, roll, pitch, moved_forward):
+    """State index (...,) int32: mixed radix of `digits`, first feature most significant."""
+    d = self.digits(ranges, roll, pitch, moved_forward)
+    weights = np.cumprod((self.radices[1:] + (1,))[::-1])[::-1]
+    return jnp.sum(d * jnp.asarray(weights, jnp.int32), axis=-1).astype(jnp.int32)
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  @staticmethod
+  def from_dict(d: dict) -> "StateSpec":
+    return StateSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+# A small spec for tests and quick CPU runs: two front rangefinders (horizontal and 30 deg
+# down, left column), roll, pitch and the GPS bit: 4 * 2 * 9 * 9 * 2 = 1296 states.
+TINY = StateSpec(rangefinders=(0, 2))
+PRESETS = {"paper": StateSpec(), "tiny": TINY}
