@@ -1,0 +1,118 @@
+"""Orbax checkpoints of the whole training carry, with a JSON config beside them.
+
+Layout of a run directory:
+  config.json          what was trained (state spec, env, backend, envs, seed)
+  checkpoints/<tick>/  orbax checkpoints; the newest two are kept, written atomically (orbax
+                       writes a temporary directory and renames it when complete), so a crash
+                       or a full disk mid-save leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from mjx_flipper import learner, spec
+
+
+class CheckpointError(ValueError):
+  """A checkpoint that is missing, corrupt or from another configuration."""
+
+
+def config_dict(cfg: learner.EnvConfig, **extra) -> dict:
+  return {"env": dataclasses.asdict(cfg), **extra}
+
+
+def env_config_from(d: dict) -> learner.EnvConfig:
+  from mjx_flipper import qlearning, reward, robot, world
+  e = dict(d["env"])
+  w = dict(e.pop("world"))
+  w["robot"] = robot.RobotConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                   for k, v in w["robot"].items()})
+  return learner.EnvConfig(
+      state=spec.StateSpec.from_dict(e.pop("state")),
+      reward=reward.RewardConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                    for k, v in e.pop("reward").items()}),
+      q=qlearning.QConfig(**e.pop("q")), world=world.WorldConfig(**w), **e)
+
+
+def _as_tree(train, env, physics) -> dict:
+  env_d = env._asdict()
+  env_d["stair"] = env.stair._asdict()
+  return {"train": train._asdict(), "env": env_d, "physics": dict(physics)}
+
+
+def _from_tree(tree: dict):
+  env = dict(tree["env"])
+  env["stair"] = learner.Stairs(**env["stair"])
+  return learner.TrainState(**tree["train"]), learner.EnvState(**env), tree["physics"]
+
+
+def manager(run_dir: Path) -> ocp.CheckpointManager:
+  return ocp.CheckpointManager(
+      Path(run_dir).absolute() / "checkpoints",
+      options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True))
+
+
+def write_config(run_dir: Path, config: dict) -> None:
+  path = Path(run_dir) / "config.json"
+  tmp = path.with_suffix(".json.tmp")
+  tmp.write_text(json.dumps(config, indent=2))
+  os.replace(tmp, path)  # Atomic: a full disk leaves the old file, never a half-written one.
+
+
+def read_config(run_dir: Path) -> dict:
+  path = Path(run_dir) / "config.json"
+  if not path.is_file():
+    raise CheckpointError(f"{run_dir}: no config.json; not a training output directory")
+  try:
+    return json.loads(path.read_text())
+  except json.JSONDecodeError as e:
+    raise CheckpointError(f"{path}: corrupt config ({e})") from e
+
+
+def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
+  tree = jax.tree.map(np.asarray, _as_tree(train, env, physics))
+  mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
+  mgr.wait_until_finished()
+
+
+def restore(run_dir: Path, step: int | None = None):
+  """(train, env, physics, step) of the newest (or given) checkpoint under run_dir."""
+  mgr = manager(run_dir)
+  step = mgr.latest_step() if step is None else step
+  if step is None:
+    raise CheckpointError(f"{run_dir}: no checkpoint found")
+  try:
+    tree = mgr.restore(step, args=ocp.args.StandardRestore())
+  except Exception as e:  # Orbax raises many types for a damaged directory.
+    raise CheckpointError(f"{run_dir}: checkpoint {step} is unreadable ({type(e).__name__})") from e
+  train, env, physics = _from_tree(tree)
+  return train, env, physics, step
+
+
+def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
+  """The Q-table and its state spec from a run directory (newest checkpoint)."""
+  path = Path(path)
+  if not path.exists():
+    raise CheckpointError(f"{path}: no such checkpoint")
+  run_dir = path if (path / "config.json").exists() else path.parent.parent
+  cfg = env_config_from(read_config(run_dir))
+  train, _, _, _ = restore(run_dir)
+  q = np.asarray(train.q)
+  if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
+    raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
+  return q, cfg.state
+
+
+def check_compatible(saved: dict, current: dict, keys=("env", "backend", "num_envs")) -> None:
+  for k in keys:
+    if saved.get(k) != current.get(k):
+      raise CheckpointError(
+          f"checkpoint was trained with a different {k!r}; refusing to resume it here")

@@ -1,0 +1,266 @@
+"""Train the flipper Q-table: `python -m mjx_flipper.train --help`.
+
+The host loop only advances the backend by chunks of control ticks (one jitted scan on MJX),
+writes finished episodes to episodes.csv, draws the progress bar and checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjx_flipper import spec as spec_lib
+
+CHUNK_TICKS = 50  # Control ticks per host-loop iteration (5 s of simulated time).
+CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
+              "tipped", "bad", "sim_time")
+
+
+class _Parser(argparse.ArgumentParser):
+  def error(self, message):  # One clear line and exit 2, not the whole usage text.
+    self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+  if v <= 0:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+  return v
+
+
+def _rate(text: str) -> float:
+  v = float(text)
+  if not 0.0 <= v <= 1.0:
+    raise argparse.ArgumentTypeError(f"transfer rate must be in [0, 1], got {v}")
+  return v
+
+
+def parser() -> argparse.ArgumentParser:
+  from mjx_flipper import learner
+  p = _Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
+  p.add_argument("--num-envs", type=_positive_int, default=64, help="worlds stepped in parallel")
+  p.add_argument("--episodes", type=_positive_int, default=1000,
+                 help="stop after this many completed episodes (paper: 1000)")
+  p.add_argument("--steps", type=_positive_int, default=None,
+                 help="stop after this many control ticks (0.1 s each) instead")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--schedule", choices=learner.SCHEDULES, default="paper",
+                 help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
+  p.add_argument("--terrain", choices=learner.TERRAINS, default="random",
+                 help="random stairs (rise U(0,0.3), tread U(0.15,0.2), 5 steps) or a preset")
+  p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
+                 help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders")
+  p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
+                 help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
+  p.add_argument("--threads", type=_positive_int, default=None, help="cpu backend threads")
+  p.add_argument("--out", type=Path, default=None, help="output dir (default runs/<timestamp>)")
+  p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                 help="continue the run in DIR exactly where its last checkpoint left off")
+  p.add_argument("--checkpoint-every", type=_positive_int, default=200, metavar="EPISODES",
+                 help="checkpoint each time this many more episodes completed (and at the end)")
+  p.add_argument("--init-from", type=Path, default=None, metavar="CKPT",
+                 help="transfer RL (eq. 7): start from Q_t + tau * Q_s of this run's table")
+  p.add_argument("--transfer-rate", type=_rate, default=0.5, metavar="TAU")
+  p.add_argument("--no-progress", action="store_true", help="no progress bar")
+  return p
+
+
+def pick_backend(name: str) -> str:
+  import jax
+  if name != "auto":
+    return name
+  return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu") else "cpu"
+
+
+def _prepare_out(args) -> Path:
+  out = args.resume or args.out or Path("runs") / datetime.datetime.now().strftime(
+      "%Y%m%d-%H%M%S")
+  try:
+    out.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}")
+  if not os.access(out, os.W_OK):
+    raise SystemExit(f"error: output dir {out} is not writable")
+  if args.resume is None and (out / "config.json").exists():
+    raise SystemExit(f"error: {out} already holds a run; use --resume {out} or another --out")
+  return out
+
+
+def _write_episodes(path: Path, episodes, first_index: int) -> tuple[int, list]:
+  """Appends the episodes that ended (done) in a chunk; returns (count, success flags)."""
+  done = np.asarray(episodes.done)
+  ticks, envs = np.nonzero(done)
+  rows = []
+  for k, (t, e) in enumerate(zip(ticks, envs)):
+    get = lambda f: np.asarray(getattr(episodes, f))[t, e]
+    rows.append((first_index + k, int(e), "climb" if get("direction") == 0 else "descend",
+                 f"{get('rise'):.4f}", f"{get('tread'):.4f}", int(get("decisions")),
+                 f"{get('ret'):.3f}", int(get("success")), int(get("tipped")), int(get("bad")),
+                 f"{get('time'):.1f}"))
+  with path.open("a", newline="") as f:
+    csv.writer(f).writerows(rows)
+  return len(rows), [r[7] for r in rows]
+
+
+def _truncate_csv(path: Path, n_rows: int) -> None:
+  """Drops episode rows written after the checkpoint being resumed (they will be redone)."""
+  lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+  if not lines:
+    lines = [",".join(CSV_FIELDS) + "\n"]
+  path.write_text("".join(lines[: n_rows + 1]))
+
+
+def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None) -> None:
+  """Fig. 8: decisions per episode vs episode, with a moving average."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  data = np.genfromtxt(csv_path, delimiter=",", names=True, dtype=None, encoding=None)
+  data = np.atleast_1d(data)
+  fig, ax = plt.subplots(figsize=(8, 3.5))
+  if data.size:
+    dec = data["decisions"].astype(float)
+    ax.plot(data["episode"], dec, ".", ms=2, alpha=0.4, label="decisions")
+    w = min(50, len(dec))
+    ax.plot(data["episode"][w - 1:], np.convolve(dec, np.ones(w) / w, "valid"),
+            label=f"moving average ({w})")
+    if block:
+      for b in range(block, int(data["episode"].max()) + 1, block):
+        ax.axvline(b, color="grey", lw=0.5, ls="--")
+  ax.set(xlabel="episode", ylabel="decisions per episode", title="Learning curve")
+  ax.legend(loc="upper right")
+  fig.tight_layout()
+  fig.savefig(png_path, dpi=120)
+  plt.close(fig)
+
+
+def make_backend(cfg, backend: str, num_envs: int, threads=None):
+  if backend == "mjx":
+    from mjx_flipper import mjx_backend
+    return mjx_backend.MjxBackend(cfg, num_envs)
+  from mjx_flipper import cpu_backend
+  return cpu_backend.CpuBackend(cfg, num_envs, threads)
+
+
+def main(argv=None) -> int:
+  args = parser().parse_args(argv)
+  if args.resume and args.init_from:
+    print("error: --resume and --init-from exclude each other", file=sys.stderr)
+    return 2
+  try:
+    return _train(args)
+  except SystemExit as e:
+    if isinstance(e.code, str):
+      print(e.code, file=sys.stderr)
+      return 2
+    raise
+
+
+def _train(args) -> int:
+  import jax
+  from mjx_flipper import checkpoint, learner
+
+  out = _prepare_out(args)
+  jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "mjx_flipper_jax"))
+  backend_name = pick_backend(args.backend)
+  cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
+                          terrain=args.terrain)
+  config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
+                                  seed=args.seed)
+  if args.resume:
+    try:
+      saved = checkpoint.read_config(out)
+      cfg = checkpoint.env_config_from(saved)
+      config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
+                                      seed=saved.get("seed"))
+      checkpoint.check_compatible(saved, config)
+    except checkpoint.CheckpointError as e:
+      raise SystemExit(f"error: {e}")
+  print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
+        f" JAX on {jax.default_backend()})")
+  print(f"state spec {args.state_spec if not args.resume else '(from checkpoint)'}: "
+        f"{cfg.state.describe()}")
+  backend = make_backend(cfg, backend_name, args.num_envs, args.threads)
+  csv_path = out / "episodes.csv"
+  mgr = checkpoint.manager(out)
+
+  if args.resume:
+    try:
+      train, env, physics, tick = checkpoint.restore(out)
+    except checkpoint.CheckpointError as e:
+      raise SystemExit(f"error: {e}")
+    carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
+                            jax.tree.map(jax.numpy.asarray, env), physics)
+    _truncate_csv(csv_path, int(train.episodes))
+  else:
+    carry = backend.init(jax.random.PRNGKey(args.seed))
+    if args.init_from:
+      try:
+        q_source, source_spec = checkpoint.load_q_table(args.init_from)
+      except checkpoint.CheckpointError as e:
+        raise SystemExit(f"error: {e}")
+      if source_spec != cfg.state:
+        raise SystemExit(f"error: {args.init_from} has another state spec; cannot transfer")
+      q = carry.train.q + args.transfer_rate * jax.numpy.asarray(q_source)  # Eq. 7.
+      carry = carry._replace(train=carry.train._replace(q=q))
+      print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
+    checkpoint.write_config(out, config)
+    _truncate_csv(csv_path, 0)
+
+  from tqdm import tqdm
+  done_eps = int(carry.train.episodes)
+  successes = list(np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=7,
+                                 ndmin=1)[-100:]) if done_eps else []
+  bar = tqdm(total=args.steps or args.episodes, disable=args.no_progress,
+             initial=int(carry.train.ticks) if args.steps else done_eps,
+             unit="tick" if args.steps else "ep", dynamic_ncols=True)
+  next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
+  steps_per_tick = args.num_envs * cfg.substeps
+  start = time.perf_counter()
+  run_ticks = 0
+  while True:
+    ticks = int(carry.train.ticks)
+    if (args.steps and ticks >= args.steps) or (not args.steps and done_eps >= args.episodes):
+      break
+    n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
+    carry, episodes = backend.run(carry, n)
+    run_ticks += n
+    count, succ = _write_episodes(csv_path, jax.device_get(episodes), done_eps)
+    done_eps += count
+    successes = (successes + succ)[-100:]
+    rate = run_ticks * steps_per_tick / (time.perf_counter() - start)
+    bar.update(n if args.steps else count)
+    bar.set_postfix(success=f"{np.mean(successes) if successes else 0:.2f}",
+                    steps_s=f"{rate:,.0f}")
+    if done_eps >= next_ckpt:
+      checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
+                      backend.physics_state(carry))
+      next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
+  bar.close()
+  wall = time.perf_counter() - start
+  checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env, backend.physics_state(carry))
+  plot_learning_curve(csv_path, out / "learning_curve.png",
+                      cfg.block_episodes if cfg.schedule == "paper" else None)
+  t = carry.train
+  print(f"done: {int(t.episodes)} episodes, success rate (last 100) "
+        f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "
+        f"bad-state resets {int(t.bad_resets)}, "
+        f"{run_ticks * steps_per_tick / max(wall, 1e-9):,.0f} env-steps/s, "
+        f"{int(t.decisions) / max(wall, 1e-9) if not args.resume else float('nan'):,.0f} "
+        f"decisions/s, wall {wall:.1f} s -> {out}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
