@@ -126,7 +126,9 @@ class MjxBackend:
     return self._typed(Carry(train, env, jnp.asarray(physics["geom_pos"]), data))
 
   def _typed(self, carry: Carry) -> Carry:
-    """Gives the carry the scan's output types (else the second call recompiles) and its
-    own buffers (the scan donates its carry; shared or broadcast leaves cannot be donated)."""
+    """Gives the carry the scan's output types and placement (committed to the device; an
+    uncommitted first carry made the second call recompile) and its own buffers (the scan
+    donates its carry; shared or broadcast leaves cannot be donated)."""
     out = jax.eval_shape(lambda c: self._scan(c, 1), carry)[0]
-    return jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
+    copy = jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
+    return jax.device_put(copy, jax.devices()[0])
