@@ -78,6 +78,8 @@ def read_config(run_dir: Path) -> dict:
 
 
 def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
+  # Orbax refuses zero-size arrays (e.g. MJX's empty `act`); a backend restores those itself.
+  physics = {k: v for k, v in physics.items() if np.size(v)}
   tree = jax.tree.map(np.asarray, _as_tree(train, env, physics))
   mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
   mgr.wait_until_finished()

@@ -122,7 +122,7 @@ class MjxBackend:
 
   def restore(self, train, env, physics: dict) -> Carry:
     data = self._fresh_data(env.stair).replace(
-        **{f: jnp.asarray(physics[f]) for f in self.PHYSICS_FIELDS})
+        **{f: jnp.asarray(physics[f]) for f in self.PHYSICS_FIELDS if f in physics})
     return self._typed(Carry(train, env, jnp.asarray(physics["geom_pos"]), data))
 
   def _typed(self, carry: Carry) -> Carry:

@@ -80,7 +80,10 @@ class RobotConfig:
   drive_kv: float = 2000.0  # N per (m/s) of surface-speed error; integrated implicitly.
   drive_force: float = 400.0  # N of traction per roller at most.
   flipper_kp: float = 1500.0  # Nm/rad.
-  flipper_torque: float = 400.0  # Nm at most per flipper.
+  # Enough for two flippers to lift the robot (33 kg at 0.35 m is ~115 Nm), not to launch it:
+  # at 400 Nm a -40/-40 action threw the robot into the air.
+  flipper_torque: float = 150.0  # Nm at most per flipper.
+  flipper_damping: float = 100.0  # Nm s/rad: caps the flipper speed near 1.5 rad/s.
   flipper_range_deg: tuple[float, float] = (-70.0, 90.0)
   timestep: float = 0.005
   solver_iterations: int = 6
@@ -155,7 +158,7 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig) -> list[str]:
     flipper = base.add_body(name=name, pos=[sign * axle_x, y, roller_z])
     flipper.add_joint(
         name=name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -sign, 0], range=[lo, hi],
-        limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=0.05, damping=5.0)
+        limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=0.05, damping=cfg.flipper_damping)
     tip = sign * cfg.flipper_length
     flipper.add_geom(
         type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, tip, 0, 0], size=[0.025, 0, 0],
