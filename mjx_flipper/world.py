@@ -17,7 +17,7 @@ from mjx_flipper import robot
 from terrains import stairs as stairs_lib
 
 START_GAP = 0.5  # m from the robot's front rollers to the first step edge at reset.
-GOAL_MARGIN = 0.45  # m the base must pass the last step edge to count as on the goal landing.
+GOAL_MARGIN = 0.7  # m the base must pass the last step edge: the whole robot is then past it.
 
 
 def box_name(i: int) -> str:

@@ -1,0 +1,114 @@
+"""Q-learning math, discretization and reward against hand-computed values."""
+
+import itertools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_flipper import qlearning, reward, spec
+
+
+def test_q_update_matches_hand_computation_with_duplicates():
+  q = jnp.array([[0.0, 1.0, 0.0], [2.0, 0.0, 0.0]])
+  s = jnp.array([0, 0, 1, 1])
+  a = jnp.array([1, 1, 0, 2])
+  r = jnp.array([1.0, 3.0, -1.0, 5.0])
+  s_next = jnp.array([1, 1, 0, 0])
+  terminal = jnp.array([False, False, True, False])
+  mask = jnp.array([True, True, True, False])
+  delta = qlearning.td_errors(q, s, a, r, s_next, terminal, gamma=0.9)
+  # env 0: 1 + 0.9 * max(Q[1]) - Q[0,1] = 1 + 1.8 - 1 = 1.8; env 1: 3 + 1.8 - 1 = 3.8
+  # env 2: terminal, -1 - Q[1,0] = -3; env 3: 5 + 0.9 * 1 - 0 = 5.9 (masked out)
+  np.testing.assert_allclose(delta, [1.8, 3.8, -3.0, 5.9], rtol=1e-6)
+  new = qlearning.apply_updates(q, s, a, delta, mask, alpha=0.1)
+  expected = np.array([[0.0, 1.0 + 0.1 * (1.8 + 3.8) / 2, 0.0], [2.0 - 0.3, 0.0, 0.0]])
+  np.testing.assert_allclose(new, expected, rtol=1e-6)
+
+
+def test_q_update_is_independent_of_env_order():
+  rng = np.random.default_rng(0)
+  q = jnp.asarray(rng.normal(size=(4, 3)), jnp.float32)
+  s, a = rng.integers(0, 4, 32), rng.integers(0, 3, 32)
+  delta = rng.normal(size=32).astype(np.float32)
+  mask = rng.random(32) > 0.3
+  perm = rng.permutation(32)
+  one = qlearning.apply_updates(q, s, a, delta, mask, 0.1)
+  two = qlearning.apply_updates(q, s[perm], a[perm], delta[perm], mask[perm], 0.1)
+  np.testing.assert_allclose(one, two, rtol=1e-5)
+
+
+def test_boltzmann_probabilities_follow_eq_2():
+  q_row = jnp.array([0.1, 0.3, -0.2])
+  p = qlearning.boltzmann_probs(q_row, 0.2)
+  e = np.exp(np.array([0.1, 0.3, -0.2]) / 0.2)
+  np.testing.assert_allclose(p, e / e.sum(), rtol=1e-6)
+  import jax
+  samples = qlearning.select_actions(jax.random.PRNGKey(0), jnp.tile(q_row, (20000, 1)), 0.2)
+  np.testing.assert_allclose(np.bincount(samples, minlength=3) / 20000, p, atol=0.015)
+
+
+def test_discretization_bin_edges():
+  st = spec.StateSpec(rangefinders=(0, 2))  # horizontal, 30 deg down
+  ranges = np.full((8, 12), np.inf)
+  ranges[:, 0] = [0.29, 0.3, 0.59, 0.6, 0.99, 1.0, np.inf, 0.0]
+  ranges[:, 2] = [0.99, 1.0, 0.5, 2.0, 0.1, np.inf, 0.2, 5.0]
+  roll = np.array([-90, -70, -69.9, -10, 9.9, 10, 70, 90.0])
+  digits = np.asarray(st.digits(jnp.asarray(ranges), jnp.asarray(roll), jnp.zeros(8),
+                                jnp.array([0, 1, 0, 1, 0, 1, 0, 1])))
+  np.testing.assert_array_equal(digits[:, 0], [0, 1, 1, 2, 2, 3, 3, 0])
+  np.testing.assert_array_equal(digits[:, 1], [0, 1, 0, 1, 0, 1, 0, 1])
+  np.testing.assert_array_equal(digits[:, 2], [0, 1, 1, 4, 4, 5, 8, 8])  # Edges go up.
+  np.testing.assert_array_equal(digits[:, 3], [4] * 8)  # pitch 0 is the middle bin.
+  np.testing.assert_array_equal(digits[:, 4], [0, 1, 0, 1, 0, 1, 0, 1])
+
+
+def test_mixed_radix_index_is_a_bijection():
+  st = spec.TINY
+  assert st.radices == (4, 2, 9, 9, 2)
+  all_digits = np.array(list(itertools.product(*[range(r) for r in st.radices])))
+  weights = np.cumprod((st.radices[1:] + (1,))[::-1])[::-1]
+  index = all_digits @ weights
+  assert sorted(index) == list(range(st.n_states))
+  # And `index` of representative measurements equals the digit arithmetic.
+  ranges = np.full((1, 12), np.inf)
+  ranges[0, 0], ranges[0, 2] = 0.45, 0.5  # digits 1, 0
+  i = st.index(jnp.asarray(ranges), jnp.array([25.0]), jnp.array([-45.0]), jnp.array([True]))
+  assert int(i[0]) == ((((1 * 2 + 0) * 9 + 5) * 9 + 2) * 2 + 1)
+
+
+def test_paper_spec_size():
+  st = spec.StateSpec()
+  assert st.n_states == 4**4 * 2**8 * 9 * 9 * 2
+  assert spec.N_ACTIONS == 25
+
+
+def test_action_angles_cover_the_25_pairs():
+  front, rear = spec.action_angles(jnp.arange(25))
+  pairs = set(zip(np.asarray(front).tolist(), np.asarray(rear).tolist()))
+  assert len(pairs) == 25 and (40.0, -40.0) in pairs
+  assert spec.action_of(40.0, -40.0) == 4
+
+
+CFG = reward.RewardConfig()
+
+
+def _terms(progress=0.3, roll=0.0, pitch=0.0, yaw=0.0, move=0.0, adv=0.0):
+  terms = reward.terms(CFG, progress, roll, pitch, yaw, move, adv)
+  return {k: round(float(v), 6) for k, v in terms.items()}
+
+
+def test_each_reward_term_is_triggered():
+  calm = _terms()
+  assert calm == {"distance": 0.05, "roll": 0.0, "pitch": 0.0, "yaw": 0.05,
+                  "pitch_change_move": 0.0, "pitch_change_advance": 0.0}
+  assert _terms(progress=0.0)["distance"] == -10.0
+  assert _terms(progress=-0.2)["distance"] == -10.0
+  assert _terms(roll=46.0)["roll"] == -10.0 and _terms(roll=-44.0)["roll"] == 0.0
+  assert _terms(pitch=-69.0)["pitch"] == -10.0 and _terms(pitch=67.0)["pitch"] == 0.0
+  assert _terms(yaw=3.0)["yaw"] == -0.05 and _terms(yaw=359.0)["yaw"] == 0.05
+  assert [_terms(move=m)["pitch_change_move"] for m in (9.9, 10, 19.9, 20, 29.9, 30, -45)] == \
+      [0.0, -1.0, -1.0, -5.0, -5.0, -10.0, -10.0]
+  assert _terms(adv=-25.0)["pitch_change_advance"] == -5.0
+  assert float(reward.total(CFG, 0.0, 50.0, 0.0, 5.0, 12.0, 31.0)) == pytest.approx(
+      -10 - 10 - 0.05 - 1 - 10)

@@ -1,0 +1,108 @@
+"""The crawler drives, climbs and descends in C MuJoCo; MJX agrees; sensors read true."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_flipper import measure, robot, sim, world
+from terrains import stairs
+
+
+def _tipped(trace):
+  return np.abs(trace.roll).max() > 45 or np.abs(trace.pitch).max() > 68
+
+
+def test_drives_straight_at_commanded_speed_on_flat_ground():
+  cs = sim.CpuSim(stairs.stairs(1, 0.0, 0.3))
+  tr = cs.run(sim.fixed(0, 0, speed=0.3), 6.0)
+  speed = (tr.pos[-1, 0] - tr.pos[10, 0]) / (tr.t[-1] - tr.t[10])
+  assert speed == pytest.approx(0.3, rel=0.15)
+  assert abs(tr.pos[-1, 1]) < 0.02
+
+
+def test_climbs_a_10cm_step_with_flippers_at_45_deg():
+  cs = sim.CpuSim(stairs.stairs(1, 0.10, 0.3))
+  z0 = cs.measurement().pos[2]
+  tr = cs.run(sim.fixed(45, 45), 10.0)
+  assert tr.pos[-1, 0] > 0.5
+  assert tr.pos[-1, 2] - z0 == pytest.approx(0.10, abs=0.02)  # The base rose by the step.
+  assert not _tipped(tr)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_descends_random_stairs_without_tipping(seed):
+  # Front flippers reaching down (-40 deg). Stairs steeper than ~58 deg (rise 0.3 / tread
+  # 0.15 is 63 deg) exceed the 68 deg pitch limit with every fixed pair we tried, so the range
+  # is the paper's rise and tread with rise capped where the slope stays <= 58 deg.
+  rng = np.random.default_rng(seed)
+  tread = rng.uniform(*stairs.RANDOM_TREAD)
+  rise = rng.uniform(0.0, min(0.3, tread * np.tan(np.deg2rad(58))))
+  stair = stairs.stairs(5, rise, tread, "descend")
+  cs = sim.CpuSim(stair)
+  tr = cs.run(sim.fixed(-40, 0), 20.0, stop=cs.reached_goal)
+  assert cs.reached_goal(cs.measurement())
+  assert not _tipped(tr)
+  assert tr.pos[-1, 2] < 0.2 + 0.1  # On the floor, not on a landing.
+
+
+def _scripted_single_step(t, meas):
+  x = meas.pos[0]
+  if x < -0.15:
+    return sim.Command(40, 0)  # Front up onto the step.
+  if x < 0.45:
+    return sim.Command(0, -40)  # Rear pushes the back up.
+  return sim.Command(0, 0)
+
+
+def test_single_step_preset_fixed_fails_scripted_climbs():
+  stair = stairs.preset("single-step")
+  fixed = sim.CpuSim(stair)
+  tr = fixed.run(sim.fixed(45, 45), 14.0)
+  assert not (tr.pos[-1, 0] > 0.45 and tr.pos[-1, 2] > stair.rise + 0.05 and not _tipped(tr))
+  scripted = sim.CpuSim(stair)
+  z0 = scripted.measurement().pos[2]
+  tr = scripted.run(_scripted_single_step, 14.0)
+  assert tr.pos[-1, 0] > 0.45
+  assert tr.pos[-1, 2] - z0 == pytest.approx(stair.rise, abs=0.03)
+  assert not _tipped(tr)
+
+
+def test_front_rangefinders_read_the_distance_to_a_step():
+  stair = stairs.stairs(1, 0.6, 0.3)  # A wall-like step at x = 0.
+  cs = sim.CpuSim(stair)
+  meas = cs.measurement()
+  front_x = meas.pos[0] + robot.RobotConfig().chassis_length / 2
+  ranges = dict(zip(robot.RANGEFINDER_NAMES, meas.ranges))
+  assert ranges["rf_front_left_h"] == pytest.approx(0.0 - front_x, abs=0.01)
+  assert ranges["rf_front_right_h"] == pytest.approx(0.0 - front_x, abs=0.01)
+  # The 30 deg down ray from the site height h hits the floor at h / sin(30 deg).
+  h = cs.data.site_xpos[cs.model.site("rf_front_left_down").id][2]
+  assert ranges["rf_front_left_down"] == pytest.approx(h / np.sin(np.deg2rad(30)), abs=0.01)
+  assert np.isinf(ranges["rf_left_h"])  # Nothing beside the robot: "far".
+
+
+def test_every_stair_compiles_to_the_same_structure():
+  cfg = world.WorldConfig()
+  a = world.compile_with_stair(cfg, stairs.stairs(5, 0.05, 0.15, "climb"))
+  b = world.compile_with_stair(cfg, stairs.stairs(5, 0.3, 0.2, "descend"))
+  c = world.compile_with_stair(cfg, stairs.preset("single-step"))
+  assert a.ngeom == b.ngeom == c.ngeom
+  assert a.nbody == b.nbody and a.nu == b.nu and a.nsensordata == b.nsensordata
+  assert not np.allclose(a.geom_pos, b.geom_pos)
+
+
+def test_mjx_and_c_mujoco_agree_over_the_first_second():
+  from mujoco import mjx
+  import jax
+  cs = sim.CpuSim(stairs.stairs(5, 0.1, 0.2))
+  cs.apply(sim.Command(45, 45))
+  mx = mjx.put_model(cs.model)
+  dx = mjx.put_data(cs.model, cs.data)
+  step = jax.jit(lambda d: jax.lax.fori_loop(0, 200, lambda _, x: mjx.step(mx, x), d))
+  dx = step(dx)
+  mujoco.mj_step(cs.model, cs.data, nstep=200)
+  # Tolerance: float32 MJX vs float64 C on rolling contacts, measured 7 mm after 1 s.
+  np.testing.assert_allclose(np.asarray(dx.qpos[:3]), cs.data.qpos[:3], atol=0.02)
+  m_mjx = measure.from_sensordata(np.asarray(dx.sensordata), cs.ids)
+  m_c = measure.from_sensordata(cs.data.sensordata.copy(), cs.ids)
+  np.testing.assert_allclose(m_mjx.pitch, m_c.pitch, atol=2.0)
