@@ -114,6 +114,8 @@ def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
 
 
 def check_compatible(saved: dict, current: dict, keys=("env", "backend", "num_envs")) -> None:
+  plain = lambda d: json.loads(json.dumps(d))  # Tuples and lists compare equal after this.
+  saved, current = plain(saved), plain(current)
   for k in keys:
     if saved.get(k) != current.get(k):
       raise CheckpointError(

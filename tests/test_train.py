@@ -1,0 +1,122 @@
+"""Batched training: per-env stairs, the CLI's outputs, exact resume, bad input."""
+
+import csv
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_flipper import checkpoint, cpu_backend, learner, spec, train
+
+TINY = dict(state=spec.TINY, schedule="mixed")
+
+
+def test_envs_in_a_batch_have_different_stairs_and_reset_gets_a_new_one():
+  cfg = learner.EnvConfig(**TINY)
+  backend = cpu_backend.CpuBackend(cfg, 4, threads=2)
+  carry = backend.init(jax.random.PRNGKey(3))
+  rises = np.asarray(carry.env.stair.rise)
+  assert len(set(np.round(rises, 4))) == 4
+  boxes = [m.geom_pos[backend.ids.box_geoms] for m in backend.models]
+  assert not np.allclose(boxes[0], boxes[1])
+  carry, _ = backend.run(carry, 25)  # 2.5 s: every robot has reached its first step edge.
+  sensordata, _ = backend.physics(carry.env)
+  ranges = sensordata[:, backend.ids.rangefinder_adr]
+  assert len({tuple(np.round(r, 3)) for r in ranges}) == 4  # Each env sees its own stair.
+  # Force env 0 to end its episode: a time limit in the past.
+  env = carry.env._replace(episode_time=carry.env.episode_time.at[0].set(1e6))
+  before = float(env.stair.rise[0])
+  carry, episodes = backend.run(cpu_backend.Carry(carry.train, env), 1)
+  assert bool(episodes.done[0, 0])
+  assert float(carry.env.stair.rise[0]) != before
+  m = backend.models[0]
+  np.testing.assert_allclose(m.geom_pos[backend.ids.box_geoms][1, 2] + 1.5,
+                             2 * float(carry.env.stair.rise[0]), atol=1e-5)
+
+
+def test_q_table_changes_only_at_visited_states():
+  cfg = learner.EnvConfig(**TINY)
+  backend = cpu_backend.CpuBackend(cfg, 4, threads=2)
+  carry = backend.init(jax.random.PRNGKey(0))
+  visited = set()
+  for _ in range(60):
+    visited |= {(int(s), int(a)) for s, a in zip(carry.env.state, carry.env.action)}
+    carry, _ = backend.run(carry, 1)
+  changed = {tuple(ix) for ix in np.argwhere(np.asarray(carry.train.q) != 0)}
+  assert changed and changed <= visited
+  assert int(carry.train.decisions) > 0
+
+
+def _run(*args):
+  return subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",
+                         "--no-progress", "--backend", "cpu", "--num-envs", "3", *args],
+                        capture_output=True, text=True, timeout=600)
+
+
+def test_short_training_run_writes_every_output(tmp_path):
+  out = tmp_path / "run"
+  res = _run("--episodes", "4", "--schedule", "mixed", "--out", str(out))
+  assert res.returncode == 0, res.stderr
+  assert "Q-table 1,296 states x 25 actions" in res.stdout
+  assert "done:" in res.stdout and "env-steps/s" in res.stdout
+  for name in ("config.json", "episodes.csv", "learning_curve.png"):
+    assert (out / name).is_file()
+  rows = list(csv.DictReader((out / "episodes.csv").open()))
+  assert len(rows) >= 4 and set(rows[0]) == set(train.CSV_FIELDS)
+  q, st = checkpoint.load_q_table(out)
+  assert st == spec.TINY and q.shape == (1296, 25) and np.any(q != 0)
+
+
+def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
+  straight, split = tmp_path / "straight", tmp_path / "split"
+  assert _run("--steps", "120", "--seed", "7", "--out", str(straight)).returncode == 0
+  assert _run("--steps", "60", "--seed", "7", "--out", str(split)).returncode == 0
+  res = _run("--steps", "120", "--resume", str(split))
+  assert res.returncode == 0, res.stderr
+  a, b = checkpoint.restore(straight)[0], checkpoint.restore(split)[0]
+  np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+  np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
+  assert int(a.episodes) == int(b.episodes) and int(a.decisions) == int(b.decisions)
+  assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--num-envs", "0"], "positive integer"),
+    (["--schedule", "weekly"], "invalid choice"),
+    (["--out", "/proc/forbidden/run"], "cannot create output dir"),
+    (["--resume", "/nonexistent-run-dir"], "no config.json"),
+])
+def test_bad_flags_give_one_line_and_exit_2(args, message):
+  res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", *args],
+                       capture_output=True, text=True, timeout=120)
+  assert res.returncode == 2
+  lines = [line for line in res.stderr.splitlines() if line.strip()]
+  assert len(lines) == 1 and message in lines[0]
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+  out = tmp_path / "run"
+  assert _run("--steps", "5", "--out", str(out)).returncode == 0
+  before = sorted(p.name for p in (out / "checkpoints").iterdir())
+  res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
+                        "--num-envs", "5", "--steps", "10", "--resume", str(out)],
+                       capture_output=True, text=True, timeout=120)
+  assert res.returncode == 2 and "different 'num_envs'" in res.stderr
+  assert sorted(p.name for p in (out / "checkpoints").iterdir()) == before  # Nothing lost.
+
+
+def test_both_backends_learn_tables_of_the_same_spec():
+  from mjx_flipper import mjx_backend
+  cfg = learner.EnvConfig(**TINY)
+  tables = {}
+  for name, backend in (("cpu", cpu_backend.CpuBackend(cfg, 4, threads=2)),
+                        ("mjx", mjx_backend.MjxBackend(cfg, 4))):
+    carry = backend.init(jax.random.PRNGKey(0))
+    carry, _ = backend.run(carry, 60)
+    q = np.asarray(carry.train.q)
+    assert int(carry.train.decisions) >= 10, name
+    assert np.count_nonzero(np.any(q != 0, axis=1)) >= 3, name  # Several states visited.
+    tables[name] = q
+  assert tables["cpu"].shape == tables["mjx"].shape == (spec.TINY.n_states, spec.N_ACTIONS)
