@@ -44,6 +44,8 @@ class EnvConfig:
   schedule: str = "paper"  # paper: Table I blocks; mixed: climb or descend per episode.
   block_episodes: int = 100  # Table I: climb/descend blocks of this many completed episodes.
   terrain: str = "random"
+  learn: bool = True  # False: the table is only used (evaluation, parity runs).
+  greedy: bool = False  # True: highest Q instead of Boltzmann sampling.
 
   @property
   def substeps(self) -> int:
@@ -198,7 +200,7 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
   decide = (moved >= cfg.decision_distance) | (since >= cfg.decision_timeout) | done | first
 
   # Close the transition of every env that decides (not at its first decision).
-  moved_forward = progress > 0
+  moved_forward = (progress > 0) & ~first  # No previous decision to have moved from.
   safe = lambda x: jnp.where(finite, x, 0.0)  # Keep NaNs out of the table's arithmetic.
   s_next = cfg.state.index(jnp.where(finite[:, None], meas.ranges, jnp.inf), safe(meas.roll),
                            safe(meas.pitch), moved_forward)
@@ -210,10 +212,12 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
   a_prev = jnp.maximum(env.action, 0)
   terminal = success | tipped  # The time limit truncates: it still bootstraps.
   delta = qlearning.td_errors(train.q, env.state, a_prev, r, s_next, terminal, cfg.q.gamma)
-  q = qlearning.apply_updates(train.q, env.state, a_prev, delta, learn, cfg.q.alpha)
+  q = (qlearning.apply_updates(train.q, env.state, a_prev, delta, learn, cfg.q.alpha)
+       if cfg.learn else train.q)
 
   key, k_act, k_stair = jax.random.split(train.key, 3)
-  new_action = qlearning.select_actions(k_act, q[s_next], cfg.q.temperature)
+  new_action = (jnp.argmax(q[s_next], axis=-1).astype(jnp.int32) if cfg.greedy
+                else qlearning.select_actions(k_act, q[s_next], cfg.q.temperature))
   ret = env.episode_return + jnp.where(learn, r, 0.0)
   decisions = env.decisions + learn.astype(jnp.int32)
   episodes = Episodes(done, env.stair.direction, env.stair.rise, env.stair.tread, decisions,

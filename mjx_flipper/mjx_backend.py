@@ -66,10 +66,12 @@ class MjxBackend:
     data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
     return data.replace(qpos=self._start_qpos(stair))
 
-  def init(self, key) -> Carry:
+  def init(self, key, stair: learner.Stairs | None = None) -> Carry:
+    """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
     train = learner.init_train_state(self.cfg, k_train)
-    stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
+    if stair is None:
+      stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
     data = self._fresh_data(stair)
     env = learner.init_env_state(stair, data.qpos[:, :3])
     return self._typed(Carry(train, env, self._geom_pos(stair), data))

@@ -1,0 +1,223 @@
+"""Evaluate flipper policies on C MuJoCo: `python -m mjx_flipper.eval --help`.
+
+The practical phase of the method: the operator only commands "forward", the flippers follow
+the learned table greedily (`auto`), against both pairs held at 45 deg (`fixed`). Writes the
+paper's Table II (success) and Table III (E and V of the pseudo angular velocity), the omega
+time series and their plots (Figs. 21-22).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_flipper import metrics
+
+ENVS = ("single-step", "multi-step", "lidar", "random")
+PAPER_ENVS = ("single-step", "multi-step", "lidar")
+POLICIES = ("fixed", "auto")
+
+
+class EvalError(ValueError):
+  """Bad input: one line for the user, exit 2."""
+
+
+def _csv_list(choices):
+  def parse(text):
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in choices]
+    if bad or not items:
+      raise argparse.ArgumentTypeError(f"unknown {bad or text!r}; choose from {', '.join(choices)}")
+    return tuple(items)
+  return parse
+
+
+def parser():
+  from mjx_flipper.train import _Parser, _positive_int
+  p = _Parser(prog="python -m mjx_flipper.eval", description=__doc__.splitlines()[0])
+  p.add_argument("--checkpoint", type=Path, default=None,
+                 help="training output dir (default: the newest under runs/)")
+  p.add_argument("--envs", type=_csv_list(ENVS), default=None,
+                 help=f"comma list of {', '.join(ENVS)} (default: the paper's three)")
+  p.add_argument("--directions", type=_csv_list(("climb", "descend")), default=("climb", "descend"))
+  p.add_argument("--policies", type=_csv_list(POLICIES), default=POLICIES,
+                 help="fixed: both pairs at 45 deg; auto: the learned table, greedy")
+  p.add_argument("--boltzmann", action="store_true", help="sample eq. 2 instead of greedy")
+  p.add_argument("--seeds", type=_positive_int, default=1,
+                 help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
+  p.add_argument("--out", type=Path, default=Path("eval_out"))
+  return p
+
+
+def newest_run(root: Path = Path("runs")) -> Path:
+  runs = sorted(root.glob("*/config.json"), key=lambda p: p.stat().st_mtime)
+  if not runs:
+    raise EvalError(f"no training run under {root}/; pass --checkpoint DIR")
+  return runs[-1].parent
+
+
+def load_table(path: Path):
+  from mjx_flipper import checkpoint, robot
+  try:
+    q, st = checkpoint.load_q_table(path)
+  except checkpoint.CheckpointError as e:
+    raise EvalError(str(e)) from None
+  if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
+    raise EvalError(f"{path}: its state spec reads rangefinders this robot does not have")
+  return q, st
+
+
+def stair_for(env: str, direction: str, seed: int):
+  from terrains import stairs
+  if env == "lidar":
+    raise EvalError("the lidar environment is unavailable: the LiDAR terrain (issue 5) is not "
+                    "built yet")
+  if env == "random":
+    return stairs.random_stairs(np.random.default_rng(1000 + seed), direction)
+  return stairs.preset(env, direction)
+
+
+def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False) -> dict:
+  """One run: success, tipped, time, decisions, E and V, and the omega series."""
+  from mjx_flipper import learner, policy, sim
+  cfg = learner.EnvConfig()
+  rng = np.random.default_rng(seed)
+  dx, yaw = (rng.uniform(-0.05, 0.05), rng.uniform(-2.0, 2.0)) if seed else (0.0, 0.0)
+  cs = sim.CpuSim(stair_for(env, direction, seed), x_offset=dx, yaw=np.deg2rad(yaw))
+  if policy_name == "fixed":
+    from mjx_flipper import spec
+    ctl = sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG, cfg.speed)
+  else:
+    q, st = table
+    ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
+  lim = cfg.reward
+  tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
+  tr = cs.run(ctl, cfg.episode_time, cfg.control_dt, stop=lambda m: cs.reached_goal(m) or tipped(m))
+  last = cs.measurement()
+  omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
+  return dict(env=env, direction=direction, policy=policy_name, seed=seed,
+              success=bool(cs.reached_goal(last) and not tipped(last)), tipped=bool(tipped(last)),
+              time=float(tr.t[-1]), decisions=len(getattr(ctl, "decisions", [])),
+              E=metrics.expectation(omega), V=metrics.variance(omega),
+              t=tr.t[1:].tolist(), omega=omega.tolist())
+
+
+def _fmt(v, failed):
+  s = "nan" if np.isnan(v) else f"{v:.2f}"
+  return f"({s})" if failed else s
+
+
+def tables(runs: list[dict]):
+  """Table II rows (success counts) and Table III rows (E, V; failed in parentheses)."""
+  cells = sorted({(r["env"], r["direction"]) for r in runs}, key=lambda c: (ENVS.index(c[0]), c[1]))
+  policies = [p for p in POLICIES if any(r["policy"] == p for r in runs)]
+  t2, t3 = [], []
+  for env, d in cells:
+    row2, row3 = {"environment": env, "direction": d}, {"environment": env, "direction": d}
+    for p in policies:
+      rs = [r for r in runs if (r["env"], r["direction"], r["policy"]) == (env, d, p)]
+      ok = sum(r["success"] for r in rs)
+      row2[p] = ("success" if ok == len(rs) else "failed") if len(rs) == 1 else f"{ok}/{len(rs)}"
+      failed = ok < len(rs)
+      row3[f"E {p}"] = _fmt(float(np.nanmean([r["E"] for r in rs])), failed)
+      row3[f"V {p}"] = _fmt(float(np.nanmean([r["V"] for r in rs])), failed)
+    t2.append(row2)
+    t3.append(row3)
+  return t2, t3
+
+
+def _write_table(rows, out: Path, stem: str, title: str) -> str:
+  cols = list(rows[0])
+  md = [f"**{title}**", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+  md += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+  text = "\n".join(md) + "\n"
+  (out / f"{stem}.md").write_text(text)
+  with (out / f"{stem}.csv").open("w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=cols)
+    w.writeheader()
+    w.writerows(rows)
+  (out / f"{stem}.json").write_text(json.dumps(rows, indent=2))
+  return text
+
+
+def plot(runs, out: Path) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  cells = sorted({(r["env"], r["direction"]) for r in runs})
+  fig, axes = plt.subplots(len(cells), 1, figsize=(8, 2.4 * len(cells)), squeeze=False)
+  for ax, (env, d) in zip(axes[:, 0], cells):
+    for r in runs:
+      if (r["env"], r["direction"], r["seed"]) == (env, d, 0):
+        ax.plot(r["t"], r["omega"], label=r["policy"] + ("" if r["success"] else " (failed)"))
+    ax.set(title=f"{env}, {d}", xlabel="time (s)", ylabel="omega (deg/s)")
+    ax.legend(loc="upper right")
+  fig.tight_layout()
+  fig.savefig(out / "fig21_angular_velocity.png", dpi=110)
+  plt.close(fig)
+  fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(cells) * 2), 3.5))
+  data, labels = [], []
+  for env, d in cells:
+    for p in POLICIES:
+      w = np.concatenate([metrics.filtered(r["omega"]) for r in runs
+                          if (r["env"], r["direction"], r["policy"]) == (env, d, p)] or [[]])
+      if w.size:
+        data.append(w)
+        labels.append(f"{env}\n{d}\n{p}")
+  if data:
+    ax.boxplot(data, showfliers=False)
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+  ax.set(ylabel="omega (deg/s)", title="Pseudo angular velocity (omega > 0.1 deg/s)")
+  fig.tight_layout()
+  fig.savefig(out / "fig22_distribution.png", dpi=110)
+  plt.close(fig)
+
+
+def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False) -> list[dict]:
+  return [run_cell(e, d, p, s, table, boltzmann)
+          for e in envs for d in directions for p in policies for s in range(seeds)]
+
+
+def main(argv=None) -> int:
+  args = parser().parse_args(argv)
+  try:
+    envs = args.envs
+    if envs is None:  # The paper's three, less the LiDAR stair until it exists.
+      envs = tuple(e for e in PAPER_ENVS if e != "lidar")
+      print("note: the lidar environment (issue 5) is not built yet; evaluating "
+            + ", ".join(envs), file=sys.stderr)
+    if "lidar" in envs:
+      stair_for("lidar", "climb", 0)  # Asked for explicitly: fail clearly.
+    table = None
+    if "auto" in args.policies:
+      table = load_table(args.checkpoint or newest_run())
+    runs = evaluate(envs, args.directions, args.policies, args.seeds, table, args.boltzmann)
+  except EvalError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  out = args.out
+  out.mkdir(parents=True, exist_ok=True)
+  t2, t3 = tables(runs)
+  print(_write_table(t2, out, "table2", "Table II: success per environment and policy"))
+  print(_write_table(t3, out, "table3", "Table III: E and V of the pseudo angular velocity "
+                     "(deg/s, (deg/s)^2); failed runs in parentheses"))
+  with (out / "angular_velocity.csv").open("w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(["env", "direction", "policy", "seed", "t", "omega"])
+    for r in runs:
+      w.writerows((r["env"], r["direction"], r["policy"], r["seed"], f"{t:.2f}", f"{o:.4f}")
+                  for t, o in zip(r["t"], r["omega"]))
+  summary = [{k: v for k, v in r.items() if k not in ("t", "omega")} for r in runs]
+  (out / "runs.json").write_text(json.dumps(summary, indent=2))
+  plot(runs, out)
+  print(f"wrote {out}/table2.*, table3.*, angular_velocity.csv, runs.json, fig21/fig22 PNGs")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

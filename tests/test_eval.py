@@ -1,0 +1,132 @@
+"""Evaluation on C MuJoCo: metrics, a hand-made table that climbs, the CLI, MJX parity."""
+
+import itertools
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_flipper import eval as eval_lib
+from mjx_flipper import learner, metrics, mjx_backend, policy, sim, spec
+from terrains import stairs
+
+
+def test_angular_velocity_metrics_match_hand_computation():
+  roll = np.array([0.0, 1.0, 1.0, 3.0])
+  pitch = np.array([0.0, 0.0, 0.0, 4.0])
+  omega = metrics.pseudo_angular_velocity(roll, pitch, dt=0.1)
+  np.testing.assert_allclose(omega, [10.0, 0.0, np.sqrt(20.0) / 0.1])
+  kept = np.array([10.0, np.sqrt(20.0) / 0.1])  # 0 deg/s is filtered out (<= 0.1).
+  assert metrics.expectation(omega) == pytest.approx(kept.mean())
+  assert metrics.variance(omega) == pytest.approx(((kept - kept.mean()) ** 2).mean())
+  assert np.isnan(metrics.expectation([0.0, 0.05]))
+
+
+def rule_table(st=spec.TINY):
+  """A known good rule: front flippers up (+40/0) when level, rear pushes (0/-40) when the
+  nose is up 10 deg or more."""
+  q = np.zeros((st.n_states, spec.N_ACTIONS), np.float32)
+  pitch_feature = len(st.rangefinders) + 1
+  for idx, digits in enumerate(itertools.product(*[range(r) for r in st.radices])):
+    nose_up = digits[pitch_feature] >= 5
+    q[idx, spec.action_of(0.0, -40.0) if nose_up else spec.action_of(40.0, 0.0)] = 1.0
+  return q
+
+
+def test_hand_made_table_climbs_the_single_step_where_fixed_fails():
+  table = (rule_table(), spec.TINY)
+  auto = eval_lib.run_cell("single-step", "climb", "auto", 0, table)
+  fixed = eval_lib.run_cell("single-step", "climb", "fixed", 0)
+  assert auto["success"] and not auto["tipped"] and auto["decisions"] >= 3
+  assert not fixed["success"]
+  assert auto["E"] > 0 and auto["V"] >= 0
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("runs") / "run"
+  res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",
+                        "--backend", "cpu", "--num-envs", "2", "--steps", "10", "--no-progress",
+                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+  assert res.returncode == 0, res.stderr
+  return out
+
+
+def _eval(*args):
+  return subprocess.run([sys.executable, "-m", "mjx_flipper.eval", *args],
+                        capture_output=True, text=True, timeout=600)
+
+
+def test_cli_writes_every_output_and_reproduces(trained_run, tmp_path):
+  outs = []
+  for k in range(2):
+    out = tmp_path / f"eval{k}"
+    res = _eval("--checkpoint", str(trained_run), "--envs", "single-step",
+                "--directions", "climb", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    outs.append(out)
+  names = ["table2.md", "table2.csv", "table2.json", "table3.md", "table3.csv", "table3.json",
+           "angular_velocity.csv", "runs.json", "fig21_angular_velocity.png",
+           "fig22_distribution.png"]
+  for n in names:
+    assert (outs[0] / n).is_file(), n
+  t2 = json.loads((outs[0] / "table2.json").read_text())
+  assert t2[0]["fixed"] == "failed"
+  for n in ("table2.md", "table3.md"):
+    assert (outs[0] / n).read_text() == (outs[1] / n).read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--checkpoint", "/nonexistent", "--envs", "single-step"], "no such checkpoint"),
+    (["--envs", "moon"], "unknown"),
+    (["--envs", "lidar", "--policies", "fixed"], "lidar environment is unavailable"),
+])
+def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path):
+  res = _eval(*args, "--out", str(tmp_path / "e"))
+  lines = [line for line in res.stderr.splitlines() if line.strip() and "warp" not in line]
+  assert res.returncode == 2 and len(lines) == 1 and message in lines[0], res.stderr
+
+
+def test_corrupt_checkpoint_is_refused(tmp_path):
+  run = tmp_path / "run"
+  run.mkdir()
+  (run / "config.json").write_text("{not json")
+  res = _eval("--checkpoint", str(run), "--envs", "single-step", "--out", str(tmp_path / "e"))
+  assert res.returncode == 2 and "corrupt config" in res.stderr
+
+
+def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
+  cfg = learner.EnvConfig(state=spec.TINY, schedule="climb", learn=False, greedy=True)
+  backend = mjx_backend.MjxBackend(cfg, 1)
+  n = int(np.sum(np.diff(stair.edges) > 0)) + 1
+  first = learner.Stairs(jnp.array([n]), jnp.array([stair.rise], jnp.float32),
+                         jnp.array([stair.tread], jnp.float32), jnp.array([learner.CLIMB]))
+  carry = backend.init(jax.random.PRNGKey(0), first)
+  carry = carry._replace(train=carry.train._replace(q=jax.device_put(jnp.asarray(q),
+                                                                     jax.devices()[0])))
+  actions = []
+  for _ in range(max_ticks):
+    carry, ep = backend.run(carry, 1)
+    if bool(ep.done[0, 0]):
+      return actions, bool(ep.success[0, 0])
+    if float(carry.env.since_decision[0]) == 0.0:  # It decided this tick.
+      actions.append(int(carry.env.action[0]))
+  return actions, False
+
+
+def test_mjx_and_c_mujoco_take_the_same_decisions_on_an_easy_stair():
+  q = rule_table()
+  stair = stairs.stairs(1, 0.05, 0.3)
+  mjx_actions, mjx_success = _mjx_decisions(q, stair)
+  cs = sim.CpuSim(stair)
+  ctl = policy.TableController(q, spec.TINY)
+  cs.run(ctl, 40.0, stop=cs.reached_goal)
+  c_actions = [a for _, _, a in ctl.decisions]
+  assert mjx_success and cs.reached_goal(cs.measurement())
+  # The final decision of the learner closes the episode; compare the decisions before it.
+  assert mjx_actions[: len(c_actions)] == c_actions[: len(mjx_actions)]
+  assert abs(len(mjx_actions) - len(c_actions)) <= 1
