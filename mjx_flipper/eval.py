@@ -48,6 +48,8 @@ def parser():
   p.add_argument("--policies", type=_csv_list(POLICIES), default=POLICIES,
                  help="fixed: both pairs at 45 deg; auto: the learned table, greedy")
   p.add_argument("--boltzmann", action="store_true", help="sample eq. 2 instead of greedy")
+  p.add_argument("--cloud", type=Path, default=None,
+                 help="the lidar environment from this point cloud instead of the simulated scan")
   p.add_argument("--seeds", type=_positive_int, default=1,
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
   p.add_argument("--out", type=Path, default=Path("eval_out"))
@@ -72,23 +74,38 @@ def load_table(path: Path):
   return q, st
 
 
-def stair_for(env: str, direction: str, seed: int):
+_LIDAR = {}
+
+
+def lidar_stair(direction: str, cloud: Path | None = None):
+  """The LiDAR stair: the default simulated VLP-16 scan, or a user's cloud, reconstructed."""
+  from terrains import cloud_io, lidar, reconstruct
+  if cloud not in _LIDAR:
+    try:
+      _LIDAR[cloud] = lidar.load_terrain(cloud).stair
+    except cloud_io.CloudError as e:
+      raise EvalError(str(e)) from None
+  stair = _LIDAR[cloud]
+  return stair if direction == "climb" else reconstruct.descending(stair)
+
+
+def stair_for(env: str, direction: str, seed: int, cloud: Path | None = None):
   from terrains import stairs
   if env == "lidar":
-    raise EvalError("the lidar environment is unavailable: the LiDAR terrain (issue 5) is not "
-                    "built yet")
+    return lidar_stair(direction, cloud)
   if env == "random":
     return stairs.random_stairs(np.random.default_rng(1000 + seed), direction)
   return stairs.preset(env, direction)
 
 
-def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False) -> dict:
+def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
+             cloud: Path | None = None) -> dict:
   """One run: success, tipped, time, decisions, E and V, and the omega series."""
   from mjx_flipper import learner, policy, sim
   cfg = learner.EnvConfig()
   rng = np.random.default_rng(seed)
   dx, yaw = (rng.uniform(-0.05, 0.05), rng.uniform(-2.0, 2.0)) if seed else (0.0, 0.0)
-  cs = sim.CpuSim(stair_for(env, direction, seed), x_offset=dx, yaw=np.deg2rad(yaw))
+  cs = sim.CpuSim(stair_for(env, direction, seed, cloud), x_offset=dx, yaw=np.deg2rad(yaw))
   if policy_name == "fixed":
     from mjx_flipper import spec
     ctl = sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG, cfg.speed)
@@ -178,25 +195,23 @@ def plot(runs, out: Path) -> None:
   plt.close(fig)
 
 
-def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False) -> list[dict]:
-  return [run_cell(e, d, p, s, table, boltzmann)
+def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False,
+             cloud=None) -> list[dict]:
+  return [run_cell(e, d, p, s, table, boltzmann, cloud)
           for e in envs for d in directions for p in policies for s in range(seeds)]
 
 
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
   try:
-    envs = args.envs
-    if envs is None:  # The paper's three, less the LiDAR stair until it exists.
-      envs = tuple(e for e in PAPER_ENVS if e != "lidar")
-      print("note: the lidar environment (issue 5) is not built yet; evaluating "
-            + ", ".join(envs), file=sys.stderr)
+    envs = args.envs or PAPER_ENVS
     if "lidar" in envs:
-      stair_for("lidar", "climb", 0)  # Asked for explicitly: fail clearly.
+      lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
     table = None
     if "auto" in args.policies:
       table = load_table(args.checkpoint or newest_run())
-    runs = evaluate(envs, args.directions, args.policies, args.seeds, table, args.boltzmann)
+    runs = evaluate(envs, args.directions, args.policies, args.seeds, table, args.boltzmann,
+                    args.cloud)
   except EvalError as e:
     print(f"error: {e}", file=sys.stderr)
     return 2

@@ -83,7 +83,7 @@ def test_cli_writes_every_output_and_reproduces(trained_run, tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--checkpoint", "/nonexistent", "--envs", "single-step"], "no such checkpoint"),
     (["--envs", "moon"], "unknown"),
-    (["--envs", "lidar", "--policies", "fixed"], "lidar environment is unavailable"),
+    (["--envs", "lidar", "--policies", "fixed", "--cloud", "/nonexistent.ply"], "no such file"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path):
   res = _eval(*args, "--out", str(tmp_path / "e"))
