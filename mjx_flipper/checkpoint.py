@@ -120,3 +120,16 @@ def check_compatible(saved: dict, current: dict, keys=("env", "backend", "num_en
     if saved.get(k) != current.get(k):
       raise CheckpointError(
           f"checkpoint was trained with a different {k!r}; refusing to resume it here")
+
+
+def save_table(run_dir: Path, q: np.ndarray, cfg: learner.EnvConfig) -> None:
+  """Writes a hand-made or imported Q-table as a run directory that eval and drive read."""
+  import jax.numpy as jnp
+  run_dir = Path(run_dir)
+  run_dir.mkdir(parents=True, exist_ok=True)
+  write_config(run_dir, config_dict(cfg, backend="table", num_envs=1, seed=0))
+  train = learner.init_train_state(cfg, jnp.zeros(2, jnp.uint32))._replace(q=jnp.asarray(q))
+  stair = learner.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
+                                                    jnp.int32)))
+  env = learner.init_env_state(stair, jnp.zeros((1, 3)))
+  save(manager(run_dir), 0, train, env, {})

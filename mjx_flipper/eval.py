@@ -53,6 +53,8 @@ def parser():
   p.add_argument("--seeds", type=_positive_int, default=1,
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
   p.add_argument("--out", type=Path, default=Path("eval_out"))
+  p.add_argument("--video", action="store_true",
+                 help="render each run (side view, 10 fps) to OUT/videos/*.mp4")
   return p
 
 
@@ -99,7 +101,7 @@ def stair_for(env: str, direction: str, seed: int, cloud: Path | None = None):
 
 
 def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
-             cloud: Path | None = None) -> dict:
+             cloud: Path | None = None, video_dir: Path | None = None) -> dict:
   """One run: success, tipped, time, decisions, E and V, and the omega series."""
   from mjx_flipper import learner, policy, sim
   cfg = learner.EnvConfig()
@@ -114,7 +116,18 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
     ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
   lim = cfg.reward
   tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
-  tr = cs.run(ctl, cfg.episode_time, cfg.control_dt, stop=lambda m: cs.reached_goal(m) or tipped(m))
+  recorder = None
+  if video_dir is not None:
+    from mjx_flipper import video
+    recorder = video.Recorder(cs.model, Path(video_dir) / f"{env}_{direction}_{policy_name}"
+                              f"_seed{seed}.mp4", fps=round(1 / cfg.control_dt))
+  try:
+    tr = cs.run(ctl, cfg.episode_time, cfg.control_dt,
+                stop=lambda m: cs.reached_goal(m) or tipped(m),
+                observer=recorder.add if recorder else None)
+  finally:
+    if recorder:
+      recorder.close()
   last = cs.measurement()
   omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
   return dict(env=env, direction=direction, policy=policy_name, seed=seed,
@@ -196,12 +209,16 @@ def plot(runs, out: Path) -> None:
 
 
 def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False,
-             cloud=None) -> list[dict]:
-  return [run_cell(e, d, p, s, table, boltzmann, cloud)
+             cloud=None, video_dir=None) -> list[dict]:
+  return [run_cell(e, d, p, s, table, boltzmann, cloud, video_dir)
           for e in envs for d in directions for p in policies for s in range(seeds)]
 
 
 def main(argv=None) -> int:
+  from mjx_flipper import video
+  if "--video" in (sys.argv if argv is None else argv):
+    video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
+  from mjx_flipper.video import VideoError
   args = parser().parse_args(argv)
   try:
     envs = args.envs or PAPER_ENVS
@@ -211,8 +228,8 @@ def main(argv=None) -> int:
     if "auto" in args.policies:
       table = load_table(args.checkpoint or newest_run())
     runs = evaluate(envs, args.directions, args.policies, args.seeds, table, args.boltzmann,
-                    args.cloud)
-  except EvalError as e:
+                    args.cloud, args.out / "videos" if args.video else None)
+  except (EvalError, VideoError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   out = args.out

@@ -65,8 +65,12 @@ class CpuSim:
     return measure.from_sensordata(self.data.sensordata.copy(), self.ids)
 
   def run(self, controller: Controller, duration: float, control_dt: float = 0.1,
-          stop: Callable[[measure.Measurement], bool] | None = None) -> Trace:
-    """Steps for `duration` s, asking `controller` every `control_dt` s; returns the trace."""
+          stop: Callable[[measure.Measurement], bool] | None = None,
+          observer: Callable[[mujoco.MjData], None] | None = None) -> Trace:
+    """Steps for `duration` s, asking `controller` every `control_dt` s; returns the trace.
+
+    `observer(data)`, if given, is called after every control period (e.g. to render a frame).
+    """
     n_sub = max(1, round(control_dt / self.model.opt.timestep))
     rows = []
     for _ in range(int(round(duration / control_dt))):
@@ -76,6 +80,8 @@ class CpuSim:
         break
       self.apply(controller(self.data.time, meas))
       mujoco.mj_step(self.model, self.data, nstep=n_sub)
+      if observer is not None:
+        observer(self.data)
     t, pos, roll, pitch, yaw = (np.array(c) for c in zip(*rows))
     return Trace(t, pos, roll, pitch, yaw)
 

@@ -1,0 +1,185 @@
+"""Drive by direction while the flippers move themselves: `python -m mjx_flipper.drive --help`.
+
+The operator owns only the direction (forward/back speed and turning); at each 0.3 m decision
+the flippers follow the learned table (`auto`) or stay at 45 deg (`fixed`). Interactive in the
+MuJoCo viewer, or headless with a scripted operator, optionally recorded to MP4.
+
+Viewer keys: up/down = forward/back, left/right = turn, space = stop, F = auto/fixed flippers.
+Script: "forward 5s; left 1s; forward 10s" (commands forward, back, left, right, stop).
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+SPEED = 0.3  # m/s of the operator's forward command.
+TURN = 0.6  # rad/s of a turn command (in place).
+COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
+            "right": (0.0, -TURN), "stop": (0.0, 0.0)}
+TERRAINS = ("single-step", "multi-step", "lidar", "random")
+
+
+class ScriptError(ValueError):
+  pass
+
+
+class Segment(NamedTuple):
+  command: str
+  seconds: float
+
+
+def parse_script(text: str) -> list[Segment]:
+  """ "forward 5s; left 1s" -> [Segment('forward', 5.0), Segment('left', 1.0)]."""
+  segments = []
+  for part in re.split(r"[;\n]", text):
+    part = part.strip()
+    if not part or part.startswith("#"):
+      continue
+    m = re.fullmatch(r"([a-z]+)\s+([0-9]*\.?[0-9]+)\s*s?", part.lower())
+    if not m or m.group(1) not in COMMANDS:
+      raise ScriptError(f"bad script step {part!r}: use e.g. 'forward 5s' with one of "
+                        f"{', '.join(COMMANDS)}")
+    segments.append(Segment(m.group(1), float(m.group(2))))
+  if not segments:
+    raise ScriptError("the script is empty")
+  return segments
+
+
+def terrain(name: str, seed: int = 0):
+  from mjx_flipper import eval as eval_lib
+  if name in TERRAINS:
+    return eval_lib.stair_for(name, "climb", seed)
+  path = Path(name)
+  if not path.exists():
+    raise ScriptError(f"--terrain {name!r}: not one of {', '.join(TERRAINS)} and no such file")
+  return eval_lib.lidar_stair("climb", path)  # A user's point cloud.
+
+
+class Operator:
+  """Turns operator commands + the flipper controller into `sim.Command`s."""
+
+  def __init__(self, controller, fixed_deg: float = 45.0):
+    self.controller, self.fixed_deg = controller, fixed_deg
+    self.auto = controller is not None
+    self.speed, self.yaw_rate = SPEED, 0.0
+
+  def __call__(self, t, meas):
+    from mjx_flipper import sim
+    if self.auto:
+      self.controller.speed, self.controller.yaw_rate = self.speed, self.yaw_rate
+      return self.controller(t, meas)
+    return sim.Command(self.fixed_deg, self.fixed_deg, self.speed, self.yaw_rate)
+
+
+def run_script(stair, segments, controller, record: Path | None = None, fps: int = 20):
+  """Runs the script headless; returns (sim, frames written)."""
+  import mujoco
+  from mjx_flipper import sim
+  cs = sim.CpuSim(stair)
+  op = Operator(controller)
+  recorder = None
+  if record is not None:
+    from mjx_flipper import video
+    recorder = video.Recorder(cs.model, record, fps)
+  control_dt = 0.1
+  frame_dt = 1.0 / fps
+  sub = max(1, round(frame_dt / cs.model.opt.timestep))
+  next_control = 0.0
+  try:
+    for seg in segments:
+      op.speed, op.yaw_rate = COMMANDS[seg.command]
+      for _ in range(int(round(seg.seconds * fps))):
+        if cs.data.time >= next_control - 1e-9:
+          cs.apply(op(cs.data.time, cs.measurement()))
+          next_control += control_dt
+        mujoco.mj_step(cs.model, cs.data, nstep=sub)
+        if recorder:
+          recorder.add(cs.data)
+  finally:
+    if recorder:
+      recorder.close()
+  return cs, (recorder.frames if recorder else 0)
+
+
+def interactive(stair, controller) -> None:  # pragma: no cover - needs a display.
+  import time
+
+  import mujoco
+  import mujoco.viewer
+  from mjx_flipper import sim
+  cs = sim.CpuSim(stair)
+  op = Operator(controller)
+  op.speed = 0.0
+  keys = {265: (SPEED, 0.0), 264: (-SPEED, 0.0), 263: (0.0, TURN), 262: (0.0, -TURN),
+          32: (0.0, 0.0)}
+
+  def on_key(code):
+    if code in keys:
+      op.speed, op.yaw_rate = keys[code]
+    elif code == ord("F") and controller is not None:
+      op.auto = not op.auto
+
+  with mujoco.viewer.launch_passive(cs.model, cs.data, key_callback=on_key) as v:
+    while v.is_running():
+      start = time.time()
+      cs.apply(op(cs.data.time, cs.measurement()))
+      mujoco.mj_step(cs.model, cs.data, nstep=20)
+      if hasattr(v, "set_texts") and controller is not None and controller.decisions:
+        _, s, a = controller.decisions[-1]
+        q = np.round(controller.q[s], 2)
+        v.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT,
+                     f"{'auto' if op.auto else 'fixed'}  state {s}  action {a}",
+                     f"Q {q.max():.2f} (min {q.min():.2f})"))
+      v.sync()
+      time.sleep(max(0.0, 0.1 - (time.time() - start)))
+
+
+def main(argv=None) -> int:
+  from mjx_flipper import video
+  if "--record" in (sys.argv if argv is None else argv):
+    video.ensure_backend()  # Before anything imports mujoco, which reads MUJOCO_GL once.
+  from mjx_flipper import eval as eval_lib
+  from mjx_flipper import policy
+  from mjx_flipper.train import _Parser
+  p = _Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
+  p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
+  p.add_argument("--terrain", default="multi-step",
+                 help=f"{', '.join(TERRAINS)} or a point-cloud FILE (default multi-step)")
+  p.add_argument("--fixed", action="store_true", help="start with flippers fixed at 45 deg")
+  p.add_argument("--script", default=None, help='headless operator, e.g. "forward 5s; left 1s"')
+  p.add_argument("--script-file", type=Path, default=None)
+  p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
+                 help="render the run offscreen to this MP4 (needs --script)")
+  p.add_argument("--fps", type=int, default=20)
+  a = p.parse_args(argv)
+  try:
+    text = a.script_file.read_text() if a.script_file else a.script
+    segments = parse_script(text) if text is not None else None
+    if a.record and segments is None:
+      raise ScriptError("--record needs a --script (headless run)")
+    stair = terrain(a.terrain)
+    controller = None
+    if not a.fixed:
+      q, st = eval_lib.load_table(a.checkpoint or eval_lib.newest_run())
+      controller = policy.TableController(q, st)
+    if segments is None:
+      interactive(stair, controller)
+      return 0
+    cs, frames = run_script(stair, segments, controller, a.record, a.fps)
+  except (ScriptError, eval_lib.EvalError, video.VideoError, OSError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  m = cs.measurement()
+  print(f"t {cs.data.time:.1f} s, base at x {m.pos[0]:.2f} z {m.pos[2]:.2f} m, goal "
+        f"{'reached' if cs.reached_goal(m) else 'not reached'}"
+        + (f", {frames} frames -> {a.record}" if a.record else ""))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,68 @@
+"""Operator assist: scripted driving with auto flippers, recorded video, bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+from mjx_flipper import checkpoint, drive, learner, policy, spec
+from test_eval import rule_table  # noqa: E402  (tests/ is on sys.path via rootdir)
+
+
+@pytest.fixture(scope="module")
+def rule_run(tmp_path_factory):
+  run = tmp_path_factory.mktemp("rule") / "run"
+  checkpoint.save_table(run, rule_table(), learner.EnvConfig(state=spec.TINY))
+  return run
+
+
+def test_parse_script():
+  assert drive.parse_script("forward 5s; left 1s\nstop 0.5") == [
+      drive.Segment("forward", 5.0), drive.Segment("left", 1.0), drive.Segment("stop", 0.5)]
+  for bad in ("fly 2s", "forward", "forward -1s", ""):
+    with pytest.raises(drive.ScriptError):
+      drive.parse_script(bad)
+
+
+def test_scripted_operator_drives_over_the_multi_step_stair_with_auto_flippers(rule_run):
+  from mjx_flipper import eval as eval_lib
+  q, st = eval_lib.load_table(rule_run)
+  ctl = policy.TableController(q, st)
+  stair = drive.terrain("multi-step")
+  cs, _ = drive.run_script(stair, drive.parse_script("forward 16s"), ctl)
+  m = cs.measurement()
+  assert cs.reached_goal(m)
+  assert m.pos[2] > stair.goal_height  # On the top landing.
+  assert len(ctl.decisions) >= 5
+
+
+def _drive(*args):
+  return subprocess.run([sys.executable, "-m", "mjx_flipper.drive", *args],
+                        capture_output=True, text=True, timeout=600)
+
+
+def _gl_available() -> bool:
+  probe = ("from mjx_flipper import video; video.ensure_backend(); import mujoco; "
+           "m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.Renderer(m, 8, 8)")
+  return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _gl_available(), reason="no OpenGL backend (install libosmesa6)")
+def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
+  from mjx_flipper import video
+  out = tmp_path / "run.mp4"
+  res = _drive("--checkpoint", str(rule_run), "--terrain", "single-step", "--script",
+               "forward 1s; left 0.5s", "--record", str(out), "--fps", "10")
+  assert res.returncode == 0, res.stderr
+  assert video.count_frames(out) == 15  # 1.5 s at 10 fps.
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--script", "jump 3s"], "bad script step"),
+    (["--checkpoint", "/nonexistent", "--script", "forward 1s"], "no such checkpoint"),
+    (["--terrain", "mars", "--script", "forward 1s", "--fixed"], "no such file"),
+])
+def test_bad_input_gives_one_line_and_exit_2(args, message):
+  res = _drive(*args)
+  lines = [ln for ln in res.stderr.splitlines() if ln.strip() and "warp" not in ln]
+  assert res.returncode == 2 and len(lines) == 1 and message in lines[0], res.stderr
