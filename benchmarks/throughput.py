@@ -1,75 +1,133 @@
-"""Training throughput (physics + sensors + discretize + Q-update) per backend and batch size.
+"""Throughput of the full training tick, and of the physics and the Q-update alone.
 
-  python benchmarks/throughput.py --backend mjx --num-envs 1024 4096 16384 --out DIR
+  python benchmarks/throughput.py --num-envs 64 1024 4096 16384 32768 --out DIR
 
-Prints one row per size with device, versions, compile time (first chunk) and steady-state
-env-steps/s and decisions/s; writes throughput.csv under --out.
+Full tick = physics (20 MJX steps) + sensors + discretize + reward + Q-update + resets. Compile
+time (first call minus a steady call) is printed apart from steady-state speed. Writes
+DIR/throughput.csv, DIR/throughput.png (log-x) and appends to --results.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import platform
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import common  # noqa: F401  (puts the project on sys.path)
+import jax
+import jax.numpy as jnp
 
-import jax  # noqa: E402
-import mujoco  # noqa: E402
-
-from mjx_flipper import learner, spec, train  # noqa: E402
+from mjx_flipper import learner, qlearning, spec, train
 
 
-def measure(backend_name: str, num_envs: int, ticks: int, state_spec: str, threads=None) -> dict:
-  cfg = learner.EnvConfig(state=spec.PRESETS[state_spec], schedule="mixed")
-  backend = train.make_backend(cfg, backend_name, num_envs, threads)
+def _time(fn, *args):
+  t0 = time.perf_counter()
+  out = fn(*args)
+  jax.block_until_ready(out)
+  first = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  out = fn(*args)
+  jax.block_until_ready(out)
+  return first, time.perf_counter() - t0, out
+
+
+def full_tick(backend_name, n, ticks, st, threads=None) -> dict:
+  cfg = learner.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
+  backend = train.make_backend(cfg, backend_name, n, threads)
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
   jax.block_until_ready(carry.train.q)
   first = time.perf_counter() - t0
-  d0 = int(carry.train.decisions)
-  e0 = int(carry.train.episodes)
+  d0, e0 = int(carry.train.decisions), int(carry.train.episodes)
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
   jax.block_until_ready(carry.train.q)
   steady = time.perf_counter() - t0
-  steps = num_envs * ticks * cfg.substeps
-  device = (jax.devices()[0].device_kind if backend_name == "mjx"
-            else f"{platform.processor() or platform.machine()} x{backend.threads} threads")
-  return dict(
-      backend=backend_name, device=device, num_envs=num_envs, state_spec=state_spec,
-      ticks=ticks, first_chunk_s=round(first, 2), compile_s=round(max(first - steady, 0), 2),
-      steady_s=round(steady, 3), env_steps_per_s=round(steps / steady),
-      decisions_per_s=round((int(carry.train.decisions) - d0) / steady),
-      episodes_per_s=round((int(carry.train.episodes) - e0) / steady, 2),
-      jax=jax.__version__, mujoco=mujoco.__version__)
+  steps = n * ticks * cfg.substeps
+  return dict(backend=backend_name, num_envs=n, compile_s=round(max(first - steady, 0), 1),
+              env_steps_per_s=round(steps / steady),
+              decisions_per_s=round((int(carry.train.decisions) - d0) / steady),
+              episodes_per_s=round((int(carry.train.episodes) - e0) / steady, 1),
+              _backend=backend, _carry=carry, _tick_s=steady / ticks)
+
+
+def physics_only(backend, carry, ticks) -> float:
+  """Seconds per tick of the MJX physics alone (same worlds, flippers held)."""
+  ctrl = backend._ctrl(carry.env)
+
+  @jax.jit
+  def run(data):
+    return jax.lax.fori_loop(0, ticks, lambda _, d: backend.physics(carry.geom_pos, d, ctrl),
+                             data)
+  _, steady, _ = _time(run, carry.data)
+  return steady / ticks
+
+
+def qupdate_only(cfg_spec, n, ticks) -> float:
+  """Seconds per tick of TD errors + the masked, averaged scatter for n envs."""
+  st = spec.PRESETS[cfg_spec]
+  q = jnp.zeros((st.n_states, spec.N_ACTIONS))
+  key = jax.random.PRNGKey(0)
+
+  @jax.jit
+  def run(q, key):
+    def body(i, c):
+      q, key = c
+      key, k1, k2, k3 = jax.random.split(key, 4)
+      s = jax.random.randint(k1, (n,), 0, st.n_states)
+      a = jax.random.randint(k2, (n,), 0, spec.N_ACTIONS)
+      s2 = jax.random.randint(k3, (n,), 0, st.n_states)
+      d = qlearning.td_errors(q, s, a, jnp.ones(n), s2, jnp.zeros(n, bool), 0.9)
+      return qlearning.apply_updates(q, s, a, d, jnp.ones(n, bool), 0.1), key
+    return jax.lax.fori_loop(0, ticks, body, (q, key))
+  _, steady, _ = _time(run, q, key)
+  return steady / ticks
 
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--backend", choices=("mjx", "cpu"), nargs="+", default=["mjx"])
+  p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   p.add_argument("--num-envs", type=int, nargs="+", default=[64])
   p.add_argument("--ticks", type=int, default=50, help="control ticks (20 steps each) timed")
   p.add_argument("--state-spec", default="paper")
   p.add_argument("--threads", type=int, default=None)
+  p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+  p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
-  a.out.mkdir(parents=True, exist_ok=True)
   rows = []
-  for b in a.backend:
-    for n in a.num_envs:
-      row = measure(b, n, a.ticks, a.state_spec, a.threads)
-      print(row, flush=True)
-      rows.append(row)
-  with (a.out / "throughput.csv").open("a", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=list(rows[0]))
-    if f.tell() == 0:
-      w.writeheader()
-    w.writerows(rows)
+  for n in a.num_envs:
+    try:
+      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads)
+    except Exception as e:  # Out of device memory ends the sweep, it is a result too.
+      print(f"num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
+      break
+    if a.split and a.backend == "mjx":
+      phys = physics_only(r["_backend"], r["_carry"], a.ticks)
+      qup = qupdate_only(a.state_spec, n, a.ticks)
+      r["physics_steps_per_s"] = round(n * r["_backend"].cfg.substeps / phys)
+      r["qupdate_share_pct"] = round(100 * qup / r["_tick_s"], 2)
+      r["physics_share_pct"] = round(100 * phys / r["_tick_s"], 1)
+    try:
+      stats = jax.devices()[0].memory_stats() or {}
+      r["peak_mem_mib"] = round(stats.get("peak_bytes_in_use", 0) / 2**20)
+    except Exception:
+      pass
+    r = {k: v for k, v in r.items() if not k.startswith("_")}
+    r.update(common.versions())
+    print(r, flush=True)
+    rows.append(r)
+  if not rows:
+    return
+  common.write_csv(a.out / "throughput.csv", rows)
+  common.plot(a.out / "throughput.png", rows, "num_envs",
+              ["env_steps_per_s", "physics_steps_per_s"], f"{a.backend} throughput",
+              "env-steps/s")
+  if a.results:
+    keep = [{k: r[k] for k in r if k not in ("jax", "mujoco", "python", "host_cpus")}
+            for r in rows]
+    common.append_results(a.results, f"throughput ({a.backend}, {a.state_spec} spec)", keep)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,60 @@
+"""Shared output for the benchmark scripts: CSV rows, a log-x PNG, RESULTS.md lines."""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import platform
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def versions() -> dict:
+  import jax
+  import mujoco
+  dev = jax.devices()[0]
+  return {"device": getattr(dev, "device_kind", str(dev)), "jax": jax.__version__,
+          "mujoco": mujoco.__version__, "host_cpus": __import__("os").cpu_count(),
+          "python": platform.python_version()}
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+  path.parent.mkdir(parents=True, exist_ok=True)
+  new = not path.exists()
+  with path.open("a", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    if new:
+      w.writeheader()
+    w.writerows(rows)
+
+
+def plot(path: Path, rows: list[dict], x: str, ys: list[str], title: str, ylabel: str) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for y in ys:
+    pts = sorted((r[x], r[y]) for r in rows if r.get(y) not in (None, ""))
+    if pts:
+      ax.plot(*zip(*pts), "o-", label=y)
+  ax.set(xscale="log", xlabel=x, ylabel=ylabel, title=title)
+  ax.legend()
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def append_results(path: Path, title: str, rows: list[dict]) -> None:
+  """Appends a dated Markdown table (device and versions in the heading)."""
+  v = versions()
+  cols = list(rows[0])
+  lines = [f"\n## {datetime.date.today()} — {title}: {v['device']}, jax {v['jax']}, "
+           f"mujoco {v['mujoco']}, {v['host_cpus']} host CPUs\n",
+           "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+  lines += ["| " + " | ".join(f"{r[c]:,}" if isinstance(r[c], int) else str(r[c])
+                              for c in cols) + " |" for r in rows]
+  with path.open("a") as f:
+    f.write("\n".join(lines) + "\n")

@@ -1,0 +1,55 @@
+"""Peak device memory vs num-envs and Q-table size (one subprocess per point: peaks are
+cumulative within a process).
+
+  python benchmarks/memory.py --num-envs 1024 4096 16384 --specs tiny paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import common
+
+PROBE = """
+import json, sys
+sys.path.insert(0, {bench!r})
+import throughput, jax
+from mjx_flipper import spec
+r = throughput.full_tick("mjx", {n}, 2, {spec!r})
+stats = jax.devices()[0].memory_stats() or {{}}
+print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
+      table_mib=round(spec.PRESETS[{spec!r}].table_bytes() / 2**20, 1),
+      peak_mib=round(stats.get("peak_bytes_in_use", 0) / 2**20))))
+"""
+
+
+def main() -> None:
+  p = argparse.ArgumentParser()
+  p.add_argument("--num-envs", type=int, nargs="+", default=[1024, 4096])
+  p.add_argument("--specs", nargs="+", default=["tiny", "paper"])
+  p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+  p.add_argument("--results", type=Path, default=None)
+  a = p.parse_args()
+  rows = []
+  for st in a.specs:
+    for n in a.num_envs:
+      code = PROBE.format(bench=str(Path(__file__).parent), n=n, spec=st)
+      res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+      line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")]
+      row = json.loads(line[0][7:]) if line else dict(num_envs=n, state_spec=st, table_mib="",
+                                                       peak_mib="failed (out of memory?)")
+      print(row, flush=True)
+      rows.append(row)
+  common.write_csv(a.out / "memory.csv", rows)
+  common.plot(a.out / "memory.png", [r for r in rows if isinstance(r["peak_mib"], int)],
+              "num_envs", ["peak_mib"], "peak device memory", "MiB")
+  if a.results:
+    common.append_results(a.results, "peak device memory", rows)
+
+
+if __name__ == "__main__":
+  main()

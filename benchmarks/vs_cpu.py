@@ -1,0 +1,37 @@
+"""MJX on the accelerator vs MuJoCo C on all host cores, same model and stairs, one run.
+
+  python benchmarks/vs_cpu.py --mjx-envs 16384 --cpu-envs 256 --results benchmarks/RESULTS.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import common
+import throughput
+
+
+def main() -> None:
+  p = argparse.ArgumentParser()
+  p.add_argument("--mjx-envs", type=int, default=4096)
+  p.add_argument("--cpu-envs", type=int, default=256)
+  p.add_argument("--ticks", type=int, default=50)
+  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--results", type=Path, default=None)
+  a = p.parse_args()
+  mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec)
+  cpu = throughput.full_tick("cpu", a.cpu_envs, max(5, a.ticks // 5), a.state_spec,
+                             os.cpu_count())
+  ratio = mjx["env_steps_per_s"] / cpu["env_steps_per_s"]
+  row = dict(mjx_envs=a.mjx_envs, mjx_env_steps_per_s=mjx["env_steps_per_s"],
+             cpu_envs=a.cpu_envs, cpu_threads=os.cpu_count(),
+             cpu_env_steps_per_s=cpu["env_steps_per_s"], ratio_mjx_over_c=round(ratio, 2))
+  print(row)
+  if a.results:
+    common.append_results(a.results, "MJX vs MuJoCo C, same invocation", [row])
+
+
+if __name__ == "__main__":
+  main()
