@@ -17,13 +17,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_flipper import measure, qlearning, reward, spec, world
 from terrains import stairs as stairs_lib
 
 CLIMB, DESCEND = 0, 1
 SCHEDULES = ("paper", "mixed", "climb", "descend")
-TERRAINS = ("random", "single-step", "multi-step")
+TERRAINS = ("random", "single-step", "multi-step", "lidar")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,9 +123,9 @@ def sample_stairs(cfg: EnvConfig, key, n: int, episodes_done) -> Stairs:
                                maxval=stairs_lib.RANDOM_TREAD[1])
     n_steps = jnp.full((n,), stairs_lib.RANDOM_STEPS, jnp.int32)
   else:
-    s = stairs_lib.preset(cfg.terrain, n_boxes=cfg.world.n_boxes)
-    n_steps = jnp.full((n,), int(jnp.sum(jnp.diff(s.edges) > 0)) + 1, jnp.int32)
-    rise, tread = jnp.full((n,), s.rise), jnp.full((n,), s.tread)
+    steps, r, t = terrain_steps(cfg.terrain, cfg.world.n_boxes)
+    n_steps = jnp.full((n,), steps, jnp.int32)
+    rise, tread = jnp.full((n,), r), jnp.full((n,), t)
   if cfg.schedule == "paper":  # Table I: blocks of climbs, then descents, alternating.
     direction = jnp.full((n,), (episodes_done // cfg.block_episodes) % 2, jnp.int32)
   elif cfg.schedule == "mixed":
@@ -132,6 +133,24 @@ def sample_stairs(cfg: EnvConfig, key, n: int, episodes_done) -> Stairs:
   else:
     direction = jnp.full((n,), CLIMB if cfg.schedule == "climb" else DESCEND, jnp.int32)
   return Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction)
+
+
+def terrain_steps(terrain: str, n_boxes: int) -> tuple[int, float, float]:
+  """(steps, rise, tread) of a fixed training terrain. The LiDAR stair is trained as the
+  regular stair of its reconstruction's mean rise and tread (its steps differ by < 1 cm)."""
+  if terrain == "lidar":
+    from terrains import lidar
+    s = lidar.cached_default_terrain().stair
+  else:
+    s = stairs_lib.preset(terrain, n_boxes=n_boxes)
+  return int(np.sum(np.diff(s.edges) > 0)) + 1, float(s.rise), float(s.tread)
+
+
+def n_boxes_for(terrain: str) -> int:
+  """Boxes the world needs for a training terrain."""
+  if terrain in ("random", "single-step", "multi-step"):
+    return stairs_lib.RANDOM_STEPS
+  return max(stairs_lib.RANDOM_STEPS, terrain_steps(terrain, stairs_lib.RANDOM_STEPS)[0])
 
 
 def box_centers(stair: Stairs, n_boxes: int):

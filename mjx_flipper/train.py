@@ -58,7 +58,8 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--schedule", choices=learner.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
   p.add_argument("--terrain", choices=learner.TERRAINS, default="random",
-                 help="random stairs (rise U(0,0.3), tread U(0.15,0.2), 5 steps) or a preset")
+                 help="random stairs (rise U(0,0.3), tread U(0.15,0.2), 5 steps), a preset, "
+                 "or the LiDAR stair (default simulated scan)")
   p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
                  help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
@@ -174,8 +175,10 @@ def _train(args) -> int:
   out = _prepare_out(args)
   jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "mjx_flipper_jax"))
   backend_name = pick_backend(args.backend)
+  from mjx_flipper import world
   cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
-                          terrain=args.terrain)
+                          terrain=args.terrain,
+                          world=world.WorldConfig(n_boxes=learner.n_boxes_for(args.terrain)))
   config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
                                   seed=args.seed)
   if args.resume:

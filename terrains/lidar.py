@@ -12,6 +12,7 @@ used. Writes, all at once (a failure leaves nothing behind):
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 import sys
@@ -41,13 +42,20 @@ def transform(points: np.ndarray, axes: str | None, translate) -> np.ndarray:
   return points + np.asarray(translate or (0.0, 0.0, 0.0))
 
 
-def default_terrain(seed: int = 0) -> reconstruct.Terrain:
-  return reconstruct.reconstruct(scan.simulate_scan(seed=seed))
+def default_terrain(seed: int = 0, range_noise: float | None = None) -> reconstruct.Terrain:
+  """The simulated VLP-16 scan of the 7-step stair, reconstructed."""
+  sensor = scan.Vlp16() if range_noise is None else scan.Vlp16(range_noise=range_noise)
+  return reconstruct.reconstruct(scan.simulate_scan(sensor=sensor, seed=seed))
+
+
+@functools.lru_cache(maxsize=1)
+def cached_default_terrain() -> reconstruct.Terrain:
+  return default_terrain()
 
 
 def load_terrain(cloud: Path | None, axes=None, translate=None) -> reconstruct.Terrain:
   if cloud is None:
-    return default_terrain()
+    return cached_default_terrain()
   return reconstruct.reconstruct(transform(cloud_io.read(cloud), axes, translate))
 
 

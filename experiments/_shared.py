@@ -1,0 +1,43 @@
+"""Helpers the experiment scripts share: train one run in-process, evaluate a table, stats."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+
+def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:
+  from mjx_flipper import train
+  if any((out / "checkpoints").glob("*")):
+    return out  # Reuse a finished run: experiments can be rerun after an interruption.
+  if out.exists():  # An interrupted run: start it again.
+    import shutil
+    shutil.rmtree(out)
+  rc = train.main(["--num-envs", str(num_envs), "--episodes", str(episodes), "--seed", str(seed),
+                   "--out", str(out), "--no-progress", *extra])
+  if rc != 0:
+    raise SystemExit(f"training {out} failed ({rc})")
+  return out
+
+
+def mean_ci95(values) -> tuple[float, float]:
+  """Mean and the half-width of its 95 % t-interval (0 for one value, nan-safe)."""
+  v = np.asarray([x for x in values if np.isfinite(x)], float)
+  if v.size == 0:
+    return float("nan"), float("nan")
+  if v.size == 1:
+    return float(v[0]), 0.0
+  from scipy import stats
+  return float(v.mean()), float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+
+
+def md_table(rows: list[dict]) -> str:
+  cols = list(rows[0])
+  lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+  lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+  return "\n".join(lines) + "\n"

@@ -1,0 +1,64 @@
+"""What massive parallel training buys, and transfer RL to the LiDAR stair.
+
+  python experiments/scale_up.py [--quick]
+
+1. The paper-size run (1000 episodes) vs a scaled run (many envs, far more episodes), both
+   evaluated on the three paper environments: success and E/V of omega.
+2. Transfer RL (eq. 7, tau 0.5): the random-stairs table fine-tuned on the LiDAR stair vs a
+   table trained on the LiDAR stair from scratch with the same budget, and the source alone,
+   all evaluated on the LiDAR stair.
+--quick runs it small on a 2-core CPU; the full mode is for the GPU (4096 envs).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import _shared
+
+
+def summarize(label, runs):
+  ok = sum(r["success"] for r in runs)
+  e = [r["E"] for r in runs if r["success"]]
+  mean_e, _ = _shared.mean_ci95(e)
+  return {"table": label, "success": f"{ok}/{len(runs)}", "mean E (successful runs)":
+          f"{mean_e:.2f}"}
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser()
+  p.add_argument("--quick", action="store_true")
+  p.add_argument("--backend", default="auto")
+  p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))
+  a = p.parse_args(argv)
+  from mjx_flipper import eval as eval_lib
+  q = a.quick
+  base = ["--backend", a.backend, "--schedule", "mixed"]
+  paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, base)
+  scaled = _shared.train_run(a.out / "scaled", 0, 240 if q else 50000, 32 if q else 4096, base)
+  target_eps = 20 if q else 2000
+  lidar = ["--terrain", "lidar", "--backend", a.backend, "--schedule", "mixed"]
+  scratch = _shared.train_run(a.out / "lidar_scratch", 1, target_eps, 8 if q else 256, lidar)
+  transfer = _shared.train_run(a.out / "lidar_transfer", 1, target_eps, 8 if q else 256,
+                               lidar + ["--init-from", str(scaled), "--transfer-rate", "0.5"])
+  envs, dirs = ("single-step", "multi-step", "lidar"), ("climb", "descend")
+  rows = [summarize(f"{name} ({d.name})", eval_lib.evaluate(envs, dirs, ("auto",), 1,
+                                                            eval_lib.load_table(d)))
+          for name, d in (("paper-size", paper), ("scaled", scaled))]
+  rows.append(summarize("fixed 45 deg", eval_lib.evaluate(envs, dirs, ("fixed",), 1)))
+  trows = [summarize(name, eval_lib.evaluate(("lidar",), dirs, ("auto",), 2,
+                                             eval_lib.load_table(d)))
+           for name, d in (("source only (random stairs)", scaled),
+                           ("target only (LiDAR, scratch)", scratch),
+                           ("transfer tau 0.5", transfer))]
+  text = ("# Scale-up\n\n## Paper-size vs scaled training (3 paper environments x 2 directions)"
+          "\n\n" + _shared.md_table(rows) + "\n## Transfer RL to the LiDAR stair (2 seeds x 2 "
+          "directions)\n\n" + _shared.md_table(trows))
+  (a.out / "REPORT.md").write_text(text)
+  print(text)
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())

@@ -1,0 +1,34 @@
+"""Smoke test of the experiments' --quick modes: they run end to end and write their outputs."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script, *args):
+  res = subprocess.run([sys.executable, str(ROOT / "experiments" / script), *args],
+                       capture_output=True, text=True, timeout=1200, cwd=ROOT)
+  assert res.returncode == 0, res.stderr[-2000:]
+  return res
+
+
+def test_quick_reproduction_and_generalization_map(tmp_path):
+  out = tmp_path / "paper"
+  _run("reproduce_paper.py", "--quick", "--episodes", "30", "--out", str(out))
+  for f in ("fig8_learning_curves.png", "table2.md", "table2.csv", "table3.md", "table3.csv",
+            "fig21_angular_velocity.png", "fig22_distribution.png", "REPORT.md"):
+    assert (out / f).is_file(), f
+  rows = list(csv.DictReader((out / "table2.csv").open()))
+  assert {(r["environment"], r["direction"]) for r in rows} == {
+      (e, d) for e in ("single-step", "multi-step", "lidar") for d in ("climb", "descend")}
+  single = next(r for r in rows if (r["environment"], r["direction"]) == ("single-step", "climb"))
+  assert single["fixed"] == "0/2"  # The preset is built so that fixed 45 deg fails.
+  gmap = tmp_path / "map"
+  _run("generalization_map.py", "--quick", "--checkpoint", str(out / "seed0"), "--out",
+       str(gmap))
+  grid = list(csv.DictReader((gmap / "grid.csv").open()))
+  assert len(grid) == 3 * 3 * 2 * 2
+  assert (gmap / "map_success.png").is_file() and (gmap / "lidar_noise.csv").is_file()
