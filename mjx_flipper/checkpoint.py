@@ -77,10 +77,21 @@ def read_config(run_dir: Path) -> dict:
     raise CheckpointError(f"{path}: corrupt config ({e})") from e
 
 
+def _to_host(x) -> np.ndarray:
+  if isinstance(x, jax.Array) and not x.is_fully_addressable:
+    if x.is_fully_replicated:
+      return np.asarray(x.addressable_data(0))
+    from jax.experimental import multihost_utils
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+  return np.asarray(x)
+
+
 def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
   # Orbax refuses zero-size arrays (e.g. MJX's empty `act`); a backend restores those itself.
   physics = {k: v for k, v in physics.items() if np.size(v)}
-  tree = jax.tree.map(np.asarray, _as_tree(train, env, physics))
+  # Host arrays, so that any machine can restore (and resume or evaluate) the checkpoint. With
+  # several hosts the env-sharded leaves are gathered first; orbax then writes once.
+  tree = jax.tree.map(_to_host, _as_tree(train, env, physics))
   mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
   mgr.wait_until_finished()
 

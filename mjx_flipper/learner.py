@@ -182,8 +182,35 @@ def flipper_targets(env: EnvState):
   return jnp.where(first, 0.0, front), jnp.where(first, 0.0, rear)
 
 
+class Shard(NamedTuple):
+  """Where this tick's envs sit when the batch is split over devices (`jax.shard_map`).
+
+  Every device holds the whole Q-table, RNG key and counters, and its own block of envs. The
+  Q-update exchanges each env's (state, action, TD error, mask): an all-gather of a few bytes
+  per env, never the table; every replica applies the same global update, so they stay equal.
+  Random draws are made for all envs and sliced, so a sharded run equals an unsharded one.
+  """
+
+  axis: str | None = None  # Mesh axis of the envs; None: not sharded.
+
+  def gather(self, x):
+    return x if self.axis is None else jax.lax.all_gather(x, self.axis, tiled=True)
+
+  def total(self, x):
+    return x if self.axis is None else jax.lax.psum(x, self.axis)
+
+  def local(self, x, n_local: int):
+    if self.axis is None:
+      return x
+    start = jax.lax.axis_index(self.axis) * n_local
+    return jax.lax.dynamic_slice_in_dim(x, start, n_local, axis=0)
+
+  def n_global(self, n_local: int) -> int:
+    return n_local if self.axis is None else n_local * jax.lax.axis_size(self.axis)
+
+
 def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measurement,
-         finite) -> tuple[TrainState, EnvState, Episodes, jax.Array]:
+         finite, shard: Shard = Shard()) -> tuple[TrainState, EnvState, Episodes, jax.Array]:
   """Advances the learner by one control tick, after the physics has been stepped.
 
   Args:
@@ -231,12 +258,16 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
   a_prev = jnp.maximum(env.action, 0)
   terminal = success | tipped  # The time limit truncates: it still bootstraps.
   delta = qlearning.td_errors(train.q, env.state, a_prev, r, s_next, terminal, cfg.q.gamma)
-  q = (qlearning.apply_updates(train.q, env.state, a_prev, delta, learn, cfg.q.alpha)
+  g = shard.gather
+  q = (qlearning.apply_updates(train.q, g(env.state), g(a_prev), g(delta), g(learn), cfg.q.alpha)
        if cfg.learn else train.q)
 
   key, k_act, k_stair = jax.random.split(train.key, 3)
+  n_all = shard.n_global(n)
+  # Noise drawn for all envs and sliced to this block (see `Shard`).
+  gumbel = shard.local(jax.random.gumbel(k_act, (n_all, spec.N_ACTIONS)), n)
   new_action = (jnp.argmax(q[s_next], axis=-1).astype(jnp.int32) if cfg.greedy
-                else qlearning.select_actions(k_act, q[s_next], cfg.q.temperature))
+                else qlearning.actions_from_noise(q[s_next], cfg.q.temperature, gumbel))
   ret = env.episode_return + jnp.where(learn, r, 0.0)
   decisions = env.decisions + learn.astype(jnp.int32)
   episodes = Episodes(done, env.stair.direction, env.stair.rise, env.stair.tread, decisions,
@@ -253,11 +284,12 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
       jnp.where(decide, False, settled),
       jnp.where(decide, 0.0, since),
       ep_time, ret, decisions)
-  new_stairs = sample_stairs(cfg, k_stair, n, train.episodes)
+  new_stairs = jax.tree.map(lambda x: shard.local(x, n),
+                            sample_stairs(cfg, k_stair, n_all, train.episodes))
   fresh = init_env_state(new_stairs, meas.pos)
   env_next = jax.tree.map(
       lambda f, s: jnp.where(done.reshape((n,) + (1,) * (s.ndim - 1)), f, s), fresh, stepped)
-  count = lambda x: jnp.sum(x).astype(jnp.int32)
+  count = lambda x: shard.total(jnp.sum(x).astype(jnp.int32))
   train_next = TrainState(
       q, key, train.episodes + count(done), train.successes + count(success),
       train.tips + count(tipped), train.bad_resets + count(done & ~finite),

@@ -6,12 +6,12 @@ stairs; a reset writes new rows and a fresh robot state for that env only.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec as P
 from mujoco import mjx
 
 from mjx_flipper import learner, measure, world
@@ -37,12 +37,21 @@ class MjxBackend:
 
   name = "mjx"
 
-  def __init__(self, cfg: learner.EnvConfig, num_envs: int):
+  def __init__(self, cfg: learner.EnvConfig, num_envs: int, devices: int | None = None):
+    """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding)."""
     self.cfg, self.n = cfg, num_envs
+    devs = jax.devices()[:devices] if devices else jax.devices()
+    if devices and len(devs) < devices:
+      raise ValueError(f"--devices {devices}: JAX sees only {len(devs)} devices")
+    if num_envs % len(devs):
+      raise ValueError(f"--num-envs {num_envs} must be a multiple of the {len(devs)} devices")
+    self.mesh = jax.sharding.Mesh(np.array(devs), ("envs",)) if len(devs) > 1 else None
+    self.shard = learner.Shard("envs" if self.mesh else None)
     self.model = world.build_model(cfg.world)
     self.ids = world.Ids.of(self.model)
-    self.mx = mjx.put_model(self.model)
-    self.template = mjx.make_data(self.mx)
+    local = jax.local_devices()[0]  # With several hosts, devices()[0] may be another's.
+    self.mx = mjx.put_model(self.model, device=local)
+    self.template = mjx.make_data(self.mx, device=local)
     self.rcfg = cfg.world.robot
     self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
 
@@ -80,7 +89,7 @@ class MjxBackend:
   def _ctrl(self, env: learner.EnvState):
     ids = self.ids
     front, rear = learner.flipper_targets(env)
-    ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
+    ctrl = jnp.zeros((env.action.shape[0], self.model.nu), jnp.float32)
     drive = jnp.asarray(world.drive_ctrl(ids, self.cfg.speed, 0.0, self.rcfg), jnp.float32)
     ctrl = ctrl.at[:, ids.drive_actuators].set(drive)
     ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
@@ -101,7 +110,8 @@ class MjxBackend:
     finite = (jnp.all(jnp.isfinite(data.qpos), -1) & jnp.all(jnp.abs(data.qvel) < 1e3, -1)
               & (data.qpos[:, 2] > -2.0))
     meas = measure.from_sensordata(data.sensordata, self.ids)
-    train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite)
+    train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite,
+                                               self.shard)
     fresh = self._fresh_data(env.stair)
     pick = lambda f, x: jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
     data = jax.tree.map(pick, fresh, data)
@@ -109,7 +119,19 @@ class MjxBackend:
     return Carry(train, env, geom_pos, data), episodes
 
   def _scan(self, carry: Carry, n_ticks: int):
-    return jax.lax.scan(self._tick, carry, None, length=n_ticks)
+    scan = lambda c: jax.lax.scan(self._tick, c, None, length=n_ticks)
+    if self.mesh is None:
+      return scan(carry)
+    # Each device steps its block of envs; the learner all-gathers the Q-update lists.
+    return jax.shard_map(scan, mesh=self.mesh, in_specs=(self._specs(carry),),
+                         out_specs=(self._specs(carry), P(None, "envs")), check_vma=False)(carry)
+
+  @staticmethod
+  def _specs(carry: Carry) -> Carry:
+    """Replicated train state; everything else split along its leading env axis."""
+    per_env = lambda tree: jax.tree.map(lambda _: P("envs"), tree)
+    return Carry(jax.tree.map(lambda _: P(), carry.train), per_env(carry.env), P("envs"),
+                 per_env(carry.data))
 
   def run(self, carry: Carry, n_ticks: int):
     """Advances `n_ticks` ticks; returns the carry and the stacked `Episodes` (n_ticks, n)."""
@@ -133,4 +155,9 @@ class MjxBackend:
     donates its carry; shared or broadcast leaves cannot be donated)."""
     out = jax.eval_shape(lambda c: self._scan(c, 1), carry)[0]
     copy = jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
-    return jax.device_put(copy, jax.devices()[0])
+    if self.mesh is None:
+      return jax.device_put(copy, jax.devices()[0])
+    shardings = jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(copy),
+                             is_leaf=lambda x: isinstance(x, P))
+    # Host values: every process computed the same carry, each places its own shards.
+    return jax.device_put(jax.tree.map(np.asarray, copy), shardings)

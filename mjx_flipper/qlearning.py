@@ -22,7 +22,13 @@ def boltzmann_probs(q_row, temperature: float):
 
 def select_actions(key, q_rows, temperature: float):
   """One Boltzmann sample per row of q_rows (n, n_actions) -> (n,) int32."""
-  return jax.random.categorical(key, q_rows / temperature, axis=-1).astype(jnp.int32)
+  return actions_from_noise(q_rows, temperature, jax.random.gumbel(key, q_rows.shape))
+
+
+def actions_from_noise(q_rows, temperature: float, gumbel):
+  """Eq. 2 by the Gumbel-max trick: argmax(Q/T + g), g ~ Gumbel(0, 1), same shape as q_rows.
+  Taking the noise as an argument lets a sharded batch slice one global draw."""
+  return jnp.argmax(q_rows / temperature + gumbel, axis=-1).astype(jnp.int32)
 
 
 def td_errors(q, s, a, r, s_next, terminal, gamma: float):

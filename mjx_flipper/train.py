@@ -65,6 +65,12 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
   p.add_argument("--threads", type=_positive_int, default=None, help="cpu backend threads")
+  p.add_argument("--devices", type=_positive_int, default=None,
+                 help="mjx backend: shard the envs over this many devices (default: all)")
+  p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                 help="multi-host: jax.distributed coordinator address")
+  p.add_argument("--num-processes", type=_positive_int, default=None)
+  p.add_argument("--process-id", type=int, default=None)
   p.add_argument("--out", type=Path, default=None, help="output dir (default runs/<timestamp>)")
   p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                  help="continue the run in DIR exactly where its last checkpoint left off")
@@ -84,7 +90,7 @@ def pick_backend(name: str) -> str:
   return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu") else "cpu"
 
 
-def _prepare_out(args) -> Path:
+def _prepare_out(args, primary: bool = True) -> Path:
   out = args.resume or args.out or Path("runs") / datetime.datetime.now().strftime(
       "%Y%m%d-%H%M%S")
   try:
@@ -93,7 +99,7 @@ def _prepare_out(args) -> Path:
     raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}")
   if not os.access(out, os.W_OK):
     raise SystemExit(f"error: output dir {out} is not writable")
-  if args.resume is None and (out / "config.json").exists():
+  if primary and args.resume is None and (out / "config.json").exists():
     raise SystemExit(f"error: {out} already holds a run; use --resume {out} or another --out")
   return out
 
@@ -146,10 +152,13 @@ def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None) -> No
   plt.close(fig)
 
 
-def make_backend(cfg, backend: str, num_envs: int, threads=None):
+def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None):
   if backend == "mjx":
     from mjx_flipper import mjx_backend
-    return mjx_backend.MjxBackend(cfg, num_envs)
+    try:
+      return mjx_backend.MjxBackend(cfg, num_envs, devices)
+    except ValueError as e:
+      raise SystemExit(f"error: {e}") from None
   from mjx_flipper import cpu_backend
   return cpu_backend.CpuBackend(cfg, num_envs, threads)
 
@@ -172,7 +181,14 @@ def _train(args) -> int:
   import jax
   from mjx_flipper import checkpoint, learner
 
-  out = _prepare_out(args)
+  if args.coordinator or args.num_processes:
+    if args.coordinator is None or args.num_processes is None or args.process_id is None:
+      raise SystemExit("error: multi-host needs --coordinator, --num-processes and --process-id")
+    # CPU devices talk over gloo (no effect on GPUs, which use NCCL). Set before any JAX call.
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+  primary = jax.process_index() == 0  # Only one process writes the CSV, plots and config.
+  out = _prepare_out(args, primary)
   jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "mjx_flipper_jax"))
   backend_name = pick_backend(args.backend)
   from mjx_flipper import world
@@ -194,7 +210,9 @@ def _train(args) -> int:
         f" JAX on {jax.default_backend()})")
   print(f"state spec {args.state_spec if not args.resume else '(from checkpoint)'}: "
         f"{cfg.state.describe()}")
-  backend = make_backend(cfg, backend_name, args.num_envs, args.threads)
+  if jax.process_count() > 1 and backend_name != "mjx":
+    raise SystemExit("error: multi-host training needs --backend mjx")
+  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices)
   csv_path = out / "episodes.csv"
   mgr = checkpoint.manager(out)
 
@@ -218,8 +236,9 @@ def _train(args) -> int:
       q = carry.train.q + args.transfer_rate * jax.numpy.asarray(q_source)  # Eq. 7.
       carry = carry._replace(train=carry.train._replace(q=q))
       print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
-    checkpoint.write_config(out, config)
-    _truncate_csv(csv_path, 0)
+    if primary:
+      checkpoint.write_config(out, config)
+      _truncate_csv(csv_path, 0)
 
   from tqdm import tqdm
   done_eps = int(carry.train.episodes)
@@ -239,7 +258,14 @@ def _train(args) -> int:
     n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
     carry, episodes = backend.run(carry, n)
     run_ticks += n
-    count, succ = _write_episodes(csv_path, jax.device_get(episodes), done_eps)
+    if jax.process_count() > 1:  # Each process holds its envs' rows; all of them are logged.
+      from jax.experimental import multihost_utils
+      episodes = multihost_utils.process_allgather(episodes, tiled=True)
+    episodes = jax.device_get(episodes)
+    if primary:
+      count, succ = _write_episodes(csv_path, episodes, done_eps)
+    else:
+      count, succ = int(np.sum(episodes.done)), []
     done_eps += count
     successes = (successes + succ)[-100:]
     rate = run_ticks * steps_per_tick / (time.perf_counter() - start)
@@ -253,8 +279,9 @@ def _train(args) -> int:
   bar.close()
   wall = time.perf_counter() - start
   checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env, backend.physics_state(carry))
-  plot_learning_curve(csv_path, out / "learning_curve.png",
-                      cfg.block_episodes if cfg.schedule == "paper" else None)
+  if primary:
+    plot_learning_curve(csv_path, out / "learning_curve.png",
+                        cfg.block_episodes if cfg.schedule == "paper" else None)
   t = carry.train
   print(f"done: {int(t.episodes)} episodes, success rate (last 100) "
         f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "

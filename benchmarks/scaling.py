@@ -1,0 +1,49 @@
+"""Throughput vs device count with a fixed per-device batch (weak scaling), one process.
+
+  python benchmarks/scaling.py --per-device 8192 --devices 1 2 --results benchmarks/RESULTS.md
+
+For each device count k: k * per-device worlds sharded over k devices; prints env-steps/s,
+scaling efficiency against k = 1, and whether the Q-table replicas are bit-identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import common  # noqa: F401
+import jax
+import numpy as np
+
+import throughput
+from mjx_flipper import learner, mjx_backend, spec
+
+
+def main() -> None:
+  p = argparse.ArgumentParser()
+  p.add_argument("--per-device", type=int, default=8192)
+  p.add_argument("--devices", type=int, nargs="+", default=[1, len(jax.devices())])
+  p.add_argument("--ticks", type=int, default=20)
+  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--results", type=Path, default=None)
+  a = p.parse_args()
+  rows, base = [], None
+  for k in a.devices:
+    cfg = learner.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
+    backend = mjx_backend.MjxBackend(cfg, a.per_device * k, devices=k)
+    carry = backend.init(jax.random.PRNGKey(0))
+    first, steady, (carry, _) = throughput._time(lambda c: backend.run(c, a.ticks), carry)
+    steps = a.per_device * k * a.ticks * cfg.substeps / steady
+    shards = [np.asarray(s.data) for s in carry.train.q.addressable_shards]
+    base = base or steps
+    row = dict(devices=k, num_envs=a.per_device * k, env_steps_per_s=round(steps),
+               speedup=round(steps / base, 2), efficiency_pct=round(100 * steps / base / k, 1),
+               replicas_equal=all(np.array_equal(shards[0], x) for x in shards))
+    print(row, flush=True)
+    rows.append(row)
+  if a.results:
+    common.append_results(a.results, "weak scaling over devices", rows)
+
+
+if __name__ == "__main__":
+  main()

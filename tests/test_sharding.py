@@ -1,0 +1,76 @@
+"""Envs sharded over devices (forced CPU devices) and over two processes (jax.distributed)."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_flipper import checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = str(ROOT / ".jax_cache")
+
+SHARDED_VS_UNSHARDED = """
+import json, jax, numpy as np
+jax.config.update("jax_compilation_cache_dir", %r)
+from mjx_flipper import learner, mjx_backend, spec
+cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+out = {}
+for k in (1, 4):
+  b = mjx_backend.MjxBackend(cfg, 8, devices=k)
+  c, _ = b.run(b.init(jax.random.PRNGKey(0)), 30)
+  out[k] = c
+shards = [np.asarray(s.data) for s in out[4].train.q.addressable_shards]
+print("RESULT", json.dumps(dict(
+    devices=len(jax.devices()), replicas=len(shards),
+    replicas_equal=all(np.array_equal(shards[0], s) for s in shards),
+    q_equal=bool(np.array_equal(np.asarray(out[1].train.q), np.asarray(out[4].train.q))),
+    decisions=[int(out[1].train.decisions), int(out[4].train.decisions)],
+    visited=int(np.count_nonzero(np.asarray(out[4].train.q))))))
+"""
+
+
+def _env(devices: int) -> dict:
+  env = dict(os.environ)
+  env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "")
+                      + f" --xla_force_host_platform_device_count={devices}").strip()
+  return env
+
+
+def test_sharded_run_equals_unsharded_and_replicas_stay_identical():
+  res = subprocess.run([sys.executable, "-c", SHARDED_VS_UNSHARDED % CACHE], env=_env(4),
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+  line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")]
+  assert line, res.stderr[-2000:]
+  r = json.loads(line[0][7:])
+  assert r["devices"] == 4 and r["replicas"] == 4
+  assert r["replicas_equal"] and r["q_equal"]
+  assert r["decisions"][0] == r["decisions"][1] > 0 and r["visited"] > 0
+
+
+def _train(out, *extra, env=None):
+  return subprocess.Popen(
+      [sys.executable, "-m", "mjx_flipper.train", "--backend", "mjx", "--state-spec", "tiny",
+       "--num-envs", "4", "--steps", "20", "--seed", "3", "--no-progress", "--out", str(out),
+       *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def test_two_processes_train_together_and_agree_with_one(tmp_path):
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+  multi = tmp_path / "multi"
+  procs = [_train(multi, "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                  "--process-id", str(i), env=_env(2)) for i in range(2)]
+  single = _train(tmp_path / "single", "--devices", "1")
+  for p in procs + [single]:
+    _, err = p.communicate(timeout=900)
+    assert p.returncode == 0, err[-2000:]
+  assert len(list((multi / "checkpoints").iterdir())) == 1  # Written once, not per process.
+  q_multi = np.asarray(checkpoint.restore(multi)[0].q)
+  q_single = np.asarray(checkpoint.restore(tmp_path / "single")[0].q)
+  np.testing.assert_array_equal(q_multi, q_single)
