@@ -9,13 +9,13 @@ scaling efficiency against k = 1, and whether the Q-table replicas are bit-ident
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import common  # noqa: F401
 import jax
 import numpy as np
 
-import throughput
 from mjx_flipper import learner, mjx_backend, spec
 
 
@@ -32,7 +32,12 @@ def main() -> None:
     cfg = learner.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
     backend = mjx_backend.MjxBackend(cfg, a.per_device * k, devices=k)
     carry = backend.init(jax.random.PRNGKey(0))
-    first, steady, (carry, _) = throughput._time(lambda c: backend.run(c, a.ticks), carry)
+    carry, _ = backend.run(carry, a.ticks)  # Compile (the carry is donated: chain it).
+    jax.block_until_ready(carry.train.q)
+    t0 = time.perf_counter()
+    carry, _ = backend.run(carry, a.ticks)
+    jax.block_until_ready(carry.train.q)
+    steady = time.perf_counter() - t0
     steps = a.per_device * k * a.ticks * cfg.substeps / steady
     shards = [np.asarray(s.data) for s in carry.train.q.addressable_shards]
     base = base or steps

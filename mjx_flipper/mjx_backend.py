@@ -135,7 +135,16 @@ class MjxBackend:
 
   def run(self, carry: Carry, n_ticks: int):
     """Advances `n_ticks` ticks; returns the carry and the stacked `Episodes` (n_ticks, n)."""
-    return self._run(carry, n_ticks)
+    carry, episodes = self._run(carry, n_ticks)
+    if self.mesh is not None:
+      # XLA returns zero-size leaves (e.g. `act` of a model without activations) replicated;
+      # put them back on the env axis, or the next call would compile again.
+      carry = jax.device_put(carry, self._shardings(carry))
+    return carry, episodes
+
+  def _shardings(self, carry: Carry):
+    return jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(carry),
+                        is_leaf=lambda x: isinstance(x, P))
 
   # -- checkpoint ---------------------------------------------------------------------------
   PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "time", "qacc_warmstart")
@@ -157,7 +166,5 @@ class MjxBackend:
     copy = jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
     if self.mesh is None:
       return jax.device_put(copy, jax.devices()[0])
-    shardings = jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(copy),
-                             is_leaf=lambda x: isinstance(x, P))
     # Host values: every process computed the same carry, each places its own shards.
-    return jax.device_put(jax.tree.map(np.asarray, copy), shardings)
+    return jax.device_put(jax.tree.map(np.asarray, copy), self._shardings(copy))

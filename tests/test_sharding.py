@@ -66,10 +66,14 @@ def test_two_processes_train_together_and_agree_with_one(tmp_path):
   multi = tmp_path / "multi"
   procs = [_train(multi, "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
                   "--process-id", str(i), env=_env(2)) for i in range(2)]
-  single = _train(tmp_path / "single", "--devices", "1")
-  for p in procs + [single]:
+  for p in procs:
     _, err = p.communicate(timeout=900)
     assert p.returncode == 0, err[-2000:]
+  # The single-process reference runs afterwards: three compiling processes on two cores
+  # can push one of the pair past gloo's 30 s rendezvous.
+  single = _train(tmp_path / "single", "--devices", "1")
+  _, err = single.communicate(timeout=900)
+  assert single.returncode == 0, err[-2000:]
   assert len(list((multi / "checkpoints").iterdir())) == 1  # Written once, not per process.
   q_multi = np.asarray(checkpoint.restore(multi)[0].q)
   q_single = np.asarray(checkpoint.restore(tmp_path / "single")[0].q)
