@@ -82,6 +82,8 @@ def _to_host(x) -> np.ndarray:
     if x.is_fully_replicated:
       return np.asarray(x.addressable_data(0))
     from jax.experimental import multihost_utils
+    from mjx_flipper.train import barrier
+    barrier("checkpoint")
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
   return np.asarray(x)
 

@@ -142,6 +142,10 @@ class MjxBackend:
       carry = jax.device_put(carry, self._shardings(carry))
     return carry, episodes
 
+  def compile(self, carry: Carry, n_ticks: int) -> None:
+    """Compiles `run` for this carry without running it (fills the persistent cache)."""
+    self._run.lower(carry, n_ticks).compile()
+
   def _shardings(self, carry: Carry):
     return jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(carry),
                         is_leaf=lambda x: isinstance(x, P))

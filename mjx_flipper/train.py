@@ -152,6 +152,21 @@ def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None) -> No
   plt.close(fig)
 
 
+_BARRIERS = [0]
+
+
+def barrier(name: str) -> None:
+  """Waits for every process (a no-op with one). gloo gives a collective 30 s for all
+  processes to arrive, so each host-side collective and the first (compiling) chunk are
+  preceded by this barrier, which waits as long as needed."""
+  import jax
+  if jax.process_count() == 1:
+    return
+  from jax._src import distributed
+  _BARRIERS[0] += 1
+  distributed.global_state.client.wait_at_barrier(f"{name}-{_BARRIERS[0]}", 3_600_000)
+
+
 def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None):
   if backend == "mjx":
     from mjx_flipper import mjx_backend
@@ -256,10 +271,14 @@ def _train(args) -> int:
     if (args.steps and ticks >= args.steps) or (not args.steps and done_eps >= args.episodes):
       break
     n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
+    if jax.process_count() > 1:
+      backend.compile(carry, n)  # Into the persistent cache, then all start together.
+      barrier("chunk")
     carry, episodes = backend.run(carry, n)
     run_ticks += n
     if jax.process_count() > 1:  # Each process holds its envs' rows; all of them are logged.
       from jax.experimental import multihost_utils
+      barrier("episodes")
       episodes = multihost_utils.process_allgather(episodes, tiled=True)
     episodes = jax.device_get(episodes)
     if primary:
