@@ -19,34 +19,22 @@ import _shared
 import numpy as np
 
 
+def _run_stair(stair, policy_name, table) -> dict:
+  from mjx_flipper import eval as eval_lib
+  r = eval_lib.run_cell("grid", stair.direction, policy_name, 0, table, stair=stair)
+  return dict(success=int(r["success"]), mean_omega=round(r["E"], 3))
+
+
 def _cell(args):
   rise, tread, direction, policy_name, table = args
-  from mjx_flipper import eval as eval_lib
   from terrains import stairs
-  stair = stairs.stairs(5, rise, tread, direction)
-  eval_lib._LIDAR.clear()
-  r = _run_stair(stair, policy_name, table)
+  r = _run_stair(stairs.stairs(5, rise, tread, direction), policy_name, table)
   return dict(rise=rise, tread=tread, direction=direction, policy=policy_name, **r)
-
-
-def _run_stair(stair, policy_name, table):
-  from mjx_flipper import learner, metrics, policy, sim, spec
-  cfg = learner.EnvConfig()
-  cs = sim.CpuSim(stair)
-  ctl = (sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG) if policy_name == "fixed"
-         else policy.TableController(*table, cfg))
-  lim = cfg.reward
-  tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
-  tr = cs.run(ctl, cfg.episode_time, stop=lambda m: cs.reached_goal(m) or tipped(m))
-  m = cs.measurement()
-  omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch)
-  return dict(success=int(cs.reached_goal(m) and not tipped(m)),
-              mean_omega=round(metrics.expectation(omega), 3))
 
 
 def _lidar_cell(args):
   noise, policy_name, table = args
-  from terrains import lidar, stairs
+  from terrains import lidar
   t = lidar.default_terrain(seed=1, range_noise=noise)
   n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
   err = float(max(np.abs(t.rises[:n] - 0.19).max(), np.abs(t.treads[: n - 1] - 0.25).max()))

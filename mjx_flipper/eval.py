@@ -101,13 +101,17 @@ def stair_for(env: str, direction: str, seed: int, cloud: Path | None = None):
 
 
 def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
-             cloud: Path | None = None, video_dir: Path | None = None) -> dict:
-  """One run: success, tipped, time, decisions, E and V, and the omega series."""
+             cloud: Path | None = None, video_dir: Path | None = None, stair=None) -> dict:
+  """One run: success, tipped, time, decisions, E and V, and the omega series.
+
+  `stair` (a `terrains.stairs.Stair`) replaces the named environment's stair when given.
+  """
   from mjx_flipper import learner, policy, sim
   cfg = learner.EnvConfig()
   rng = np.random.default_rng(seed)
   dx, yaw = (rng.uniform(-0.05, 0.05), rng.uniform(-2.0, 2.0)) if seed else (0.0, 0.0)
-  cs = sim.CpuSim(stair_for(env, direction, seed, cloud), x_offset=dx, yaw=np.deg2rad(yaw))
+  stair = stair if stair is not None else stair_for(env, direction, seed, cloud)
+  cs = sim.CpuSim(stair, x_offset=dx, yaw=np.deg2rad(yaw))
   if policy_name == "fixed":
     from mjx_flipper import spec
     ctl = sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG, cfg.speed)

@@ -1,7 +1,8 @@
 """A robot on a stair: the one MuJoCo model that C MuJoCo and MJX both step.
 
 The terrain is a floor plane plus `n_boxes` stair boxes (`terrains.stairs`); a stair is put into
-a compiled model by writing the boxes' `geom_pos` (`set_stair`), never by recompiling.
+MJX by writing the boxes' `geom_pos` per env (`learner.box_centers`), never by recompiling;
+C MuJoCo compiles one model per stair (`compile_with_stair`).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
       contype=robot.TERRAIN_CONTYPE, conaffinity=robot.TERRAIN_CONAFFINITY)
   half = [stairs_lib.BOX_LENGTH / 2, stairs_lib.BOX_WIDTH / 2, stairs_lib.BOX_HEIGHT / 2]
   for i in range(cfg.n_boxes):
-    # Start every box deep below the floor; `set_stair` places them.
+    # Start every box deep below the floor; the stair places them.
     spec.worldbody.add_geom(
         name=box_name(i), type=mujoco.mjtGeom.mjGEOM_BOX, size=half, material="stair",
         pos=[0, 0, -10.0 - i], contype=robot.TERRAIN_CONTYPE,
@@ -120,7 +121,7 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
 
   C MuJoCo caches static-geom bounding data at compile time: moving the stair boxes of a
   compiled model silently breaks their collisions (the robot drives through), so every C world
-  is compiled with its stair (about 2 ms). MJX has no such cache and uses `set_stair`.
+  is compiled with its stair (about 2 ms). MJX has no such cache: it batches `geom_pos`.
   """
   if stair.n_boxes != cfg.n_boxes:
     raise ValueError(f"stair has {stair.n_boxes} boxes, world has {cfg.n_boxes}")
@@ -128,14 +129,6 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
   for i, pos in enumerate(stair.box_centers()):
     spec.geom(box_name(i)).pos = pos
   return spec.compile()
-
-
-def set_stair(m: mujoco.MjModel, stair: stairs_lib.Stair) -> None:
-  """Places the stair's boxes in a compiled model (in place); for MJX models only."""
-  ids = Ids.of(m)
-  if stair.n_boxes != len(ids.box_geoms):
-    raise ValueError(f"stair has {stair.n_boxes} boxes, model has {len(ids.box_geoms)}")
-  m.geom_pos[ids.box_geoms] = stair.box_centers()
 
 
 def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = robot.RobotConfig(),
