@@ -1,7 +1,7 @@
 """Peak device memory vs num-envs and Q-table size (one subprocess per point: peaks are
 cumulative within a process).
 
-  python benchmarks/memory.py --num-envs 1024 4096 16384 --specs tiny paper
+  python benchmarks/memory.py --num-envs 4096 16384 --specs tiny paper
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--num-envs", type=int, nargs="+", default=[1024, 4096])
+  p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 16384])
   p.add_argument("--specs", nargs="+", default=["tiny", "paper"])
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)

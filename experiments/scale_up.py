@@ -31,12 +31,15 @@ def main(argv=None) -> int:
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="auto")
   p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))
+  p.add_argument("--scaled-envs", type=int, default=None, help="default 32, full 4096")
+  p.add_argument("--scaled-episodes", type=int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
   from mjx_flipper import eval as eval_lib
   q = a.quick
   base = ["--backend", a.backend, "--schedule", "mixed"]
   paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, base)
-  scaled = _shared.train_run(a.out / "scaled", 0, 240 if q else 50000, 32 if q else 4096, base)
+  scaled = _shared.train_run(a.out / "scaled", 0, a.scaled_episodes or (240 if q else 50000),
+                             a.scaled_envs or (32 if q else 4096), base)
   target_eps = 20 if q else 2000
   lidar = ["--terrain", "lidar", "--backend", a.backend, "--schedule", "mixed"]
   scratch = _shared.train_run(a.out / "lidar_scratch", 1, target_eps, 8 if q else 256, lidar)

@@ -69,7 +69,11 @@ class CpuBackend:
     for i in idx:
       m, d = self.models[i], self.datas[i]
       d.ctrl[:] = ctrl[i]
-      mujoco.mj_step(m, d, nstep=self.cfg.substeps)
+      # As in MJX: only the last substep's sensors are read, so the others skip them.
+      m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+      mujoco.mj_step(m, d, nstep=self.cfg.substeps - 1)
+      m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+      mujoco.mj_step(m, d)
 
   def physics(self, env: learner.EnvState) -> tuple[np.ndarray, np.ndarray]:
     """Steps every world one tick; returns sensordata (n, nsensordata) and finite (n,)."""

@@ -100,8 +100,11 @@ class MjxBackend:
     model, in_axes = randomize(self.mx, geom_pos)
 
     def one_world(m, d, c):
+      # Only the last substep's sensors are read: the rangefinders of the others are skipped.
+      quiet = m.tree_replace({"opt.disableflags": m.opt.disableflags | mjx.DisableBit.SENSOR})
       d = d.replace(ctrl=c)
-      return jax.lax.fori_loop(0, self.cfg.substeps, lambda _, x: mjx.step(m, x), d)
+      d = jax.lax.fori_loop(0, self.cfg.substeps - 1, lambda _, x: mjx.step(quiet, x), d)
+      return mjx.step(m, d)
 
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 

@@ -86,8 +86,8 @@ class RobotConfig:
   flipper_damping: float = 100.0  # Nm s/rad: caps the flipper speed near 1.5 rad/s.
   flipper_range_deg: tuple[float, float] = (-70.0, 90.0)
   timestep: float = 0.005
-  solver_iterations: int = 6
-  ls_iterations: int = 6
+  solver_iterations: int = 4
+  ls_iterations: int = 4
 
 
 def roller_is_left(name: str) -> bool:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -120,3 +121,39 @@ def test_both_backends_learn_tables_of_the_same_spec():
     assert np.count_nonzero(np.any(q != 0, axis=1)) >= 3, name  # Several states visited.
     tables[name] = q
   assert tables["cpu"].shape == tables["mjx"].shape == (spec.TINY.n_states, spec.N_ACTIONS)
+
+
+def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_reads():
+  import copy
+
+  import mujoco
+  cfg = learner.EnvConfig(**TINY)
+  backend = cpu_backend.CpuBackend(cfg, 2, threads=1)
+  carry = backend.init(jax.random.PRNGKey(1))
+  carry, _ = backend.run(carry, 10)  # On the move, near the first step.
+  m, d = backend.models[0], backend.datas[0]
+  m_ref, d_ref = copy.copy(m), copy.copy(d)
+  sensordata, _ = backend.physics(carry.env)
+  d_ref.ctrl[:] = d.ctrl
+  mujoco.mj_step(m_ref, d_ref, nstep=cfg.substeps)
+  np.testing.assert_allclose(sensordata[0], d_ref.sensordata, rtol=1e-6, atol=1e-6)
+  assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR
+
+
+def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
+  from mujoco import mjx
+
+  from mjx_flipper import mjx_backend
+  cfg = learner.EnvConfig(**TINY)
+  backend = mjx_backend.MjxBackend(cfg, 1)
+  carry = backend.init(jax.random.PRNGKey(2))
+  ctrl = backend._ctrl(carry.env)
+  got = jax.jit(backend.physics)(carry.geom_pos, carry.data, ctrl)
+  model, in_axes = mjx_backend.randomize(backend.mx, carry.geom_pos)
+  every = lambda m, d, c: jax.lax.fori_loop(0, cfg.substeps, lambda _, x: mjx.step(m, x),
+                                            d.replace(ctrl=c))
+  want = jax.jit(jax.vmap(every, in_axes=(in_axes, 0, 0)))(model, carry.data, ctrl)
+  assert float(jnp.abs(got.sensordata).max()) > 0
+  np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-5)
+  far = lambda x: np.minimum(np.asarray(x), 100.0)  # MJX misses read ~1e12, not exactly -1.
+  np.testing.assert_allclose(far(got.sensordata), far(want.sensordata), rtol=1e-5, atol=1e-5)

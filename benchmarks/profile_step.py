@@ -1,0 +1,92 @@
+"""Where the physics time goes: the same worlds stepped with one part of MJX's step turned off.
+
+  python benchmarks/profile_step.py --num-envs 4096 --ticks 20 --results benchmarks/RESULTS.md
+
+Each variant steps the same batch of random-stair worlds from the same state (2 s into an
+episode, robots at their first step) for `--ticks` control ticks of 20 physics steps, with fixed
+flipper targets; each is its own compile, the time is steady state. Differences between
+variants give the shares: collision = no-constraint - no-contact, solver = trained -
+no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
+Variants that change the physics (iterations, no contact) are for profiling only; solver
+settings that training uses must also pass tests/test_robot.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import common
+import jax
+from mujoco import mjx
+
+from mjx_flipper import learner, mjx_backend, spec
+
+OFF = mjx.DisableBit
+
+
+def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
+  """name -> (model, sensors on every substep)."""
+  flags = mx.opt.disableflags
+  opt = lambda **kw: mx.tree_replace({f"opt.{k}": v for k, v in kw.items()})
+  return {
+      "trained (sensors on last substep)": (mx, False),
+      "sensors every substep": (mx, True),
+      "no sensors": (opt(disableflags=flags | OFF.SENSOR), False),
+      "solver iterations 4/4": (opt(iterations=4, ls_iterations=4), False),
+      "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
+      "no constraint solve (collision kept)": (opt(disableflags=flags | OFF.CONSTRAINT), False),
+      "no contact (no collision, no solve)": (opt(disableflags=flags | OFF.CONTACT
+                                                  | OFF.CONSTRAINT), False),
+  }
+
+
+def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int):
+  def one_world(m, d, c):
+    quiet = m if every_substep else m.tree_replace(
+        {"opt.disableflags": m.opt.disableflags | OFF.SENSOR})
+    d = d.replace(ctrl=c)
+    tick = lambda d: mjx.step(m, jax.lax.fori_loop(0, substeps - 1,
+                                                   lambda _, x: mjx.step(quiet, x), d))
+    return jax.lax.fori_loop(0, ticks, lambda _, x: tick(x), d)
+
+  @jax.jit
+  def run(geom_pos, data, ctrl):
+    model, in_axes = mjx_backend.randomize(mx, geom_pos)
+    return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
+  return run
+
+
+def main() -> None:
+  p = argparse.ArgumentParser()
+  p.add_argument("--num-envs", type=int, default=4096)
+  p.add_argument("--ticks", type=int, default=20)
+  p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
+  a = p.parse_args()
+  cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+  backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1)
+  carry = backend.init(jax.random.PRNGKey(0))
+  ctrl = backend._ctrl(carry.env)
+  data = stepper(backend.mx, False, cfg.substeps, 10)(carry.geom_pos, carry.data, ctrl)
+  rows, base = [], None
+  for name, (mx, every) in variants(backend.mx).items():
+    run = stepper(mx, every, cfg.substeps, a.ticks)
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(carry.geom_pos, data, ctrl))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(carry.geom_pos, data, ctrl))
+    steady = time.perf_counter() - t0
+    steps_per_s = a.num_envs * cfg.substeps * a.ticks / steady
+    base = base or steady
+    rows.append({"variant": name, "num_envs": a.num_envs, "compile_s": round(first - steady, 1),
+                 "ms_per_step": round(1e3 * steady / (cfg.substeps * a.ticks), 3),
+                 "env_steps_per_s": round(steps_per_s), "time_vs_trained": round(steady / base, 3)})
+    print(rows[-1], flush=True)
+  if a.results:
+    common.append_results(a.results, "physics profile (mjx)", rows)
+
+
+if __name__ == "__main__":
+  main()
