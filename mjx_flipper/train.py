@@ -297,7 +297,9 @@ def _train(args) -> int:
       next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   bar.close()
   wall = time.perf_counter() - start
-  checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env, backend.physics_state(carry))
+  if mgr.latest_step() != int(carry.train.ticks):  # The last chunk may have saved it already.
+    checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
+                    backend.physics_state(carry))
   if primary:
     plot_learning_curve(csv_path, out / "learning_curve.png",
                         cfg.block_episodes if cfg.schedule == "paper" else None)

@@ -58,7 +58,9 @@ def _run(*args):
 
 def test_short_training_run_writes_every_output(tmp_path):
   out = tmp_path / "run"
-  res = _run("--episodes", "4", "--schedule", "mixed", "--out", str(out))
+  # A checkpoint every episode: the last chunk saves, and the end of the run must not again.
+  res = _run("--episodes", "4", "--schedule", "mixed", "--checkpoint-every", "1",
+             "--out", str(out))
   assert res.returncode == 0, res.stderr
   assert "Q-table 1,296 states x 25 actions" in res.stdout
   assert "done:" in res.stdout and "env-steps/s" in res.stdout
