@@ -13,8 +13,8 @@ import numpy as np  # noqa: E402
 
 def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:
   from mjx_flipper import train
-  if any((out / "checkpoints").glob("*")):
-    return out  # Reuse a finished run: experiments can be rerun after an interruption.
+  if (out / "learning_curve.png").is_file():  # Written last: the run finished.
+    return out  # Reuse it: experiments can be rerun after an interruption.
   if out.exists():  # An interrupted run: start it again.
     import shutil
     shutil.rmtree(out)
