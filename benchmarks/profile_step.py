@@ -33,6 +33,8 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
   return {
       "trained (sensors on last substep)": (mx, False),
       "sensors every substep": (mx, True),
+      "previous setting: iterations 6/6, sensors every substep": (
+          opt(iterations=6, ls_iterations=6), True),
       "no sensors": (opt(disableflags=flags | OFF.SENSOR), False),
       "solver iterations 4/4": (opt(iterations=4, ls_iterations=4), False),
       "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
