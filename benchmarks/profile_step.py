@@ -19,6 +19,7 @@ from pathlib import Path
 
 import common
 import jax
+import jax.numpy as jnp
 from mujoco import mjx
 
 from mjx_flipper import learner, mjx_backend, spec
@@ -60,6 +61,14 @@ def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int):
   return run
 
 
+def data_for(mx: mjx.Model, data: mjx.Data) -> mjx.Data:
+  """`data`'s state in the shapes of model `mx` (no contact or constraint: no efc rows)."""
+  n = data.qpos.shape[0]
+  fresh = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), mjx.make_data(mx))
+  fresh = fresh.replace(qpos=data.qpos, qvel=data.qvel, qacc_warmstart=data.qacc_warmstart)
+  return jax.tree.map(lambda x: jnp.array(x, copy=True), fresh)
+
+
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--num-envs", type=int, default=4096)
@@ -74,12 +83,15 @@ def main() -> None:
   rows, base = [], None
   for name, (mx, every) in variants(backend.mx).items():
     run = stepper(mx, every, cfg.substeps, a.ticks)
+    start = data_for(mx, data)
     t0 = time.perf_counter()
-    jax.block_until_ready(run(carry.geom_pos, data, ctrl))
+    jax.block_until_ready(run(carry.geom_pos, start, ctrl))
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(carry.geom_pos, data, ctrl))
-    steady = time.perf_counter() - t0
+    steady = float("inf")
+    for _ in range(3):  # The best of three: other load on the host only ever slows a run.
+      t0 = time.perf_counter()
+      jax.block_until_ready(run(carry.geom_pos, start, ctrl))
+      steady = min(steady, time.perf_counter() - t0)
     steps_per_s = a.num_envs * cfg.substeps * a.ticks / steady
     base = base or steady
     rows.append({"variant": name, "num_envs": a.num_envs, "compile_s": round(first - steady, 1),
