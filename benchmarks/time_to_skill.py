@@ -89,6 +89,7 @@ def main() -> None:
                  held_out_success_le40deg=round(ok_easy, 3))
       print(row, flush=True)
       rows.append(row)
+      common.write_csv(a.out / "time_to_skill.csv", [row])  # Row by row: a cut run keeps them.
       for target in (0.90, 0.95):
         for key, val in (("all", ok), ("le40deg", ok_easy)):
           marks.setdefault(f"{key}_{int(target * 100)}", None)
@@ -102,7 +103,6 @@ def main() -> None:
                  final_success=rows[-1]["held_out_success"],
                  final_success_le40deg=rows[-1]["held_out_success_le40deg"])
   print(summary)
-  common.write_csv(a.out / "time_to_skill.csv", rows)
   common.plot(a.out / "time_to_skill.png", rows, "train_s",
               ["held_out_success", "held_out_success_le40deg"], "held-out success", "success")
   if a.results:
