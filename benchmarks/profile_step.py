@@ -7,7 +7,8 @@ episode, robots at their first step) for `--ticks` control ticks of 20 physics s
 flipper targets; each is its own compile, the time is steady state. Differences between
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
-Variants that change the physics (iterations, no contact) are for profiling only; solver
+The CG-solver variant times the cheapest candidate lever. Variants that change the physics
+(iterations, solver, no contact) are for profiling only; solver
 settings that training uses must also pass tests/test_robot.py.
 """
 
@@ -37,7 +38,9 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
       "previous setting: iterations 6/6, sensors every substep": (
           opt(iterations=6, ls_iterations=6), True),
       "no sensors": (opt(disableflags=flags | OFF.SENSOR), False),
-      "solver iterations 4/4": (opt(iterations=4, ls_iterations=4), False),
+      "solver iterations 4/4 (the trained setting again: a noise check)": (
+          opt(iterations=4, ls_iterations=4), False),
+      "CG solver instead of Newton": (opt(solver=mjx.SolverType.CG), False),
       "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
       "no constraint solve (collision kept)": (opt(disableflags=flags | OFF.CONSTRAINT), False),
       "no contact (no collision, no solve)": (opt(disableflags=flags | OFF.CONTACT
