@@ -50,12 +50,8 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
 
 def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int):
   def one_world(m, d, c):
-    quiet = m if every_substep else m.tree_replace(
-        {"opt.disableflags": m.opt.disableflags | OFF.SENSOR})
-    d = d.replace(ctrl=c)
-    tick = lambda d: mjx.step(m, jax.lax.fori_loop(0, substeps - 1,
-                                                   lambda _, x: mjx.step(quiet, x), d))
-    return jax.lax.fori_loop(0, ticks, lambda _, x: tick(x), d)
+    tick = lambda _, x: mjx_backend.step_tick(m, x, substeps, every_substep)
+    return jax.lax.fori_loop(0, ticks, tick, d.replace(ctrl=c))
 
   @jax.jit
   def run(geom_pos, data, ctrl):

@@ -32,6 +32,15 @@ def randomize(mx: mjx.Model, geom_pos):
   return mx.tree_replace({"geom_pos": geom_pos}), in_axes
 
 
+def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: bool = False):
+  """One world's control tick: `substeps` MJX steps. The learner reads the sensors after the
+  last one only, so the others skip them (the rangefinders cast 12 rays at every geom)."""
+  quiet = m if sensors_every_substep else m.tree_replace(
+      {"opt.disableflags": m.opt.disableflags | mjx.DisableBit.SENSOR})
+  d = jax.lax.fori_loop(0, substeps - 1, lambda _, x: mjx.step(quiet, x), d)
+  return mjx.step(m, d)
+
+
 class MjxBackend:
   """Steps n worlds with MJX; `run` advances `n_ticks` control ticks in one jitted scan."""
 
@@ -100,11 +109,7 @@ class MjxBackend:
     model, in_axes = randomize(self.mx, geom_pos)
 
     def one_world(m, d, c):
-      # Only the last substep's sensors are read: the rangefinders of the others are skipped.
-      quiet = m.tree_replace({"opt.disableflags": m.opt.disableflags | mjx.DisableBit.SENSOR})
-      d = d.replace(ctrl=c)
-      d = jax.lax.fori_loop(0, self.cfg.substeps - 1, lambda _, x: mjx.step(quiet, x), d)
-      return mjx.step(m, d)
+      return step_tick(m, d.replace(ctrl=c), self.cfg.substeps)
 
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 
