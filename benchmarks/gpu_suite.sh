@@ -16,8 +16,8 @@ if [ "$part" = skill ]; then
   run 560 python3 time_to_skill.py --backend mjx --num-envs 4096 --eval-envs 512 \
     --eval-every 75 --budget-s 300 --out "$out" --results "$res"
 else
-  run 200 python3 profile_step.py --num-envs 4096 --ticks 10 --results "$res"
-  run 130 python3 throughput.py --backend mjx --num-envs 4096 16384 32768 --ticks 10 --split \
+  run 230 python3 profile_step.py --num-envs 4096 --ticks 10 --results "$res"
+  run 120 python3 throughput.py --backend mjx --num-envs 4096 16384 32768 --ticks 10 --split \
     --out "$out" --results "$res"
   run 70 python3 vs_cpu.py --mjx-envs 4096 --cpu-envs 256 --ticks 20 --results "$res"
   run 90 python3 memory.py --num-envs 4096 16384 --specs tiny paper --out "$out" --results "$res"

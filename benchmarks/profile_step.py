@@ -41,6 +41,9 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
       "solver iterations 4/4 (the trained setting again: a noise check)": (
           opt(iterations=4, ls_iterations=4), False),
       "CG solver instead of Newton": (opt(solver=mjx.SolverType.CG), False),
+      "CG solver, iterations 8/8": (opt(solver=mjx.SolverType.CG, iterations=8,
+                                        ls_iterations=8), False),
+      "solver iterations 2/2": (opt(iterations=2, ls_iterations=2), False),
       "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
       "no constraint solve (collision kept)": (opt(disableflags=flags | OFF.CONSTRAINT), False),
       "no contact (no collision, no solve)": (opt(disableflags=flags | OFF.CONTACT
