@@ -1,15 +1,21 @@
-"""Success rate of the fixed 45 deg flipper baseline on the training distribution (C MuJoCo).
+"""Success of fixed flipper poses on the training distribution (C MuJoCo).
 
-  python benchmarks/fixed_baseline.py --stairs 40
+  python benchmarks/fixed_baseline.py --stairs 40              # the fixed 45 deg baseline
+  python benchmarks/fixed_baseline.py --stairs 20 --any-pose   # ceiling: best of the 25 poses
 
 Same stairs as training (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps), same success and
 tip-over rules as `learner.tick` (goal 0.7 m past the last edge, |roll| > 45, |pitch| > 68 deg,
-40 s limit). The yardstick a learned table must beat.
+40 s limit). The 45 deg baseline is the yardstick a learned table must beat. `--any-pose`
+counts a stair as passable when at least one of the 25 fixed (front, rear) poses of the action
+set passes it: an estimate of the share of held-out stairs a table can reach (a table switches
+poses on the way, so it is an estimate, not a bound).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import multiprocessing
 import sys
 from pathlib import Path
 
@@ -17,25 +23,35 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from mjx_flipper import learner, sim  # noqa: E402
+from mjx_flipper import learner, sim, spec  # noqa: E402
 from terrains import stairs  # noqa: E402
 
+POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 
-def run(n: int, seed: int, front: float, rear: float) -> dict:
+
+def passes(stair: stairs.Stair, front: float, rear: float) -> bool:
+  lim, cfg = learner.EnvConfig().reward, learner.EnvConfig()
+  cs = sim.CpuSim(stair)
+  tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
+  cs.run(sim.fixed(front, rear), cfg.episode_time, stop=lambda m: cs.reached_goal(m) or tipped(m))
+  m = cs.measurement()
+  return bool(cs.reached_goal(m) and not tipped(m))
+
+
+def any_pose(stair: stairs.Stair) -> bool:
+  return any(passes(stair, f, r) for f, r in POSES)
+
+
+def run(n: int, seed: int, front: float, rear: float, any_of_poses: bool) -> dict:
   rng = np.random.default_rng(seed)
-  lim = learner.EnvConfig().reward
-  out = {}
-  for direction in stairs.DIRECTIONS:
-    ok = 0
-    for _ in range(n):
-      cs = sim.CpuSim(stairs.random_stairs(rng, direction))
-      stop = lambda m: (cs.reached_goal(m) or abs(m.roll) > lim.roll_limit
-                        or abs(m.pitch) > lim.pitch_limit)
-      cs.run(sim.fixed(front, rear), learner.EnvConfig().episode_time, stop=stop)
-      m = cs.measurement()
-      ok += cs.reached_goal(m) and abs(m.roll) <= lim.roll_limit and abs(m.pitch) <= lim.pitch_limit
-    out[direction] = ok / n
-  return out
+  jobs = [(d, stairs.random_stairs(rng, d)) for d in stairs.DIRECTIONS for _ in range(n)]
+  with multiprocessing.Pool() as pool:
+    if any_of_poses:
+      ok = pool.map(any_pose, [s for _, s in jobs])
+    else:
+      ok = pool.starmap(passes, [(s, front, rear) for _, s in jobs])
+  return {d: float(np.mean([o for (dd, _), o in zip(jobs, ok) if dd == d]))
+          for d in stairs.DIRECTIONS}
 
 
 if __name__ == "__main__":
@@ -44,6 +60,9 @@ if __name__ == "__main__":
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--front", type=float, default=45.0)
   p.add_argument("--rear", type=float, default=45.0)
+  p.add_argument("--any-pose", action="store_true",
+                 help="a stair passes when any of the 25 fixed poses passes it")
   a = p.parse_args()
-  print({"front": a.front, "rear": a.rear, "stairs_per_direction": a.stairs,
-         **run(a.stairs, a.seed, a.front, a.rear)})
+  pose = "any of the 25" if a.any_pose else {"front": a.front, "rear": a.rear}
+  print({"pose": pose, "stairs_per_direction": a.stairs,
+         **run(a.stairs, a.seed, a.front, a.rear, a.any_pose)})
