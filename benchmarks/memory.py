@@ -14,16 +14,22 @@ from pathlib import Path
 
 import common
 
+# XLA CPU keeps no device memory statistics: there the process's peak RSS stands in (it also
+# holds Python, MuJoCo and the compiler, so it is an upper bound of the arrays' share).
 PROBE = """
-import json, sys
+import json, resource, sys
 sys.path.insert(0, {bench!r})
 import throughput, jax
 from mjx_flipper import spec
 r = throughput.full_tick("mjx", {n}, 2, {spec!r})
 stats = jax.devices()[0].memory_stats() or {{}}
+if "peak_bytes_in_use" in stats:
+  peak, what = stats["peak_bytes_in_use"], "device peak in use"
+else:
+  peak, what = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "host peak RSS"
 print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
       table_mib=round(spec.PRESETS[{spec!r}].table_bytes() / 2**20, 1),
-      peak_mib=round(stats.get("peak_bytes_in_use", 0) / 2**20))))
+      peak_mib=round(peak / 2**20), measured=what)))
 """
 
 
@@ -41,7 +47,8 @@ def main() -> None:
       res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
       line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")]
       row = json.loads(line[0][7:]) if line else dict(num_envs=n, state_spec=st, table_mib="",
-                                                       peak_mib="failed (out of memory?)")
+                                                       peak_mib="failed (out of memory?)",
+                                                       measured="")
       print(row, flush=True)
       rows.append(row)
   common.write_csv(a.out / "memory.csv", rows)
