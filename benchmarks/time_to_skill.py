@@ -49,6 +49,14 @@ def held_out_success(backend, carry0, q, max_ticks: int) -> tuple[float, float]:
   return float(ok.mean()), float(ok[easy].mean()) if easy.any() else float("nan")
 
 
+def steady_s_per_1000(rows: list[dict]) -> float | str:
+  """Seconds per 1000 episodes between the first and the last evaluation row."""
+  if len(rows) < 2 or rows[-1]["episodes"] == rows[0]["episodes"]:
+    return "-"
+  dt = rows[-1]["train_s"] - rows[0]["train_s"]
+  return round(1000 * dt / (rows[-1]["episodes"] - rows[0]["episodes"]), 1)
+
+
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
@@ -98,6 +106,9 @@ def main() -> None:
   summary = dict(backend=a.backend, num_envs=a.num_envs, compile_s=round(compile_s, 1),
                  s_to_1000_episodes=round(ep1000, 1) if ep1000 else "not reached",
                  s_to_1000_episodes_no_compile=round(ep1000 - compile_s, 1) if ep1000 else "-",
+                 # From a cold start the first 1000 wait for one episode's length; the steady
+                 # rate between the first and last evaluation is what training time scales with.
+                 s_per_1000_episodes_steady=steady_s_per_1000(rows),
                  **{f"s_to_{k}": (f"{v[0]} ({v[1]} w/o compile)" if v else "not reached")
                     for k, v in marks.items() if k != "steady"},
                  final_success=rows[-1]["held_out_success"],
