@@ -86,7 +86,9 @@ class RobotConfig:
   flipper_damping: float = 100.0  # Nm s/rad: caps the flipper speed near 1.5 rad/s.
   flipper_range_deg: tuple[float, float] = (-70.0, 90.0)
   timestep: float = 0.005
-  # 4/4 gave 119 of 120 fixed-flipper stair outcomes of 6/6 and is faster; 2 changed outcomes.
+  # 4/4 gave 119 of 120 fixed-flipper stair outcomes of 6/6 and is faster. Faster settings
+  # change the robot: with 2/2 the scripted operator no longer climbs the single step, and the
+  # CG solver at 4/4 changed 9 of 120 outcomes (benchmarks/RESULTS.md).
   solver_iterations: int = 4
   ls_iterations: int = 4
 
