@@ -58,3 +58,12 @@ def append_results(path: Path, title: str, rows: list[dict]) -> None:
                               for c in cols) + " |" for r in rows]
   with path.open("a") as f:
     f.write("\n".join(lines) + "\n")
+
+
+def positive_int(text: str) -> int:
+  """argparse type: a count of envs or ticks."""
+  n = int(text)
+  if n < 1:
+    import argparse
+    raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+  return n

@@ -21,10 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from mjx_flipper import learner, sim, spec  # noqa: E402
-from terrains import stairs  # noqa: E402
+from mjx_flipper import learner, sim, spec
+from terrains import stairs
 
 POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import common
 
+from mjx_flipper import spec
+
 # XLA CPU keeps no device memory statistics: there the process's peak RSS stands in (it also
 # holds Python, MuJoCo and the compiler, so it is an upper bound of the arrays' share).
 PROBE = """
@@ -35,8 +37,8 @@ print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 16384])
-  p.add_argument("--specs", nargs="+", default=["tiny", "paper"])
+  p.add_argument("--num-envs", type=common.positive_int, nargs="+", default=[4096, 16384])
+  p.add_argument("--specs", nargs="+", default=["tiny", "paper"], choices=tuple(spec.PRESETS))
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()

@@ -73,8 +73,8 @@ def data_for(mx: mjx.Model, data: mjx.Data) -> mjx.Data:
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--num-envs", type=int, default=4096)
-  p.add_argument("--ticks", type=int, default=20)
+  p.add_argument("--num-envs", type=common.positive_int, default=4096)
+  p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")

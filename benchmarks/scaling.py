@@ -12,7 +12,7 @@ import argparse
 import time
 from pathlib import Path
 
-import common  # noqa: F401
+import common
 import jax
 import numpy as np
 
@@ -21,10 +21,10 @@ from mjx_flipper import learner, mjx_backend, spec
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--per-device", type=int, default=8192)
+  p.add_argument("--per-device", type=common.positive_int, default=8192)
   p.add_argument("--devices", type=int, nargs="+", default=[1, len(jax.devices())])
-  p.add_argument("--ticks", type=int, default=20)
-  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--ticks", type=common.positive_int, default=20)
+  p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   rows, base = [], None

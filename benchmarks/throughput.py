@@ -13,7 +13,7 @@ import argparse
 import time
 from pathlib import Path
 
-import common  # noqa: F401  (puts the project on sys.path)
+import common  # Also puts the project on sys.path.
 import jax
 import jax.numpy as jnp
 
@@ -88,9 +88,10 @@ def qupdate_only(cfg_spec, n, ticks) -> float:
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
-  p.add_argument("--num-envs", type=int, nargs="+", default=[64])
-  p.add_argument("--ticks", type=int, default=50, help="control ticks (20 steps each) timed")
-  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--num-envs", type=common.positive_int, nargs="+", default=[64])
+  p.add_argument("--ticks", type=common.positive_int, default=50,
+                 help="control ticks (20 steps each) timed")
+  p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--threads", type=int, default=None)
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
@@ -109,17 +110,15 @@ def main() -> None:
       r["physics_steps_per_s"] = round(n * r["_backend"].cfg.substeps / phys)
       r["qupdate_share_pct"] = round(100 * qup / r["_tick_s"], 2)
       r["physics_share_pct"] = round(100 * phys / r["_tick_s"], 1)
-    try:
-      stats = jax.devices()[0].memory_stats() or {}
-      r["peak_mem_mib"] = round(stats.get("peak_bytes_in_use", 0) / 2**20)
-    except Exception:
-      pass
+    stats = jax.devices()[0].memory_stats() or {}  # XLA CPU keeps none: no column then.
+    if "peak_bytes_in_use" in stats:
+      r["peak_mem_mib"] = round(stats["peak_bytes_in_use"] / 2**20)
     r = {k: v for k, v in r.items() if not k.startswith("_")}
     r.update(common.versions())
     print(r, flush=True)
     rows.append(r)
   if not rows:
-    return
+    raise SystemExit(f"throughput: no size ran (first: {a.num_envs[0]} envs)")
   common.write_csv(a.out / "throughput.csv", rows)
   common.plot(a.out / "throughput.png", rows, "num_envs",
               ["env_steps_per_s", "physics_steps_per_s"], f"{a.backend} throughput",

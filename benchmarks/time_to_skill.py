@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-import common  # noqa: F401
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,7 +34,6 @@ def held_out_success(backend, carry0, q, max_ticks: int) -> tuple[float, float]:
   first = {}
   stair_of = {}
   for _ in range(0, max_ticks, 50):
-    stair = jax.device_get(carry.env.stair)
     carry, ep = backend.run(carry, 50)
     ep = jax.device_get(ep)
     for t, e in zip(*np.nonzero(ep.done)):
@@ -60,11 +59,11 @@ def steady_s_per_1000(rows: list[dict]) -> float | str:
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
-  p.add_argument("--num-envs", type=int, default=4096)
-  p.add_argument("--eval-envs", type=int, default=512)
+  p.add_argument("--num-envs", type=common.positive_int, default=4096)
+  p.add_argument("--eval-envs", type=common.positive_int, default=512)
   p.add_argument("--eval-every", type=float, default=30.0, help="s of training between evals")
   p.add_argument("--budget-s", type=float, default=240.0, help="training wall-clock budget")
-  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()

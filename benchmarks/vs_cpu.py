@@ -12,13 +12,15 @@ from pathlib import Path
 import common
 import throughput
 
+from mjx_flipper import spec
+
 
 def main() -> None:
   p = argparse.ArgumentParser()
-  p.add_argument("--mjx-envs", type=int, default=4096)
-  p.add_argument("--cpu-envs", type=int, default=256)
-  p.add_argument("--ticks", type=int, default=50)
-  p.add_argument("--state-spec", default="paper")
+  p.add_argument("--mjx-envs", type=common.positive_int, default=4096)
+  p.add_argument("--cpu-envs", type=common.positive_int, default=256)
+  p.add_argument("--ticks", type=common.positive_int, default=50)
+  p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec)

@@ -1,0 +1,60 @@
+"""The benchmark scripts: what they write, how they refuse bad input, their arithmetic."""
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import fixed_baseline
+import time_to_skill
+
+from terrains import stairs
+
+
+def _bench(script: str, *args: str) -> subprocess.CompletedProcess:
+  env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(BENCH.parent / ".jax_cache")}
+  return subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True,
+                        check=False, text=True, env=env, timeout=600)
+
+
+def test_throughput_writes_csv_png_and_a_dated_results_table(tmp_path):
+  res = _bench("throughput.py", "--backend", "cpu", "--num-envs", "2", "4", "--ticks", "2",
+               "--state-spec", "tiny", "--out", str(tmp_path), "--results",
+               str(tmp_path / "R.md"))
+  assert res.returncode == 0, res.stderr[-2000:]
+  rows = list(csv.DictReader((tmp_path / "throughput.csv").open()))
+  assert [int(r["num_envs"]) for r in rows] == [2, 4]
+  assert all(r["backend"] == "cpu" and float(r["env_steps_per_s"]) > 0 and r["mujoco"]
+             for r in rows)
+  assert (tmp_path / "throughput.png").stat().st_size > 0
+  table = (tmp_path / "R.md").read_text()
+  assert "throughput (cpu, tiny spec)" in table and "mujoco 3." in table
+  assert "| cpu | 4 |" in table
+
+
+@pytest.mark.parametrize("args", [("--num-envs", "0"), ("--state-spec", "huge")])
+def test_throughput_refuses_bad_flags_in_one_line(args, tmp_path):
+  res = _bench("throughput.py", "--backend", "cpu", *args, "--out", str(tmp_path))
+  assert res.returncode == 2
+  assert "error: argument" in res.stderr.strip().splitlines()[-1]
+  assert not (tmp_path / "throughput.csv").exists()
+
+
+def test_steady_rate_is_episodes_between_first_and_last_evaluation():
+  rows = [{"train_s": 63.8, "episodes": 7254}, {"train_s": 120.2, "episodes": 18975},
+          {"train_s": 240.9, "episodes": 45974}]
+  # 1000 * (240.9 - 63.8) / (45974 - 7254) = 4.574 s per 1000 episodes.
+  assert time_to_skill.steady_s_per_1000(rows) == 4.6
+  assert time_to_skill.steady_s_per_1000(rows[:1]) == "-"
+
+
+def test_fixed_baseline_passes_a_low_stair_and_fails_the_single_step():
+  assert fixed_baseline.passes(stairs.stairs(3, 0.05, 0.3, "climb"), 45.0, 45.0)
+  # The paper's fixed 45 deg robot fails the single step (tests/test_robot.py shows why).
+  assert not fixed_baseline.passes(stairs.preset("single-step"), 45.0, 45.0)
