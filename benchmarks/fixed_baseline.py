@@ -30,12 +30,12 @@ POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 
 
 def passes(stair: stairs.Stair, front: float, rear: float) -> bool:
-  lim, cfg = learner.EnvConfig().reward, learner.EnvConfig()
+  cfg = learner.EnvConfig()
   cs = sim.CpuSim(stair)
-  tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
-  cs.run(sim.fixed(front, rear), cfg.episode_time, stop=lambda m: cs.reached_goal(m) or tipped(m))
+  over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
+  cs.run(sim.fixed(front, rear, cfg.speed), cfg.episode_time, cfg.control_dt, stop=over)
   m = cs.measurement()
-  return bool(cs.reached_goal(m) and not tipped(m))
+  return cs.reached_goal(m) and not sim.tipped(m, cfg.reward)
 
 
 def any_pose(stair: stairs.Stair) -> bool:

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in device calls of at most 10 minutes (see ../shared/gpu/README.md for
-# the wheels). Usage: bash benchmarks/gpu_suite.sh OUTDIR [physics|skill]
+# the wheels). Usage: bash benchmarks/gpu_suite.sh OUTDIR [physics|skill|one]
 #   physics (default): throughput 4096-32768, MJX vs C, memory, profile  (about 8 minutes)
 #   skill: time to 90 / 95 % held-out success over a 5-minute training budget (about 9 minutes)
 #   one: when only one call can be had: skill over 4 minutes, then throughput and MJX vs C

@@ -7,9 +7,9 @@ episode, robots at their first step) for `--ticks` control ticks of 20 physics s
 flipper targets; each is its own compile, the time is steady state. Differences between
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
-The CG-solver variant times the cheapest candidate lever. Variants that change the physics
-(iterations, solver, no contact) are for profiling only; solver
-settings that training uses must also pass tests/test_robot.py.
+The CG and 2/2 variants time the candidate solver levers. Variants that change the physics
+(iterations, solver, no contact) are for profiling only; solver settings that training uses
+must also pass tests/test_robot.py.
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
     q, st = table
     ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
   lim = cfg.reward
-  tipped = lambda m: abs(m.roll) > lim.roll_limit or abs(m.pitch) > lim.pitch_limit
+  tipped = lambda m: sim.tipped(m, lim)
   recorder = None
   if video_dir is not None:
     from mjx_flipper import video

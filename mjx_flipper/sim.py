@@ -89,6 +89,11 @@ class CpuSim:
     return bool(meas.pos[0] > self.stair.last_edge + world.GOAL_MARGIN)
 
 
+def tipped(meas: measure.Measurement, limits) -> bool:
+  """Whether roll or pitch is past `limits` (a `reward.RewardConfig`): the episode's tip-over."""
+  return bool(abs(meas.roll) > limits.roll_limit or abs(meas.pitch) > limits.pitch_limit)
+
+
 def fixed(front_deg: float = 45.0, rear_deg: float = 45.0, speed: float = 0.3) -> Controller:
   """The paper's baseline: flippers held at fixed angles, driving forward."""
   return lambda t, meas: Command(front_deg, rear_deg, speed)
