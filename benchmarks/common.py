@@ -16,8 +16,13 @@ def versions() -> dict:
   import jax
   import mujoco
   dev = jax.devices()[0]
+  try:
+    from importlib.metadata import version
+    warp = version("warp-lang")
+  except Exception:  # noqa: BLE001  Not installed: no Warp impl here.
+    warp = "none"
   return {"device": getattr(dev, "device_kind", str(dev)), "jax": jax.__version__,
-          "mujoco": mujoco.__version__, "host_cpus": __import__("os").cpu_count(),
+          "mujoco": mujoco.__version__, "warp": warp, "host_cpus": __import__("os").cpu_count(),
           "python": platform.python_version()}
 
 
@@ -52,7 +57,7 @@ def append_results(path: Path, title: str, rows: list[dict]) -> None:
   v = versions()
   cols = list(rows[0])
   lines = [f"\n## {datetime.date.today()} — {title}: {v['device']}, jax {v['jax']}, "
-           f"mujoco {v['mujoco']}, {v['host_cpus']} host CPUs\n",
+           f"mujoco {v['mujoco']}, warp-lang {v['warp']}, {v['host_cpus']} host CPUs\n",
            "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
   lines += ["| " + " | ".join(f"{r[c]:,}" if isinstance(r[c], int) else str(r[c])
                               for c in cols) + " |" for r in rows]

@@ -1,10 +1,11 @@
 """Throughput of the full training tick, and of the physics and the Q-update alone.
 
-  python benchmarks/throughput.py --num-envs 64 1024 4096 16384 32768 --out DIR
+  python benchmarks/throughput.py --num-envs 64 1024 4096 16384 32768 --physics-impl warp jax --out DIR
 
 Full tick = physics (20 MJX steps) + sensors + discretize + reward + Q-update + resets. Compile
-time (first call minus a steady call) is printed apart from steady-state speed. Writes
-DIR/throughput.csv, DIR/throughput.png (log-x) and appends to --results.
+time (first call minus a steady call) is printed apart from steady-state speed. Each
+(impl, size) row is printed and appended to DIR/throughput.csv as soon as it is measured;
+DIR/throughput.png (log-x) and the --results table come at the end.
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ def _time(fn, *args):
   return first, time.perf_counter() - t0, out
 
 
-def full_tick(backend_name, n, ticks, st, threads=None) -> dict:
+def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
   cfg = learner.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
-  backend = train.make_backend(cfg, backend_name, n, threads)
+  backend = train.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl)
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
@@ -45,7 +46,7 @@ def full_tick(backend_name, n, ticks, st, threads=None) -> dict:
   jax.block_until_ready(carry.train.q)
   steady = time.perf_counter() - t0
   steps = n * ticks * cfg.substeps
-  return dict(backend=backend_name, num_envs=n, compile_s=round(max(first - steady, 0), 1),
+  return dict(backend=backend_name, impl=getattr(backend, "impl", "c"), num_envs=n, compile_s=round(max(first - steady, 0), 1),
               env_steps_per_s=round(steps / steady),
               decisions_per_s=round((int(carry.train.decisions) - d0) / steady),
               episodes_per_s=round((int(carry.train.episodes) - e0) / steady, 1),
@@ -92,18 +93,21 @@ def main() -> None:
   p.add_argument("--ticks", type=common.positive_int, default=50,
                  help="control ticks (20 steps each) timed")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
-  p.add_argument("--threads", type=int, default=None)
+  p.add_argument("--threads", type=common.positive_int, default=None)
+  p.add_argument("--physics-impl", nargs="+", choices=("auto", "warp", "jax"), default=["auto"],
+                 help="mjx backend: the MJX implementations to time, side by side")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   rows = []
-  for n in a.num_envs:
+  impls = a.physics_impl if a.backend == "mjx" else [None]
+  for impl, n in [(i, n) for i in impls for n in a.num_envs]:
     try:
-      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads)
+      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl)
     except Exception as e:  # Out of device memory ends the sweep, it is a result too.
-      print(f"num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
-      break
+      print(f"{impl} num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
+      continue
     if a.split and a.backend == "mjx":
       phys = physics_only(r["_backend"], r["_carry"], a.ticks)
       qup = qupdate_only(a.state_spec, n, a.ticks)
@@ -116,15 +120,15 @@ def main() -> None:
     r = {k: v for k, v in r.items() if not k.startswith("_")}
     r.update(common.versions())
     print(r, flush=True)
+    common.write_csv(a.out / "throughput.csv", [r])
     rows.append(r)
   if not rows:
     raise SystemExit(f"throughput: no size ran (first: {a.num_envs[0]} envs)")
-  common.write_csv(a.out / "throughput.csv", rows)
   common.plot(a.out / "throughput.png", rows, "num_envs",
               ["env_steps_per_s", "physics_steps_per_s"], f"{a.backend} throughput",
               "env-steps/s")
   if a.results:
-    keep = [{k: r[k] for k in r if k not in ("jax", "mujoco", "python", "host_cpus")}
+    keep = [{k: r[k] for k in r if k not in ("jax", "mujoco", "warp", "python", "host_cpus")}
             for r in rows]
     common.append_results(a.results, f"throughput ({a.backend}, {a.state_spec} spec)", keep)
 

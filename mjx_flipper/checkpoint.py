@@ -126,7 +126,8 @@ def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   return q, cfg.state
 
 
-def check_compatible(saved: dict, current: dict, keys=("env", "backend", "num_envs")) -> None:
+def check_compatible(saved: dict, current: dict,
+                     keys=("env", "backend", "num_envs", "physics_impl")) -> None:
   plain = lambda d: json.loads(json.dumps(d))  # Tuples and lists compare equal after this.
   saved, current = plain(saved), plain(current)
   for k in keys:

@@ -46,11 +46,12 @@ class CpuBackend:
     self.datas: list[mujoco.MjData] = [None] * num_envs
     self._tick = jax.jit(lambda t, e, m, f: learner.tick(cfg, t, e, m, f), donate_argnums=0)
     self._targets = jax.jit(learner.flipper_targets)
-    self._drive = world.drive_ctrl(self.ids, cfg.speed, 0.0, cfg.world.robot)
+    self._belts = world.track_surfacevel(cfg.speed, 0.0, cfg.world.robot)
 
   def _reset_world(self, i: int, stair: learner.Stairs) -> None:
     s = _stair(stair, i, self.cfg.world.n_boxes)
     m = world.compile_with_stair(self.cfg.world, s)
+    m.geom_surfacevel[self.ids.track_geoms] = self._belts
     d = mujoco.MjData(m)
     d.qpos[:7] = world.start_pose(s, self.cfg.world.robot)
     mujoco.mj_forward(m, d)
@@ -80,7 +81,6 @@ class CpuBackend:
     ids = self.ids
     front, rear = (np.asarray(x) for x in self._targets(env))
     ctrl = np.zeros((self.n, self.models[0].nu))
-    ctrl[:, ids.drive_actuators] = self._drive
     ctrl[:, ids.front_flipper_actuators] = np.deg2rad(front)[:, None]
     ctrl[:, ids.rear_flipper_actuators] = np.deg2rad(rear)[:, None]
     chunks = np.array_split(np.arange(self.n), self.threads)

@@ -2,6 +2,16 @@
 
 Each env's stair is its own `geom_pos` rows (`randomize`), so one compiled model serves all
 stairs; a reset writes new rows and a fresh robot state for that env only.
+
+Two implementations of MJX step the worlds (`IMPLS`):
+  * `warp` (MJX-Warp, MuJoCo Warp's kernels behind JAX): moves the tracks' surfaces natively,
+    solves only each world's active constraint rows. The default on a GPU. Its world-body
+    geoms are static (their poses are computed once in `make_data`), so the stair boxes'
+    poses are written into `data.geom_xpos` at every reset; its contacts are one pooled buffer
+    for all worlds (fields in `DATA_NON_VMAP`), which a reset leaves alone.
+  * `jax` (MJX's JAX implementation): ignores `surfacevel`, so it steps through
+    `surfacevel.step`, a shim that adds the belts' velocity as C MuJoCo does. The default on a
+    CPU, where it measured faster than Warp's CPU kernels (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -14,8 +24,26 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 from mujoco import mjx
 
-from mjx_flipper import learner, measure, world
+from mjx_flipper import learner, measure, surfacevel, world
 from terrains import stairs as stairs_lib
+
+IMPLS = ("jax", "warp")
+# Contacts and constraint rows a world may hold under Warp (hard caps: rows past `NJMAX` are
+# dropped). Random stairs make at most ~20 contacts (4 rows each) and 8 joint-limit rows.
+NACON_PER_WORLD = 32
+NJMAX = 160
+
+
+def default_impl() -> str:
+  """`warp` where JAX runs on a GPU, else `jax`."""
+  return "warp" if jax.default_backend() in ("gpu", "cuda") else "jax"
+
+
+def _warp_pooled(path) -> bool:
+  """Whether a Data leaf (by tree path) is Warp's buffer shared by all worlds (no env axis)."""
+  from mujoco.mjx.warp import types as warp_types
+  from mujoco.mjx._src.types import tree_path_to_attr_str
+  return tree_path_to_attr_str(path) in warp_types.DATA_NON_VMAP
 
 
 class Carry(NamedTuple):
@@ -32,13 +60,22 @@ def randomize(mx: mjx.Model, geom_pos):
   return mx.tree_replace({"geom_pos": geom_pos}), in_axes
 
 
-def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: bool = False):
+def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: bool = False,
+              geom_surfacevel: jax.Array | None = None):
   """One world's control tick: `substeps` MJX steps. The learner reads the sensors after the
-  last one only, so the others skip them (the rangefinders cast 12 rays at every geom)."""
+  last one only, so the others skip them (the rangefinders cast 12 rays at every geom).
+
+  `geom_surfacevel` (ngeom, 6): the JAX impl's belt speeds (`surfacevel.step`); Warp reads
+  them from the model.
+  """
   quiet = m if sensors_every_substep else m.tree_replace(
       {"opt.disableflags": m.opt.disableflags | mjx.DisableBit.SENSOR})
-  d = jax.lax.fori_loop(0, substeps - 1, lambda _, x: mjx.step(quiet, x), d)
-  return mjx.step(m, d)
+  if geom_surfacevel is None:
+    step = mjx.step
+  else:
+    step = lambda model, data: surfacevel.step(model, data, geom_surfacevel)
+  d = jax.lax.fori_loop(0, substeps - 1, lambda _, x: step(quiet, x), d)
+  return step(m, d)
 
 
 class MjxBackend:
@@ -46,21 +83,45 @@ class MjxBackend:
 
   name = "mjx"
 
-  def __init__(self, cfg: learner.EnvConfig, num_envs: int, devices: int | None = None):
-    """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding)."""
+  def __init__(self, cfg: learner.EnvConfig, num_envs: int, devices: int | None = None,
+               impl: str | None = None):
+    """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
+    `impl`: `warp` or `jax` (default `default_impl()`)."""
     self.cfg, self.n = cfg, num_envs
+    self.impl = impl or default_impl()
+    if self.impl not in IMPLS:
+      raise ValueError(f"unknown physics impl {self.impl!r}; choose {' or '.join(IMPLS)}")
     devs = jax.devices()[:devices] if devices else jax.devices()
     if devices and len(devs) < devices:
       raise ValueError(f"--devices {devices}: JAX sees only {len(devs)} devices")
     if num_envs % len(devs):
       raise ValueError(f"--num-envs {num_envs} must be a multiple of the {len(devs)} devices")
+    if self.impl == "warp" and len(devs) > 1:
+      # Warp's contacts are one buffer per device, not per env: not yet split by shard_map.
+      raise ValueError("--physics-impl warp runs on one device; pass --devices 1 or "
+                       "--physics-impl jax to shard")
     self.mesh = jax.sharding.Mesh(np.array(devs), ("envs",)) if len(devs) > 1 else None
     self.shard = learner.Shard("envs" if self.mesh else None)
     self.model = world.build_model(cfg.world)
+    self.model.geom_surfacevel[world.Ids.of(self.model).track_geoms] = world.track_surfacevel(
+        cfg.speed, 0.0, cfg.world.robot)
     self.ids = world.Ids.of(self.model)
     local = jax.local_devices()[0]  # With several hosts, devices()[0] may be another's.
-    self.mx = mjx.put_model(self.model, device=local)
-    self.template = mjx.make_data(self.mx, device=local)
+    if self.impl == "warp":
+      import warp
+      warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
+      self.mx = mjx.put_model(self.model, device=local, impl="warp")
+      # Overflow warnings are a printf per world and step: slow on a GPU.
+      self.mx = self.mx.tree_replace({"opt._impl.warn_overflow": 0})
+      self.template = jax.jit(jax.vmap(lambda _: mjx.make_data(
+          self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * num_envs,
+          njmax=NJMAX)))(jnp.arange(num_envs))
+      self.surfacevel = None
+    else:
+      self.mx = mjx.put_model(self.model, device=local)
+      single = mjx.make_data(self.mx, device=local)
+      self.template = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), single)
+      self.surfacevel = jnp.asarray(self.model.geom_surfacevel, jnp.float32)
     self.rcfg = cfg.world.robot
     self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
 
@@ -70,7 +131,7 @@ class MjxBackend:
     rc = self.rcfg
     start_h = jnp.where(stair.direction == learner.DESCEND, stair.n_steps * stair.rise, 0.0)
     base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), rc)  # Pose on flat ground.
-    qpos = jnp.broadcast_to(self.template.qpos, (stair.rise.shape[0], self.model.nq))
+    qpos = jnp.broadcast_to(self.template.qpos[0], (stair.rise.shape[0], self.model.nq))
     qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
     return qpos.at[:, 2].add(start_h)
 
@@ -80,9 +141,20 @@ class MjxBackend:
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
   def _fresh_data(self, stair):
-    n = stair.rise.shape[0]
-    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
-    return data.replace(qpos=self._start_qpos(stair))
+    data = self.template.replace(qpos=self._start_qpos(stair))
+    if self.impl == "warp":
+      # World-body geoms are static under Warp: their poses are data, written here.
+      boxes = learner.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
+      data = data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(boxes))
+    return data
+
+  def _pick(self, reset, fresh: mjx.Data, data: mjx.Data) -> mjx.Data:
+    """`fresh` where `reset` (n,), else `data`; Warp's pooled contact buffer stays as it is."""
+    def pick(path, f, x):
+      if self.impl == "warp" and _warp_pooled(path):
+        return x
+      return jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
+    return jax.tree_util.tree_map_with_path(pick, fresh, data)
 
   def init(self, key, stair: learner.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
@@ -99,8 +171,6 @@ class MjxBackend:
     ids = self.ids
     front, rear = learner.flipper_targets(env)
     ctrl = jnp.zeros((env.action.shape[0], self.model.nu), jnp.float32)
-    drive = jnp.asarray(world.drive_ctrl(ids, self.cfg.speed, 0.0, self.rcfg), jnp.float32)
-    ctrl = ctrl.at[:, ids.drive_actuators].set(drive)
     ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
     return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
 
@@ -109,7 +179,7 @@ class MjxBackend:
     model, in_axes = randomize(self.mx, geom_pos)
 
     def one_world(m, d, c):
-      return step_tick(m, d.replace(ctrl=c), self.cfg.substeps)
+      return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, geom_surfacevel=self.surfacevel)
 
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 
@@ -120,10 +190,8 @@ class MjxBackend:
     meas = measure.from_sensordata(data.sensordata, self.ids)
     train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite,
                                                self.shard)
-    fresh = self._fresh_data(env.stair)
-    pick = lambda f, x: jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
-    data = jax.tree.map(pick, fresh, data)
-    geom_pos = pick(self._geom_pos(env.stair), carry.geom_pos)
+    data = self._pick(reset, self._fresh_data(env.stair), data)
+    geom_pos = jnp.where(reset[:, None, None], self._geom_pos(env.stair), carry.geom_pos)
     return Carry(train, env, geom_pos, data), episodes
 
   def _scan(self, carry: Carry, n_ticks: int):
@@ -157,6 +225,33 @@ class MjxBackend:
   def _shardings(self, carry: Carry):
     return jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(carry),
                         is_leaf=lambda x: isinstance(x, P))
+
+  # -- fixed-pose rollouts (parity with C MuJoCo, baselines) ---------------------------------
+  def rollout_fixed(self, stair: learner.Stairs, front_deg, rear_deg, n_ticks: int):
+    """Every world (n = self.n) on its stair with flippers held at (front, rear) deg (n,).
+
+    Returns sensordata (n_ticks + 1, n, nsensordata): at the start and after each tick.
+    """
+    front = jnp.broadcast_to(jnp.asarray(front_deg, jnp.float32), (self.n,))
+    rear = jnp.broadcast_to(jnp.asarray(rear_deg, jnp.float32), (self.n,))
+    ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
+    ctrl = ctrl.at[:, self.ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
+    ctrl = ctrl.at[:, self.ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
+    geom_pos = self._geom_pos(stair)
+
+    @jax.jit
+    def run(data):
+      model, in_axes = randomize(self.mx, geom_pos)
+      start = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors, no motion.
+
+      def tick(d, _):
+        d = self.physics(geom_pos, d, ctrl)
+        return d, d.sensordata
+
+      _, trace = jax.lax.scan(tick, data, None, length=n_ticks)
+      return jnp.concatenate([start.sensordata[None], trace])
+
+    return run(self._fresh_data(stair))
 
   # -- checkpoint ---------------------------------------------------------------------------
   PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "time", "qacc_warmstart")

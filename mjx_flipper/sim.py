@@ -57,7 +57,8 @@ class CpuSim:
 
   def apply(self, cmd: Command) -> None:
     d, ids = self.data, self.ids
-    d.ctrl[ids.drive_actuators] = world.drive_ctrl(ids, cmd.speed, cmd.yaw_rate, self.cfg.robot)
+    self.model.geom_surfacevel[ids.track_geoms] = world.track_surfacevel(
+        cmd.speed, cmd.yaw_rate, self.cfg.robot)
     d.ctrl[ids.front_flipper_actuators] = np.deg2rad(cmd.front_deg)
     d.ctrl[ids.rear_flipper_actuators] = np.deg2rad(cmd.rear_deg)
 

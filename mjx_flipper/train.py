@@ -64,6 +64,8 @@ def parser() -> argparse.ArgumentParser:
                  help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
+  p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto",
+                 help="mjx backend: MJX-Warp or MJX-JAX (auto: warp on a GPU, jax on a CPU)")
   p.add_argument("--threads", type=_positive_int, default=None, help="cpu backend threads")
   p.add_argument("--devices", type=_positive_int, default=None,
                  help="mjx backend: shard the envs over this many devices (default: all)")
@@ -167,11 +169,19 @@ def barrier(name: str) -> None:
   distributed.global_state.client.wait_at_barrier(f"{name}-{_BARRIERS[0]}", 3_600_000)
 
 
-def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None):
+def pick_impl(backend: str, impl: str) -> str | None:
+  """The MJX implementation a run uses (None for the cpu backend)."""
+  if backend != "mjx":
+    return None
+  from mjx_flipper import mjx_backend
+  return mjx_backend.default_impl() if impl in (None, "auto") else impl
+
+
+def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None):
   if backend == "mjx":
     from mjx_flipper import mjx_backend
     try:
-      return mjx_backend.MjxBackend(cfg, num_envs, devices)
+      return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl))
     except ValueError as e:
       raise SystemExit(f"error: {e}") from None
   from mjx_flipper import cpu_backend
@@ -210,24 +220,25 @@ def _train(args) -> int:
   cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
                           terrain=args.terrain,
                           world=world.WorldConfig(n_boxes=learner.n_boxes_for(args.terrain)))
+  impl = pick_impl(backend_name, args.physics_impl)
   config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
-                                  seed=args.seed)
+                                  seed=args.seed, physics_impl=impl)
   if args.resume:
     try:
       saved = checkpoint.read_config(out)
       cfg = checkpoint.env_config_from(saved)
       config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
-                                      seed=saved.get("seed"))
+                                      seed=saved.get("seed"), physics_impl=impl)
       checkpoint.check_compatible(saved, config)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}")
   print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
-        f" JAX on {jax.default_backend()})")
+        f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec if not args.resume else '(from checkpoint)'}: "
         f"{cfg.state.describe()}")
   if jax.process_count() > 1 and backend_name != "mjx":
     raise SystemExit("error: multi-host training needs --backend mjx")
-  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices)
+  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl)
   csv_path = out / "episodes.csv"
   mgr = checkpoint.manager(out)
 

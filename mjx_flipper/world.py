@@ -17,7 +17,7 @@ import numpy as np
 from mjx_flipper import robot
 from terrains import stairs as stairs_lib
 
-START_GAP = 0.5  # m from the robot's front rollers to the first step edge at reset.
+START_GAP = 0.5  # m (+ a track radius) from the chassis front to the first step edge at reset.
 GOAL_MARGIN = 0.7  # m the base must pass the last step edge: the whole robot is then past it.
 
 
@@ -87,8 +87,7 @@ class Ids:
   quat_adr: int
   gps_adr: int
   flipper_angle_adr: np.ndarray  # (4,)
-  drive_actuators: np.ndarray  # (n_rollers,)
-  drive_is_left: np.ndarray  # (n_rollers,) bool: roller on the robot's left (+y) side
+  track_geoms: np.ndarray  # (len(robot.TRACK_GEOMS),) geoms whose surface moves
   front_flipper_actuators: np.ndarray  # (2,)
   rear_flipper_actuators: np.ndarray  # (2,)
   base_qpos_adr: int
@@ -99,16 +98,13 @@ class Ids:
     def sadr(name):
       return int(m.sensor_adr[m.sensor(name).id])
     n_boxes = sum(1 for i in range(m.ngeom) if m.geom(i).name.startswith("stair_box"))
-    drive = [i for i in range(m.nu) if "roller" in m.actuator(i).name]
-    left = [robot.roller_is_left(m.actuator(i).name) for i in drive]
     return Ids(
         box_geoms=np.array([m.geom(box_name(i)).id for i in range(n_boxes)]),
         rangefinder_adr=np.array([sadr(n) for n in robot.RANGEFINDER_NAMES]),
         quat_adr=sadr("imu_quat"),
         gps_adr=sadr("gps"),
         flipper_angle_adr=np.array([sadr(f"{n}_angle") for n in robot.FLIPPERS]),
-        drive_actuators=np.array(drive),
-        drive_is_left=np.array(left, dtype=bool),
+        track_geoms=np.array([m.geom(n).id for n in robot.TRACK_GEOM_NAMES]),
         front_flipper_actuators=np.array([m.actuator(n).id for n in robot.FRONT_FLIPPERS]),
         rear_flipper_actuators=np.array([m.actuator(n).id for n in robot.REAR_FLIPPERS]),
         base_qpos_adr=int(m.jnt_qposadr[m.joint(robot.BASE).id]),
@@ -134,13 +130,13 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
 def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = robot.RobotConfig(),
                x_offset: float = 0.0, yaw: float = 0.0) -> np.ndarray:
   """Free-joint qpos (7,) that sets the robot down on the start landing, facing +x."""
-  x = -START_GAP - cfg.chassis_length / 2 - cfg.roller_radius + x_offset
-  # Base centre above the ground: rollers sit at -h/2 + 0.02 under it.
-  z = stair.start_height + cfg.roller_radius + cfg.chassis_height / 2 - 0.02 + 0.01
+  x = -START_GAP - cfg.chassis_length / 2 - cfg.track_radius + x_offset
+  # Base centre above the ground: the tracks' axis is at `axle_z` under it.
+  z = stair.start_height + cfg.track_radius - cfg.axle_z + 0.01
   return np.array([x, 0.0, z, np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def drive_ctrl(ids: Ids, speed: float, yaw_rate: float, cfg: robot.RobotConfig) -> np.ndarray:
-  """Surface speed per drive actuator (n_rollers,) for a forward speed and a yaw rate."""
-  half_track = cfg.track_y
-  return np.where(ids.drive_is_left, speed - yaw_rate * half_track, speed + yaw_rate * half_track)
+def track_surfacevel(speed: float, yaw_rate: float, cfg: robot.RobotConfig) -> np.ndarray:
+  """Surface velocity rows (n_track_geoms, 6) for a forward speed (m/s) and a yaw rate (rad/s,
+  positive turns left), written to `model.geom_surfacevel[ids.track_geoms]`."""
+  return robot.track_surfacevel(speed - yaw_rate * cfg.track_y, speed + yaw_rate * cfg.track_y, cfg)

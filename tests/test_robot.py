@@ -12,12 +12,30 @@ def _tipped(trace):
   return np.abs(trace.roll).max() > 45 or np.abs(trace.pitch).max() > 68
 
 
+def test_continuous_tracks_add_no_dofs():
+  m = world.build_model()
+  assert m.nv == 10  # Free base (6) + four flipper hinges; the sphere-roller robot had 44.
+  assert m.nu == 4  # Flipper servos only: the belts are surface velocities.
+  ids = world.Ids.of(m)
+  assert np.count_nonzero(np.abs(m.geom_surfacevel[ids.track_geoms]).sum(-1)) == len(ids.track_geoms)
+
+
 def test_drives_straight_at_commanded_speed_on_flat_ground():
   cs = sim.CpuSim(stairs.stairs(1, 0.0, 0.3))
   tr = cs.run(sim.fixed(0, 0, speed=0.3), 6.0)
   speed = (tr.pos[-1, 0] - tr.pos[10, 0]) / (tr.t[-1] - tr.t[10])
-  assert speed == pytest.approx(0.3, rel=0.15)
+  assert speed == pytest.approx(0.3, rel=0.05)
   assert abs(tr.pos[-1, 1]) < 0.02
+  back = sim.CpuSim(stairs.stairs(1, 0.0, 0.3))
+  tr = back.run(sim.fixed(0, 0, speed=-0.2), 4.0)
+  assert (tr.pos[-1, 0] - tr.pos[10, 0]) / (tr.t[-1] - tr.t[10]) == pytest.approx(-0.2, rel=0.05)
+
+
+def test_turns_in_place():
+  cs = sim.CpuSim(stairs.stairs(1, 0.0, 0.3))
+  tr = cs.run(lambda t, meas: sim.Command(0, 0, speed=0.0, yaw_rate=0.5), 4.0)
+  assert tr.yaw[-1] > 30.0  # Left turn; skid steering slips, so less than the 115 deg asked.
+  assert np.linalg.norm(tr.pos[-1, :2] - tr.pos[0, :2]) < 0.05
 
 
 def test_climbs_a_10cm_step_with_flippers_at_45_deg():
@@ -47,7 +65,7 @@ def test_descends_random_stairs_without_tipping(seed):
 
 def _scripted_single_step(t, meas):
   x = meas.pos[0]
-  if x < -0.15:
+  if x < -0.4:
     return sim.Command(40, 0)  # Front up onto the step.
   if x < 0.45:
     return sim.Command(0, -40)  # Rear pushes the back up.
@@ -65,6 +83,26 @@ def test_single_step_preset_fixed_fails_scripted_climbs():
   assert tr.pos[-1, 0] > 0.45
   assert tr.pos[-1, 2] - z0 == pytest.approx(stair.rise, abs=0.03)
   assert not _tipped(tr)
+
+
+@pytest.mark.parametrize("direction", ["climb", "descend"])
+def test_fixed_45_deg_climbs_and_descends_the_building_stair(direction):
+  stair = stairs.preset("multi-step", direction)  # 5 x 0.16 / 0.28 m.
+  cs = sim.CpuSim(stair)
+  z0 = cs.measurement().pos[2]
+  tr = cs.run(sim.fixed(45, 45), 30.0, stop=cs.reached_goal)
+  assert cs.reached_goal(cs.measurement())
+  sign = 1 if direction == "climb" else -1
+  total = stairs.MULTI_STEP["n_steps"] * stairs.MULTI_STEP["rise"]
+  assert tr.pos[-1, 2] - z0 == pytest.approx(sign * total, abs=0.03)
+  assert not _tipped(tr)
+
+
+def test_fixed_45_deg_fails_the_lidar_stair_as_in_the_paper():
+  stair = stairs.stairs(7, 0.19, 0.25, n_boxes=7)  # The scanned stair's steps.
+  cs = sim.CpuSim(stair)
+  cs.run(sim.fixed(45, 45), 40.0, stop=cs.reached_goal)
+  assert not cs.reached_goal(cs.measurement())
 
 
 def test_front_rangefinders_read_the_distance_to_a_step():
@@ -89,20 +127,3 @@ def test_every_stair_compiles_to_the_same_structure():
   assert a.ngeom == b.ngeom == c.ngeom
   assert a.nbody == b.nbody and a.nu == b.nu and a.nsensordata == b.nsensordata
   assert not np.allclose(a.geom_pos, b.geom_pos)
-
-
-def test_mjx_and_c_mujoco_agree_over_the_first_second():
-  from mujoco import mjx
-  import jax
-  cs = sim.CpuSim(stairs.stairs(5, 0.1, 0.2))
-  cs.apply(sim.Command(45, 45))
-  mx = mjx.put_model(cs.model)
-  dx = mjx.put_data(cs.model, cs.data)
-  step = jax.jit(lambda d: jax.lax.fori_loop(0, 200, lambda _, x: mjx.step(mx, x), d))
-  dx = step(dx)
-  mujoco.mj_step(cs.model, cs.data, nstep=200)
-  # Tolerance: float32 MJX vs float64 C on rolling contacts, measured 7 mm after 1 s.
-  np.testing.assert_allclose(np.asarray(dx.qpos[:3]), cs.data.qpos[:3], atol=0.02)
-  m_mjx = measure.from_sensordata(np.asarray(dx.sensordata), cs.ids)
-  m_c = measure.from_sensordata(cs.data.sensordata.copy(), cs.ids)
-  np.testing.assert_allclose(m_mjx.pitch, m_c.pitch, atol=2.0)

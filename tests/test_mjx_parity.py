@@ -1,0 +1,100 @@
+"""MJX (both implementations) steps the same robot as C MuJoCo: poses, outcomes, sensors."""
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_flipper import learner, measure, mjx_backend, sim
+from terrains import stairs
+
+CFG = learner.EnvConfig()
+# (stair, pose) pairs for the outcome test: random stairs of the training distribution, both
+# directions, two fixed poses.
+N_STAIRS = 10
+POSES = ((45.0, 45.0), (40.0, 0.0))
+EPISODE_S = 20.0
+
+
+def _pairs():
+  rng = np.random.default_rng(7)
+  rows = []
+  for i in range(N_STAIRS):
+    rise, tread = rng.uniform(*stairs.RANDOM_RISE), rng.uniform(*stairs.RANDOM_TREAD)
+    for direction in (learner.CLIMB, learner.DESCEND):
+      for front, rear in POSES:
+        rows.append((rise, tread, direction, front, rear))
+  return rows
+
+
+def _stairs_of(rows):
+  a = np.array(rows, dtype=np.float64)
+  return learner.Stairs(jnp.full(len(rows), stairs.RANDOM_STEPS, jnp.int32),
+                        jnp.asarray(a[:, 0], jnp.float32), jnp.asarray(a[:, 1], jnp.float32),
+                        jnp.asarray(a[:, 2], jnp.int32))
+
+
+def _c_stair(rise, tread, direction):
+  return stairs.stairs(stairs.RANDOM_STEPS, rise, tread,
+                       "climb" if direction == learner.CLIMB else "descend")
+
+
+def _outcome(goal: bool, tipped: bool) -> str:
+  return "tip" if tipped else ("success" if goal else "stall")
+
+
+def _mjx_outcomes(impl, rows, seconds):
+  backend = mjx_backend.MjxBackend(CFG, len(rows), devices=1, impl=impl)
+  st = _stairs_of(rows)
+  a = np.array(rows)
+  trace = np.asarray(backend.rollout_fixed(st, a[:, 3], a[:, 4], int(seconds / CFG.control_dt)))
+  meas = measure.from_sensordata(trace, backend.ids)
+  out = []
+  for k, (rise, tread, direction, _, _) in enumerate(rows):
+    edge = _c_stair(rise, tread, direction).last_edge
+    reached = np.flatnonzero(meas.pos[:, k, 0] > edge + 0.7)
+    end = reached[0] + 1 if reached.size else trace.shape[0]  # C stops at the goal too.
+    tipped = (np.abs(meas.roll[:end, k]) > CFG.reward.roll_limit).any() or (
+        np.abs(meas.pitch[:end, k]) > CFG.reward.pitch_limit).any()
+    out.append(_outcome(reached.size > 0, tipped))
+  return out, trace, backend
+
+
+def _c_outcome(rise, tread, direction, front, rear, seconds):
+  cs = sim.CpuSim(_c_stair(rise, tread, direction))
+  tr = cs.run(sim.fixed(front, rear, CFG.speed), seconds, CFG.control_dt, stop=cs.reached_goal)
+  tipped = (np.abs(tr.roll) > CFG.reward.roll_limit).any() or (
+      np.abs(tr.pitch) > CFG.reward.pitch_limit).any()
+  return _outcome(cs.reached_goal(cs.measurement()), tipped)
+
+
+@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
+  rows = [(0.12, 0.18, learner.CLIMB, 45.0, 45.0), (0.2, 0.16, learner.DESCEND, 40.0, 0.0),
+          (0.25, 0.15, learner.CLIMB, 20.0, -20.0), (0.0, 0.2, learner.CLIMB, 0.0, 0.0)]
+  _, trace, backend = _mjx_outcomes(impl, rows, 1.0)
+  ids = backend.ids
+  for k, (rise, tread, direction, front, rear) in enumerate(rows):
+    cs = sim.CpuSim(_c_stair(rise, tread, direction))
+    start = cs.data.sensordata.copy()
+    cs.apply(sim.Command(front, rear, CFG.speed))
+    mujoco.mj_step(cs.model, cs.data, nstep=int(1.0 / cs.model.opt.timestep))
+    for sd_mjx, sd_c in ((trace[0, k], start), (trace[-1, k], cs.data.sensordata)):
+      m_mjx, m_c = (measure.from_sensordata(np.asarray(x, np.float64), ids) for x in (sd_mjx, sd_c))
+      np.testing.assert_allclose(m_mjx.pos, m_c.pos, atol=0.02)  # Base within 2 cm.
+      hit_mjx, hit_c = np.isfinite(m_mjx.ranges), np.isfinite(m_c.ranges)
+      np.testing.assert_array_equal(hit_mjx, hit_c)  # Misses agree ...
+      np.testing.assert_allclose(m_mjx.ranges[hit_c], m_c.ranges[hit_c], atol=0.01)  # ... hits 1 cm.
+    assert cs.data.qpos[0] - start[ids.gps_adr] > 0.2  # The belts drove it (0.3 m/s).
+
+
+def test_warp_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs():
+  rows = _pairs()
+  assert len(rows) == 40
+  mjx_out, _, _ = _mjx_outcomes("warp", rows, EPISODE_S)
+  c_out = [_c_outcome(*r, EPISODE_S) for r in rows]
+  agree = sum(a == b for a, b in zip(mjx_out, c_out))
+  print(f"warp vs C: {agree} of {len(rows)} (stair, pose) outcomes agree; C: "
+        f"{ {o: c_out.count(o) for o in set(c_out)} }")
+  assert agree >= 0.95 * len(rows)
+  assert len(set(c_out)) > 1  # The set holds both passes and failures, or it tests little.
