@@ -21,13 +21,14 @@ def main() -> None:
   p.add_argument("--cpu-envs", type=common.positive_int, default=256)
   p.add_argument("--ticks", type=common.positive_int, default=50)
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
+  p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto")
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
-  mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec)
+  mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec, impl=a.physics_impl)
   cpu = throughput.full_tick("cpu", a.cpu_envs, max(5, a.ticks // 5), a.state_spec,
                              os.cpu_count())
   ratio = mjx["env_steps_per_s"] / cpu["env_steps_per_s"]
-  row = dict(mjx_envs=a.mjx_envs, mjx_env_steps_per_s=mjx["env_steps_per_s"],
+  row = dict(impl=mjx["impl"], mjx_envs=a.mjx_envs, mjx_env_steps_per_s=mjx["env_steps_per_s"],
              cpu_envs=a.cpu_envs, cpu_threads=os.cpu_count(),
              cpu_env_steps_per_s=cpu["env_steps_per_s"], ratio_mjx_over_c=round(ratio, 2))
   print(row)

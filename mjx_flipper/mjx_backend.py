@@ -113,14 +113,14 @@ class MjxBackend:
       self.mx = mjx.put_model(self.model, device=local, impl="warp")
       # Overflow warnings are a printf per world and step: slow on a GPU.
       self.mx = self.mx.tree_replace({"opt._impl.warn_overflow": 0})
+      # Batched by vmap, as MJX-Warp wants: its contact buffer is pooled over the worlds.
       self.template = jax.jit(jax.vmap(lambda _: mjx.make_data(
           self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * num_envs,
           njmax=NJMAX)))(jnp.arange(num_envs))
       self.surfacevel = None
     else:
       self.mx = mjx.put_model(self.model, device=local)
-      single = mjx.make_data(self.mx, device=local)
-      self.template = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), single)
+      self.template = mjx.make_data(self.mx, device=local)  # One world; broadcast on use.
       self.surfacevel = jnp.asarray(self.model.geom_surfacevel, jnp.float32)
     self.rcfg = cfg.world.robot
     self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
@@ -131,7 +131,8 @@ class MjxBackend:
     rc = self.rcfg
     start_h = jnp.where(stair.direction == learner.DESCEND, stair.n_steps * stair.rise, 0.0)
     base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), rc)  # Pose on flat ground.
-    qpos = jnp.broadcast_to(self.template.qpos[0], (stair.rise.shape[0], self.model.nq))
+    qpos = jnp.broadcast_to(jnp.asarray(self.model.qpos0, jnp.float32),
+                            (stair.rise.shape[0], self.model.nq))
     qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
     return qpos.at[:, 2].add(start_h)
 
@@ -141,6 +142,11 @@ class MjxBackend:
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
   def _fresh_data(self, stair):
+    """Start states of the worlds on `stair` (n,): all of them, or one device's block."""
+    if self.impl == "jax":
+      n = stair.rise.shape[0]
+      data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
+      return data.replace(qpos=self._start_qpos(stair))
     data = self.template.replace(qpos=self._start_qpos(stair))
     if self.impl == "warp":
       # World-body geoms are static under Warp: their poses are data, written here.

@@ -35,7 +35,7 @@ def test_throughput_writes_csv_png_and_a_dated_results_table(tmp_path):
   assert (tmp_path / "throughput.png").stat().st_size > 0
   table = (tmp_path / "R.md").read_text()
   assert "throughput (cpu, tiny spec)" in table and "mujoco 3." in table
-  assert "| cpu | 4 |" in table
+  assert "| cpu | c | 4 |" in table
 
 
 @pytest.mark.parametrize("args", [("--num-envs", "0"), ("--state-spec", "huge")])

@@ -27,13 +27,14 @@ def test_angular_velocity_metrics_match_hand_computation():
 
 
 def rule_table(st=spec.TINY):
-  """A known good rule: front flippers up (+40/0) when level, rear pushes (0/-40) when the
-  nose is up 10 deg or more."""
+  """A known good rule: front flippers up (+20/0) when level, rear pushes (0/-40) when the
+  nose is up 10 deg or more. (At +40 the continuous-track robot stands on its front flippers
+  before a 0.16 m riser and stalls.)"""
   q = np.zeros((st.n_states, spec.N_ACTIONS), np.float32)
   pitch_feature = len(st.rangefinders) + 1
   for idx, digits in enumerate(itertools.product(*[range(r) for r in st.radices])):
     nose_up = digits[pitch_feature] >= 5
-    q[idx, spec.action_of(0.0, -40.0) if nose_up else spec.action_of(40.0, 0.0)] = 1.0
+    q[idx, spec.action_of(0.0, -40.0) if nose_up else spec.action_of(20.0, 0.0)] = 1.0
   return q
 
 

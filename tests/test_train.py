@@ -152,8 +152,8 @@ def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
   ctrl = backend._ctrl(carry.env)
   got = jax.jit(backend.physics)(carry.geom_pos, carry.data, ctrl)
   model, in_axes = mjx_backend.randomize(backend.mx, carry.geom_pos)
-  every = lambda m, d, c: jax.lax.fori_loop(0, cfg.substeps, lambda _, x: mjx.step(m, x),
-                                            d.replace(ctrl=c))
+  every = lambda m, d, c: mjx_backend.step_tick(m, d.replace(ctrl=c), cfg.substeps, True,
+                                                backend.surfacevel)
   want = jax.jit(jax.vmap(every, in_axes=(in_axes, 0, 0)))(model, carry.data, ctrl)
   assert float(jnp.abs(got.sensordata).max()) > 0
   np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-5)
