@@ -68,13 +68,23 @@ def write_config(run_dir: Path, config: dict) -> None:
 
 
 def read_config(run_dir: Path) -> dict:
+  """The run's config.json, checked to rebuild an `EnvConfig` (else one-line CheckpointError)."""
   path = Path(run_dir) / "config.json"
   if not path.is_file():
     raise CheckpointError(f"{run_dir}: no config.json; not a training output directory")
   try:
-    return json.loads(path.read_text())
-  except json.JSONDecodeError as e:
-    raise CheckpointError(f"{path}: corrupt config ({e})") from e
+    config = json.loads(path.read_text())
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise CheckpointError(f"{path}: corrupt config ({type(e).__name__})") from None
+  except OSError as e:
+    raise CheckpointError(f"{path}: unreadable ({e.strerror})") from None
+  if not isinstance(config, dict) or "env" not in config:
+    raise CheckpointError(f"{path}: corrupt config (no 'env' section)")
+  try:
+    env_config_from(config)
+  except (KeyError, TypeError, ValueError, AttributeError) as e:
+    raise CheckpointError(f"{path}: corrupt config ({type(e).__name__}: {e})") from None
+  return config
 
 
 def _to_host(x) -> np.ndarray:
@@ -98,17 +108,38 @@ def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
   mgr.wait_until_finished()
 
 
+def latest_step(run_dir: Path) -> int | None:
+  """The newest complete checkpoint's tick, or None (orbax never lists a half-written one)."""
+  if not (Path(run_dir) / "checkpoints").is_dir():
+    return None
+  mgr = ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints",
+                              options=ocp.CheckpointManagerOptions(create=False))
+  try:
+    return mgr.latest_step()
+  finally:
+    mgr.close()
+
+
 def restore(run_dir: Path, step: int | None = None):
   """(train, env, physics, step) of the newest (or given) checkpoint under run_dir."""
   mgr = manager(run_dir)
-  step = mgr.latest_step() if step is None else step
-  if step is None:
-    raise CheckpointError(f"{run_dir}: no checkpoint found")
   try:
-    tree = mgr.restore(step, args=ocp.args.StandardRestore())
-  except Exception as e:  # Orbax raises many types for a damaged directory.
-    raise CheckpointError(f"{run_dir}: checkpoint {step} is unreadable ({type(e).__name__})") from e
-  train, env, physics = _from_tree(tree)
+    step = mgr.latest_step() if step is None else step
+    if step is None:
+      raise CheckpointError(f"{run_dir}: no checkpoint found")
+    try:
+      tree = mgr.restore(step, args=ocp.args.StandardRestore())
+    except Exception as e:  # Orbax raises many types for a damaged directory.
+      raise CheckpointError(
+          f"{run_dir}: checkpoint {step} is unreadable ({type(e).__name__})") from None
+  finally:
+    # Orbax's async machinery outlives a failed restore and prints "Event loop is closed" at
+    # exit unless the manager is closed here.
+    mgr.close()
+  try:
+    train, env, physics = _from_tree(tree)
+  except (KeyError, TypeError) as e:
+    raise CheckpointError(f"{run_dir}: checkpoint {step} has another layout ({e})") from None
   return train, env, physics, step
 
 

@@ -10,7 +10,9 @@ import argparse
 import csv
 import dataclasses
 import datetime
+import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -51,7 +53,8 @@ def parser() -> argparse.ArgumentParser:
   p = _Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
   p.add_argument("--num-envs", type=_positive_int, default=64, help="worlds stepped in parallel")
   p.add_argument("--episodes", type=_positive_int, default=1000,
-                 help="stop after this many completed episodes (paper: 1000)")
+                 help="stop once at least this many episodes completed (paper: 1000); envs "
+                 "that finish in the same tick all count, so a run may end a few past it")
   p.add_argument("--steps", type=_positive_int, default=None,
                  help="stop after this many control ticks (0.1 s each) instead")
   p.add_argument("--seed", type=int, default=0)
@@ -92,18 +95,67 @@ def pick_backend(name: str) -> str:
   return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu") else "cpu"
 
 
-def _prepare_out(args, primary: bool = True) -> Path:
-  out = args.resume or args.out or Path("runs") / datetime.datetime.now().strftime(
-      "%Y%m%d-%H%M%S")
+# Flags whose value may change when a run is resumed; every other flag must match the run's.
+RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_progress")
+# Flags and the config.json key each is saved under.
+_CONFIG_OF_FLAG = {"state_spec": "state_spec", "terrain": "terrain", "schedule": "schedule",
+                   "seed": "seed", "backend": "backend", "num_envs": "num_envs",
+                   "physics_impl": "physics_impl", "devices": "devices",
+                   "coordinator": None, "num_processes": "num_processes", "process_id": None}
+
+
+def _new_run_dir(args) -> tuple[Path, bool]:
+  """Creates the output dir of a new run atomically (or takes an empty one the user made);
+  refuses one that holds anything. Returns (dir, whether this call created it)."""
+  if args.out is not None:
+    out = args.out
+    try:
+      out.mkdir(parents=True)
+      return out, True
+    except FileExistsError:
+      if not out.is_dir():
+        raise SystemExit(f"error: --out {out} exists and is not a directory") from None
+      if any(out.iterdir()):
+        what = "a run" if (out / "config.json").exists() else "files"
+        raise SystemExit(f"error: --out {out} already holds {what}; use --resume {out} or "
+                         "another --out") from None
+    except OSError as e:
+      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
+    return out, False
+  stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+  for k in range(1, 1000):  # Two runs started in the same second get -2, -3, ...
+    out = Path("runs") / (stamp if k == 1 else f"{stamp}-{k}")
+    try:
+      out.mkdir(parents=True)
+      return out, True
+    except FileExistsError:
+      continue
+    except OSError as e:
+      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
+  raise SystemExit("error: could not find a free runs/<timestamp> dir")
+
+
+def _lock(out: Path):
+  """Holds OUT/.lock for this process's lifetime: one train process per run dir."""
+  import fcntl
   try:
-    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / ".lock", os.O_CREAT | os.O_RDWR, 0o644)
   except OSError as e:
-    raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}")
-  if not os.access(out, os.W_OK):
-    raise SystemExit(f"error: output dir {out} is not writable")
-  if primary and args.resume is None and (out / "config.json").exists():
-    raise SystemExit(f"error: {out} already holds a run; use --resume {out} or another --out")
-  return out
+    raise SystemExit(f"error: output dir {out} is not writable ({e.strerror})") from None
+  try:
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+  except OSError:
+    os.close(fd)
+    raise SystemExit(f"error: another train process is using {out}") from None
+  return fd
+
+
+def _explicit_flags(argv) -> set[str]:
+  """The flags the user gave on the command line (not their defaults)."""
+  p = parser()
+  for action in p._actions:
+    action.default = argparse.SUPPRESS
+  return set(vars(p.parse_args(argv)))
 
 
 def _write_episodes(path: Path, episodes, first_index: int) -> tuple[int, list]:
@@ -118,7 +170,7 @@ def _write_episodes(path: Path, episodes, first_index: int) -> tuple[int, list]:
                  f"{get('ret'):.3f}", int(get("success")), int(get("tipped")), int(get("bad")),
                  f"{get('time'):.1f}"))
   with path.open("a", newline="") as f:
-    csv.writer(f).writerows(rows)
+    csv.writer(f, lineterminator="\n").writerows(rows)  # LF throughout, as the header.
   return len(rows), [r[7] for r in rows]
 
 
@@ -194,7 +246,7 @@ def main(argv=None) -> int:
     print("error: --resume and --init-from exclude each other", file=sys.stderr)
     return 2
   try:
-    return _train(args)
+    return _train(args, _explicit_flags(argv))
   except SystemExit as e:
     if isinstance(e.code, str):
       print(e.code, file=sys.stderr)
@@ -202,47 +254,128 @@ def main(argv=None) -> int:
     raise
 
 
-def _train(args) -> int:
+def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
+  """Refuses a flag given with --resume whose value differs from the run's, naming it."""
+  if "out" in explicit and args.out.resolve() != args.resume.resolve():
+    raise SystemExit("error: --resume continues a run in its own dir; drop --out")
+  for flag in sorted(explicit - set(RESUME_MAY_CHANGE) - {"resume", "out"}):
+    key = _CONFIG_OF_FLAG.get(flag, flag)
+    if key is None:
+      continue
+    given = getattr(args, flag)
+    if flag == "state_spec":
+      same = (json.loads(json.dumps(dataclasses.asdict(spec_lib.PRESETS[given])))
+              == saved["env"]["state"])
+      was = saved.get("state_spec", "another spec")
+    elif flag in ("terrain", "schedule"):
+      was = saved["env"][flag]
+      same = given == was
+    elif flag == "backend":
+      was, given = saved.get("backend"), pick_backend(given)
+      same = given == was
+    elif flag == "physics_impl":
+      was, given = saved.get("physics_impl"), pick_impl(saved.get("backend"), given)
+      same = given == was
+    else:
+      was = saved.get(key)
+      same = given == was
+    if not same:
+      raise SystemExit(f"error: --resume {args.resume}: the run has {key} {was!r}, not "
+                       f"{given!r}; drop --{flag.replace('_', '-')} or start a new run")
+
+
+def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
-  from mjx_flipper import checkpoint, learner
+  from mjx_flipper import checkpoint, learner, world
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
       raise SystemExit("error: multi-host needs --coordinator, --num-processes and --process-id")
+    if not 0 <= args.process_id < args.num_processes:
+      raise SystemExit(f"error: --process-id must be in [0, {args.num_processes}), "
+                       f"got {args.process_id}")
     # CPU devices talk over gloo (no effect on GPUs, which use NCCL). Set before any JAX call.
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
   primary = jax.process_index() == 0  # Only one process writes the CSV, plots and config.
-  out = _prepare_out(args, primary)
   jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "mjx_flipper_jax"))
-  backend_name = pick_backend(args.backend)
-  from mjx_flipper import world
-  cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
-                          terrain=args.terrain,
-                          world=world.WorldConfig(n_boxes=learner.n_boxes_for(args.terrain)))
-  impl = pick_impl(backend_name, args.physics_impl)
-  config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
-                                  seed=args.seed, physics_impl=impl)
+
+  # Everything is checked before any directory is made or touched.
+  saved = None
   if args.resume:
+    if not args.resume.is_dir():
+      raise SystemExit(f"error: --resume {args.resume}: no such run directory")
     try:
-      saved = checkpoint.read_config(out)
-      cfg = checkpoint.env_config_from(saved)
-      config = checkpoint.config_dict(cfg, backend=backend_name, num_envs=args.num_envs,
-                                      seed=saved.get("seed"), physics_impl=impl)
-      checkpoint.check_compatible(saved, config)
+      saved = checkpoint.read_config(args.resume)
     except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}")
+      raise SystemExit(f"error: {e}") from None
+    _check_resume_flags(args, explicit, saved)
+    cfg = checkpoint.env_config_from(saved)
+    args.backend, args.num_envs = saved.get("backend", args.backend), saved["num_envs"]
+    args.seed = saved.get("seed", args.seed)
+    args.physics_impl = saved.get("physics_impl") or "auto"
+    args.devices = saved.get("devices", args.devices)
+    args.state_spec = saved.get("state_spec", "(from checkpoint)")
+  else:
+    cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
+                            terrain=args.terrain,
+                            world=world.WorldConfig(n_boxes=learner.n_boxes_for(args.terrain)))
+  backend_name = pick_backend(args.backend)
+  impl = pick_impl(backend_name, args.physics_impl)
+  q_source = None
+  if args.init_from:
+    try:
+      q_source, source_spec = checkpoint.load_q_table(args.init_from)
+    except checkpoint.CheckpointError as e:
+      raise SystemExit(f"error: {e}") from None
+    if source_spec != cfg.state:
+      raise SystemExit(f"error: {args.init_from} has another state spec; cannot transfer")
+  config = saved or checkpoint.config_dict(
+      cfg, backend=backend_name, num_envs=args.num_envs, seed=args.seed, physics_impl=impl,
+      devices=args.devices, num_processes=args.num_processes, state_spec=args.state_spec,
+      episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
+      threads=args.threads,
+      init_from=str(args.init_from.resolve()) if args.init_from else None,
+      transfer_rate=args.transfer_rate if args.init_from else None)
   print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
-  print(f"state spec {args.state_spec if not args.resume else '(from checkpoint)'}: "
-        f"{cfg.state.describe()}")
+  print(f"state spec {args.state_spec}: {cfg.state.describe()}")
   if jax.process_count() > 1 and backend_name != "mjx":
     raise SystemExit("error: multi-host training needs --backend mjx")
   backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl)
+
+  created = False
+  if args.resume:
+    out = args.resume
+  elif primary:
+    out, created = _new_run_dir(args)
+  else:
+    out = args.out or Path("runs") / "multi-host"
+    out.mkdir(parents=True, exist_ok=True)
+  lock = _lock(out) if primary else None
+  try:
+    if primary and not args.resume and any(p.name != ".lock" for p in out.iterdir()):
+      raise SystemExit(f"error: another run started in {out} at the same time")
+    return _run(args, cfg, config, backend, out, primary, q_source)
+  except BaseException:
+    if created and not (out / "config.json").exists():
+      shutil.rmtree(out, ignore_errors=True)  # We made it and nothing of a run is in it.
+    raise
+  finally:
+    if lock is not None:
+      os.close(lock)
+
+
+def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
+  import jax
+  from mjx_flipper import checkpoint
   csv_path = out / "episodes.csv"
+  resume = args.resume is not None and checkpoint.latest_step(out) is not None
+  if args.resume and not resume:
+    print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
   mgr = checkpoint.manager(out)
 
-  if args.resume:
+  if resume:
     try:
       train, env, physics, tick = checkpoint.restore(out)
     except checkpoint.CheckpointError as e:
@@ -252,13 +385,7 @@ def _train(args) -> int:
     _truncate_csv(csv_path, int(train.episodes))
   else:
     carry = backend.init(jax.random.PRNGKey(args.seed))
-    if args.init_from:
-      try:
-        q_source, source_spec = checkpoint.load_q_table(args.init_from)
-      except checkpoint.CheckpointError as e:
-        raise SystemExit(f"error: {e}")
-      if source_spec != cfg.state:
-        raise SystemExit(f"error: {args.init_from} has another state spec; cannot transfer")
+    if q_source is not None:
       q = carry.train.q + args.transfer_rate * jax.numpy.asarray(q_source)  # Eq. 7.
       carry = carry._replace(train=carry.train._replace(q=q))
       print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
@@ -275,6 +402,7 @@ def _train(args) -> int:
              unit="tick" if args.steps else "ep", dynamic_ncols=True)
   next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   steps_per_tick = args.num_envs * cfg.substeps
+  decisions0 = int(carry.train.decisions)
   start = time.perf_counter()
   run_ticks = 0
   while True:
@@ -311,6 +439,7 @@ def _train(args) -> int:
   if mgr.latest_step() != int(carry.train.ticks):  # The last chunk may have saved it already.
     checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
                     backend.physics_state(carry))
+  mgr.close()
   if primary:
     plot_learning_curve(csv_path, out / "learning_curve.png",
                         cfg.block_episodes if cfg.schedule == "paper" else None)
@@ -319,7 +448,7 @@ def _train(args) -> int:
         f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "
         f"bad-state resets {int(t.bad_resets)}, "
         f"{run_ticks * steps_per_tick / max(wall, 1e-9):,.0f} env-steps/s, "
-        f"{int(t.decisions) / max(wall, 1e-9) if not args.resume else float('nan'):,.0f} "
+        f"{(int(t.decisions) - decisions0) / max(wall, 1e-9):,.0f} "
         f"decisions/s, wall {wall:.1f} s -> {out}")
   return 0
 
