@@ -72,3 +72,16 @@ def positive_int(text: str) -> int:
     import argparse
     raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
   return n
+
+
+def positive_float(text: str) -> float:
+  """argparse type: a duration in seconds."""
+  import argparse
+  import math
+  try:
+    v = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+  if not math.isfinite(v) or v <= 0:
+    raise argparse.ArgumentTypeError(f"must be more than 0, got {text}")
+  return v

@@ -20,6 +20,9 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
 
 import numpy as np
 
@@ -56,7 +59,7 @@ def run(n: int, seed: int, front: float, rear: float, any_of_poses: bool) -> dic
 
 if __name__ == "__main__":
   p = argparse.ArgumentParser()
-  p.add_argument("--stairs", type=int, default=40, help="stairs per direction")
+  p.add_argument("--stairs", type=common.positive_int, default=40, help="stairs per direction")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--front", type=float, default=45.0)
   p.add_argument("--rear", type=float, default=45.0)

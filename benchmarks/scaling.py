@@ -22,11 +22,13 @@ from mjx_flipper import learner, mjx_backend, spec
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--per-device", type=common.positive_int, default=8192)
-  p.add_argument("--devices", type=int, nargs="+", default=[1, len(jax.devices())])
+  p.add_argument("--devices", type=common.positive_int, nargs="+", default=[1, len(jax.devices())])
   p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
+  if max(a.devices) > len(jax.devices()):
+    p.error(f"--devices {max(a.devices)}: JAX sees only {len(jax.devices())} devices")
   rows, base = [], None
   for k in a.devices:
     cfg = learner.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")

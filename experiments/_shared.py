@@ -41,3 +41,15 @@ def md_table(rows: list[dict]) -> str:
   lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
   lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
   return "\n".join(lines) + "\n"
+
+
+def positive_int(text: str) -> int:
+  """argparse type: counts of seeds, episodes, envs (0 is refused, not taken as the default)."""
+  import argparse
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+  if v < 1:
+    raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+  return v

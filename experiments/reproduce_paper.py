@@ -61,9 +61,9 @@ def fig8(run_dirs, path: Path, block: int = 100) -> None:
 def main(argv=None) -> int:
   p = argparse.ArgumentParser()
   p.add_argument("--quick", action="store_true")
-  p.add_argument("--seeds", type=int, default=None)
-  p.add_argument("--episodes", type=int, default=None)
-  p.add_argument("--num-envs", type=int, default=None)
+  p.add_argument("--seeds", type=_shared.positive_int, default=None)
+  p.add_argument("--episodes", type=_shared.positive_int, default=None)
+  p.add_argument("--num-envs", type=_shared.positive_int, default=None)
   p.add_argument("--backend", default="auto")
   p.add_argument("--out", type=Path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)

@@ -31,8 +31,8 @@ def main(argv=None) -> int:
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="auto")
   p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))
-  p.add_argument("--scaled-envs", type=int, default=None, help="default 32, full 4096")
-  p.add_argument("--scaled-episodes", type=int, default=None, help="default 240, full 50000")
+  p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
+  p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
   from mjx_flipper import eval as eval_lib
   q = a.quick

@@ -9,8 +9,10 @@ Layout of a run directory:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import logging
 import os
 from pathlib import Path
 
@@ -54,10 +56,23 @@ def _from_tree(tree: dict):
   return learner.TrainState(**tree["train"]), learner.EnvState(**env), tree["physics"]
 
 
+@contextlib.contextmanager
+def _orbax_quiet():
+  """Orbax logs its own ERROR lines for a damaged file; ours is the one line the user sees."""
+  absl_log = logging.getLogger("absl")
+  level = absl_log.level
+  absl_log.setLevel(logging.CRITICAL)
+  try:
+    yield
+  finally:
+    absl_log.setLevel(level)
+
+
 def manager(run_dir: Path) -> ocp.CheckpointManager:
-  return ocp.CheckpointManager(
-      Path(run_dir).absolute() / "checkpoints",
-      options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True))
+  with _orbax_quiet():  # It reads the existing checkpoints' metadata.
+    return ocp.CheckpointManager(
+        Path(run_dir).absolute() / "checkpoints",
+        options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True))
 
 
 def write_config(run_dir: Path, config: dict) -> None:
@@ -112,16 +127,22 @@ def latest_step(run_dir: Path) -> int | None:
   """The newest complete checkpoint's tick, or None (orbax never lists a half-written one)."""
   if not (Path(run_dir) / "checkpoints").is_dir():
     return None
-  mgr = ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints",
-                              options=ocp.CheckpointManagerOptions(create=False))
-  try:
-    return mgr.latest_step()
-  finally:
-    mgr.close()
+  with _orbax_quiet():
+    mgr = ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints",
+                                options=ocp.CheckpointManagerOptions(create=False))
+    try:
+      return mgr.latest_step()
+    finally:
+      mgr.close()
 
 
 def restore(run_dir: Path, step: int | None = None):
   """(train, env, physics, step) of the newest (or given) checkpoint under run_dir."""
+  with _orbax_quiet():
+    return _restore(run_dir, step)
+
+
+def _restore(run_dir: Path, step: int | None):
   mgr = manager(run_dir)
   try:
     step = mgr.latest_step() if step is None else step

@@ -44,6 +44,8 @@ def parse_script(text: str) -> list[Segment]:
     if not m or m.group(1) not in COMMANDS:
       raise ScriptError(f"bad script step {part!r}: use e.g. 'forward 5s' with one of "
                         f"{', '.join(COMMANDS)}")
+    if float(m.group(2)) <= 0:
+      raise ScriptError(f"bad script step {part!r}: the duration must be more than 0 s")
     segments.append(Segment(m.group(1), float(m.group(2))))
   if not segments:
     raise ScriptError("the script is empty")
@@ -139,13 +141,22 @@ def interactive(stair, controller) -> None:  # pragma: no cover - needs a displa
       time.sleep(max(0.0, 0.1 - (time.time() - start)))
 
 
+def _has_display() -> bool:
+  import os
+  return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def main(argv=None) -> int:
   from mjx_flipper import video
   if "--record" in (sys.argv if argv is None else argv):
-    video.ensure_backend()  # Before anything imports mujoco, which reads MUJOCO_GL once.
+    try:
+      video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
+    except video.VideoError as e:
+      print(f"error: {e}", file=sys.stderr)
+      return 2
   from mjx_flipper import eval as eval_lib
   from mjx_flipper import policy
-  from mjx_flipper.train import _Parser
+  from mjx_flipper.train import _Parser, _positive_int
   p = _Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
   p.add_argument("--terrain", default="multi-step",
@@ -155,13 +166,20 @@ def main(argv=None) -> int:
   p.add_argument("--script-file", type=Path, default=None)
   p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
                  help="render the run offscreen to this MP4 (needs --script)")
-  p.add_argument("--fps", type=int, default=20)
+  p.add_argument("--fps", type=_positive_int, default=20)
   a = p.parse_args(argv)
   try:
     text = a.script_file.read_text() if a.script_file else a.script
     segments = parse_script(text) if text is not None else None
     if a.record and segments is None:
       raise ScriptError("--record needs a --script (headless run)")
+    if a.record and a.record.suffix.lower() != ".mp4":
+      raise ScriptError(f"--record {a.record}: the video is written as MP4; name it *.mp4")
+    if a.record and a.record.is_dir():
+      raise ScriptError(f"--record {a.record} is a directory")
+    if segments is None and not _has_display():
+      raise ScriptError("no display for the viewer; run headless with --script (and "
+                        "--record FILE.mp4 for a video)")
     stair = terrain(a.terrain)
     controller = None
     if not a.fixed:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -54,8 +55,20 @@ def parser():
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
   p.add_argument("--out", type=Path, default=Path("eval_out"))
   p.add_argument("--video", action="store_true",
-                 help="render each run (side view, 10 fps) to OUT/videos/*.mp4")
+                 help="render each run (side view, a frame per 0.1 s control tick: 10 fps) "
+                 "to OUT/videos/*.mp4")
   return p
+
+
+def _check_out(out: Path) -> None:
+  if out.exists() and not out.is_dir():
+    raise EvalError(f"--out {out} exists and is not a directory")
+  try:
+    out.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    raise EvalError(f"--out {out}: cannot create it ({e.strerror})") from None
+  if not os.access(out, os.W_OK):
+    raise EvalError(f"--out {out} is not writable")
 
 
 def newest_run(root: Path = Path("runs")) -> Path:
@@ -73,7 +86,24 @@ def load_table(path: Path):
     raise EvalError(str(e)) from None
   if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
     raise EvalError(f"{path}: its state spec reads rangefinders this robot does not have")
+  check_robot(path)
   return q, st
+
+
+def check_robot(path: Path) -> None:
+  """Refuses a table learned on another robot (e.g. the sphere-roller tracks): its states and
+  actions would mean other things on this one."""
+  import dataclasses
+  import json
+  from mjx_flipper import checkpoint, robot
+  path = Path(path)
+  run_dir = path if (path / "config.json").exists() else path.parent.parent
+  saved = checkpoint.read_config(run_dir)["env"]["world"]["robot"]
+  here = json.loads(json.dumps(dataclasses.asdict(robot.RobotConfig())))
+  diff = sorted(k for k in set(saved) | set(here) if saved.get(k) != here.get(k))
+  if diff:
+    raise EvalError(f"{path}: trained on another robot (differs in {', '.join(diff[:3])}); "
+                    "retrain it on this one")
 
 
 _LIDAR = {}
@@ -221,11 +251,18 @@ def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False,
 def main(argv=None) -> int:
   from mjx_flipper import video
   if "--video" in (sys.argv if argv is None else argv):
-    video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
+    try:
+      video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
+    except video.VideoError as e:
+      print(f"error: {e}", file=sys.stderr)
+      return 2
   from mjx_flipper.video import VideoError
   args = parser().parse_args(argv)
   try:
     envs = args.envs or PAPER_ENVS
+    if args.cloud is not None and "lidar" not in envs:
+      raise EvalError("--cloud builds the lidar environment; add lidar to --envs")
+    _check_out(args.out)  # Before any run: a bad --out must not cost the results.
     if "lidar" in envs:
       lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
     table = None

@@ -14,12 +14,22 @@ class VideoError(RuntimeError):
   """No OpenGL backend or no MP4 writer: one line for the user."""
 
 
+HINT = "install libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl"
+
+
 def ensure_backend() -> None:
-  """Picks osmesa on a machine without a display; call before mujoco is imported."""
+  """Picks osmesa on a machine without a display; call before mujoco is imported.
+
+  Raises VideoError when osmesa is picked but its library is missing: `import mujoco` would
+  otherwise fail inside PyOpenGL with an AttributeError before any hint could be given.
+  """
   if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "osmesa"
   if os.environ.get("MUJOCO_GL") == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    import ctypes.util
+    if ctypes.util.find_library("OSMesa") is None:
+      raise VideoError(f"no OSMesa library for headless video: {HINT}")
 
 
 class Recorder:
@@ -31,8 +41,7 @@ class Recorder:
       import mujoco
       self.renderer = mujoco.Renderer(model, *size)
     except Exception as e:  # GL load errors come in many types.
-      raise VideoError(f"cannot render offscreen ({type(e).__name__}: {e}); install "
-                       "libosmesa6 and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl") from None
+      raise VideoError(f"cannot render offscreen ({type(e).__name__}: {e}); {HINT}") from None
     try:
       import imageio.v2 as imageio
     except ImportError:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -104,11 +105,43 @@ def plot(points, t: reconstruct.Terrain, path: Path) -> None:
   plt.close(fig)
 
 
-def write(out: Path, points: np.ndarray, t: reconstruct.Terrain) -> None:
-  """Writes everything into a temporary sibling of `out`, then renames it into place."""
+OUTPUT_FILES = frozenset({"terrain.json", "terrain_boxes.xml", "terrain_hfield.xml",
+                          "hfield.npy", "points.npy", "reconstruction.png"})
+
+
+class OutputError(ValueError):
+  """An output path this command must not write (one line)."""
+
+
+def check_out(out: Path, overwrite: bool) -> None:
+  """Refuses an output that exists, unless it is a previous output of this command (only its
+  files) and `overwrite` is set. Called before any work; `write` checks again."""
   out = Path(out)
+  if not out.exists():
+    return
+  if not out.is_dir():
+    raise OutputError(f"--out {out} exists and is not a directory")
+  names = {p.name for p in out.iterdir()}
+  if not names:
+    return
+  if not (names <= OUTPUT_FILES and "terrain.json" in names):
+    raise OutputError(f"--out {out} exists and holds other files; choose a new or empty dir")
+  if not overwrite:
+    raise OutputError(f"--out {out} holds a previous terrain; pass --overwrite to replace it")
+
+
+def write(out: Path, points: np.ndarray, t: reconstruct.Terrain, overwrite: bool = False) -> None:
+  """Writes everything into a temporary sibling of `out`, then renames it into place.
+
+  An existing `out` is replaced only when `check_out` allows it (an empty dir, or a previous
+  terrain with `overwrite`); it is moved aside first and removed only once the new one is in
+  place, so a failure leaves the old one as it was.
+  """
+  out = Path(out).absolute()
+  check_out(out, overwrite)
   out.parent.mkdir(parents=True, exist_ok=True)
   tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+  os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700; a normal dir instead.
   try:
     n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
     (tmp / "terrain.json").write_text(json.dumps({
@@ -120,31 +153,67 @@ def write(out: Path, points: np.ndarray, t: reconstruct.Terrain) -> None:
     np.save(tmp / "hfield.npy", t.grid)
     np.save(tmp / "points.npy", points.astype(np.float32))
     plot(points, t, tmp / "reconstruction.png")
+    old = None
     if out.exists():
-      shutil.rmtree(out)
-    tmp.rename(out)
+      old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+      os.rename(out, old / "previous")
+    try:
+      os.rename(tmp, out)
+    except BaseException:
+      if old is not None:
+        os.rename(old / "previous", out)
+      raise
+    if old is not None:
+      for name in OUTPUT_FILES:  # Only this command's own files, as `check_out` made sure.
+        (old / "previous" / name).unlink(missing_ok=True)
+      (old / "previous").rmdir()
+      old.rmdir()
   except BaseException:
     shutil.rmtree(tmp, ignore_errors=True)
     raise
 
 
+class _Parser(argparse.ArgumentParser):
+  def error(self, message):  # One clear line and exit 2, not the whole usage text.
+    self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _umask() -> int:
+  mask = os.umask(0)
+  os.umask(mask)
+  return mask
+
+
+def _finite(text: str) -> float:
+  v = float(text)
+  if not np.isfinite(v):
+    raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+  return v
+
+
 def main(argv=None) -> int:
-  from mjx_flipper.train import _Parser
   p = _Parser(prog="python -m terrains.lidar", description=__doc__.splitlines()[0])
   p.add_argument("--cloud", type=Path, default=None,
                  help=f"point cloud ({', '.join(cloud_io.FORMATS)}), metres; default: simulated")
   p.add_argument("--flip-axes", default=None, metavar="AXES",
                  help="put the stair along +x with z up, e.g. x,z,-y")
-  p.add_argument("--translate", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"))
-  p.add_argument("--out", type=Path, required=True)
+  p.add_argument("--translate", type=_finite, nargs=3, default=None, metavar=("X", "Y", "Z"))
+  p.add_argument("--out", type=Path, required=True,
+                 help="a new or empty dir (or a previous output, with --overwrite)")
+  p.add_argument("--overwrite", action="store_true",
+                 help="replace --out if it holds a previous output of this command")
   a = p.parse_args(argv)
   try:
+    check_out(a.out, a.overwrite)  # Before the work: a refused --out costs nothing.
     points = (scan.simulate_scan() if a.cloud is None
               else transform(cloud_io.read(a.cloud), a.flip_axes, a.translate))
     t = reconstruct.reconstruct(points)
-    write(a.out, points, t)
-  except cloud_io.CloudError as e:
+    write(a.out, points, t, a.overwrite)
+  except (cloud_io.CloudError, OutputError) as e:
     print(f"error: {e}", file=sys.stderr)
+    return 2
+  except OSError as e:
+    print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)
     return 2
   n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
   print(f"{n} steps: rises {np.round(t.rises[:n], 3).tolist()} m, treads "

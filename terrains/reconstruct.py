@@ -22,6 +22,13 @@ from terrains.cloud_io import CloudError
 @dataclasses.dataclass(frozen=True)
 class ReconstructConfig:
   band: float = 0.6  # m either side of the stair axis (y = 0).
+  # Working volume along the stair (m, stair frame): points outside are dropped before
+  # anything is gridded, so one stray return far away cannot size the grid or the histogram.
+  x_range: tuple[float, float] = (-10.0, 30.0)
+  z_range: tuple[float, float] = (-3.0, 15.0)
+  voxel: float = 0.005  # m; points closer than this are one point (memory bounded by voxels).
+  max_neighbours: int = 256  # At most this many neighbours per local plane (evenly thinned).
+  chunk: int = 512  # Points whose neighbourhoods are held at once (bounds memory).
   normal_radius: float = 0.08  # m, neighbourhood for the local plane.
   horizontal_cos: float = 0.9  # |normal_z| above this: a horizontal surface.
   z_bin: float = 0.01  # m, histogram bin for levels.
@@ -60,15 +67,28 @@ def horizontal_points(points: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
   """
   from scipy.spatial import cKDTree
   tree = cKDTree(points)
-  nbrs = tree.query_ball_point(points, cfg.normal_radius)
   keep = np.zeros(len(points), bool)
-  for k, idx in enumerate(nbrs):
-    if len(idx) < 5:
-      continue
-    q = points[idx] - points[idx].mean(0)
-    _, vecs = np.linalg.eigh(q.T @ q)
-    keep[k] = abs(vecs[2, 0]) > cfg.horizontal_cos
+  for lo in range(0, len(points), cfg.chunk):
+    nbrs = tree.query_ball_point(points[lo:lo + cfg.chunk], cfg.normal_radius)
+    for k, idx in enumerate(nbrs):
+      if len(idx) < 5:
+        continue
+      idx = idx[::-(-len(idx) // cfg.max_neighbours)]
+      q = points[idx] - points[idx].mean(0)
+      _, vecs = np.linalg.eigh(q.T @ q)
+      keep[lo + k] = abs(vecs[2, 0]) > cfg.horizontal_cos
   return points[keep]
+
+
+def working_points(points: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
+  """The points inside the working volume (the band around the stair axis, `x_range`,
+  `z_range`), one per `voxel`."""
+  x, y, z = points[:, 0], points[:, 1], points[:, 2]
+  inside = ((np.abs(y) < cfg.band) & (x >= cfg.x_range[0]) & (x <= cfg.x_range[1])
+            & (z >= cfg.z_range[0]) & (z <= cfg.z_range[1]))
+  p = points[inside]
+  _, first = np.unique(np.floor(p / cfg.voxel).astype(np.int64), axis=0, return_index=True)
+  return p[np.sort(first)]
 
 
 def _edge(band, lo_h, hi_h, lo_x, hi_x, cfg: ReconstructConfig) -> float:
@@ -129,9 +149,10 @@ def height_grid(points: np.ndarray, cfg: ReconstructConfig):
 def reconstruct(points: np.ndarray, cfg: ReconstructConfig = ReconstructConfig(),
                 n_boxes: int | None = None) -> Terrain:
   """A climbing stair (+x up, floor at z = 0) from points (N, 3) already in that frame."""
-  band = points[np.abs(points[:, 1]) < cfg.band]
+  band = working_points(points, cfg)
   if len(band) < cfg.min_level_points * 2:
-    raise CloudError(f"only {len(band)} points within {cfg.band} m of the stair axis")
+    raise CloudError(f"only {len(band)} distinct points within {cfg.band} m of the stair axis, "
+                     f"x in {list(cfg.x_range)}, z in {list(cfg.z_range)} m")
   flat = horizontal_points(band, cfg)
   levels = _levels(flat[:, 2], cfg) if len(flat) else np.array([])
   if len(levels) < 2:
@@ -151,7 +172,7 @@ def reconstruct(points: np.ndarray, cfg: ReconstructConfig = ReconstructConfig()
   stair = stairs_lib.Stair(edges[pad] - edges[0], tops[pad], "climb",
                            float(np.mean(np.diff(np.concatenate([[0], tops])))),
                            float(np.mean(np.diff(edges))) if n > 1 else 0.0)
-  pts = points - np.array([edges[0], 0.0, floor])
+  pts = band - np.array([edges[0], 0.0, floor])
   grid, x0, y0 = height_grid(pts, cfg)
   return Terrain(stair, grid, x0, y0, cfg.cell)
 

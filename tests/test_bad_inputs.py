@@ -1,0 +1,301 @@
+"""Bad or hostile input: one line, exit 2, and nothing the user had is touched (issue 17).
+
+Each case hashes what was in its directory before the command and checks it after.
+"""
+
+import hashlib
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from terrains import cloud_io, scan
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = ("--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
+         "--no-progress")
+
+
+def _run(module_or_script, *args, cwd=ROOT, limit_bytes=None, timeout=600):
+  cmd = ([sys.executable, "-m", module_or_script] if not module_or_script.endswith(".py")
+         else [sys.executable, str(ROOT / module_or_script)])
+  pre = None
+  if limit_bytes:
+    pre = lambda: resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+  env = dict(os.environ, PYTHONPATH=str(ROOT))
+  return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                        preexec_fn=pre, env=env)
+
+
+def _snapshot(root: Path) -> dict:
+  """Relative path -> sha256 of every file under root (and the set of dirs)."""
+  out = {}
+  for p in sorted(root.rglob("*")):
+    rel = str(p.relative_to(root))
+    out[rel] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+  return out
+
+
+def _refused(res, *words):
+  """Exit 2 with exactly one line on stderr, which names `words`."""
+  lines = res.stderr.strip().splitlines()
+  assert res.returncode == 2, res.stderr[-1500:]
+  assert len(lines) == 1, res.stderr[-1500:]
+  for w in words:
+    assert w in lines[0], lines[0]
+
+
+@pytest.fixture
+def notes(tmp_path):
+  d = tmp_path / "notes"
+  d.mkdir()
+  (d / "thesis.md").write_text("three years of work\n")
+  (d / "run").mkdir()
+  (d / "run" / "episodes.csv").write_text("episode\n1\n")
+  return d
+
+
+# -- terrains.lidar ----------------------------------------------------------------------------
+def test_lidar_refuses_a_dir_that_holds_other_files(notes):
+  before = _snapshot(notes.parent)
+  _refused(_run("terrains.lidar", "--out", str(notes)), "other files")
+  _refused(_run("terrains.lidar", "--out", str(notes), "--overwrite"), "other files")
+  _refused(_run("terrains.lidar", "--out", ".", cwd=notes), "other files")
+  assert _snapshot(notes.parent) == before
+
+
+def test_lidar_replaces_its_own_output_only_with_overwrite(tmp_path):
+  out = tmp_path / "terrain"
+  assert _run("terrains.lidar", "--out", str(out)).returncode == 0
+  assert (out.stat().st_mode & 0o777) != 0o700  # A normal dir, not mkdtemp's private one.
+  before = _snapshot(tmp_path)
+  _refused(_run("terrains.lidar", "--out", str(out)), "--overwrite")
+  assert _snapshot(tmp_path) == before
+  assert _run("terrains.lidar", "--out", str(out), "--overwrite").returncode == 0
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["terrain"]  # No temp dirs left.
+  (out / "my_notes.txt").write_text("mine")  # Now it is not only ours: refused.
+  _refused(_run("terrains.lidar", "--out", str(out), "--overwrite"), "other files")
+  assert (out / "my_notes.txt").read_text() == "mine"
+
+
+def test_lidar_refuses_a_nan_translation(tmp_path):
+  _refused(_run("terrains.lidar", "--out", str(tmp_path / "t"), "--translate", "nan", "0", "0"),
+           "finite")
+  assert not (tmp_path / "t").exists()
+
+
+@pytest.fixture(scope="module")
+def scanned_points():
+  return scan.simulate_scan()
+
+
+def test_stray_points_and_duplicates_fit_in_a_small_memory(tmp_path, scanned_points):
+  pts = np.concatenate([scanned_points, [[1e7, 0.0, 0.0], [0.0, 0.0, 1e4], [1000.0, 0.2, 0.0]],
+                        np.zeros((20_000, 3))])
+  cloud_io.write(tmp_path / "c.npy", pts)
+  res = _run("terrains.lidar", "--cloud", str(tmp_path / "c.npy"), "--out", str(tmp_path / "t"),
+             limit_bytes=3 * 2**30)
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert "7 steps" in res.stdout
+  grid = np.load(tmp_path / "t" / "hfield.npy")
+  assert grid.size < 2_000_000  # Sized by the stair, not by the stray point 10,000 km away.
+
+
+def test_a_cloud_of_far_or_identical_points_gets_one_line(tmp_path):
+  cloud_io.write(tmp_path / "far.npy", np.array([[1e7, 0, 0], [2e7, 0, 0], [3e7, 1, 1.0]] * 50))
+  cloud_io.write(tmp_path / "same.npy", np.zeros((20_000, 3)))
+  for name in ("far.npy", "same.npy"):
+    res = _run("terrains.lidar", "--cloud", str(tmp_path / name), "--out", str(tmp_path / "t"),
+               limit_bytes=3 * 2**30)
+    _refused(res, "points")
+  assert not (tmp_path / "t").exists()
+
+
+# -- train -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+  out = tmp_path_factory.mktemp("train") / "run"
+  res = _run("mjx_flipper.train", *TRAIN, "--out", str(out))
+  assert res.returncode == 0, res.stderr[-1500:]
+  return out
+
+
+def test_train_refuses_an_out_dir_with_anything_in_it(notes, run_dir):
+  before = _snapshot(notes.parent)
+  _refused(_run("mjx_flipper.train", *TRAIN, "--out", str(notes)), "already holds")
+  assert _snapshot(notes.parent) == before
+  before = _snapshot(run_dir)
+  _refused(_run("mjx_flipper.train", *TRAIN, "--out", str(run_dir)), "--resume")
+  assert _snapshot(run_dir) == before
+
+
+def test_two_runs_in_the_same_second_get_their_own_dirs(tmp_path, monkeypatch):
+  from mjx_flipper import train
+  monkeypatch.chdir(tmp_path)
+  args = train.parser().parse_args([])
+  a, b = train._new_run_dir(args), train._new_run_dir(args)
+  assert a[0] != b[0] and a[0].is_dir() and b[0].is_dir()
+
+
+def test_a_run_dir_in_use_is_refused(run_dir):
+  from mjx_flipper import train
+  lock = train._lock(run_dir)  # Another process holding it, as far as flock is concerned.
+  try:
+    before = _snapshot(run_dir)
+    _refused(_run("mjx_flipper.train", "--resume", str(run_dir), "--no-progress"), "another")
+    assert _snapshot(run_dir) == before
+  finally:
+    os.close(lock)
+
+
+@pytest.mark.parametrize("flag", [("--state-spec", "paper"), ("--terrain", "single-step"),
+                                  ("--schedule", "mixed"), ("--seed", "5"), ("--num-envs", "4"),
+                                  ("--backend", "mjx"), ("--out", "elsewhere")])
+def test_resume_refuses_a_changed_configuration_naming_it(run_dir, flag):
+  before = _snapshot(run_dir)
+  res = _run("mjx_flipper.train", "--resume", str(run_dir), *flag, "--no-progress")
+  _refused(res, flag[0].lstrip("-").split("-")[0])
+  assert _snapshot(run_dir) == before
+
+
+def test_config_holds_everything_to_rebuild_the_run(run_dir):
+  import json
+  cfg = json.loads((run_dir / "config.json").read_text())
+  for key in ("env", "backend", "num_envs", "seed", "physics_impl", "devices", "state_spec",
+              "episodes", "steps", "checkpoint_every", "threads", "init_from", "transfer_rate"):
+    assert key in cfg, key
+  assert cfg["state_spec"] == "tiny" and cfg["steps"] == 10
+
+
+@pytest.mark.parametrize("content", [b"\x89\xff\xfe random bytes", b"{}", b'{"env": {}}',
+                                     b'{"env": {"nonsense": 1}}'])
+@pytest.mark.parametrize("cli", ["train", "eval", "drive"])
+def test_a_damaged_config_gets_one_line_naming_it(tmp_path, run_dir, content, cli):
+  import shutil
+  broken = tmp_path / "broken"
+  shutil.copytree(run_dir, broken)
+  (broken / "config.json").write_bytes(content)
+  before = _snapshot(broken)
+  args = {"train": ("mjx_flipper.train", "--resume", str(broken), "--no-progress"),
+          "eval": ("mjx_flipper.eval", "--checkpoint", str(broken), "--envs", "single-step",
+                   "--out", str(tmp_path / "e")),
+          "drive": ("mjx_flipper.drive", "--checkpoint", str(broken), "--script", "forward 1s")}
+  _refused(_run(*args[cli]), "config.json")
+  assert _snapshot(broken) == before
+
+
+def test_a_run_killed_before_its_first_checkpoint_resumes_from_scratch(tmp_path, run_dir):
+  import shutil
+  killed = tmp_path / "killed"
+  shutil.copytree(run_dir, killed)
+  shutil.rmtree(killed / "checkpoints")
+  (killed / "checkpoints").mkdir()
+  (killed / "checkpoints" / "10.orbax-checkpoint-tmp-0").mkdir()  # A half-written save.
+  res = _run("mjx_flipper.train", "--resume", str(killed), "--no-progress")
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert "starting the run over" in res.stdout
+
+
+def test_a_corrupt_checkpoint_gets_one_clean_line(tmp_path, run_dir):
+  import shutil
+  bad = tmp_path / "bad"
+  shutil.copytree(run_dir, bad)
+  for f in (bad / "checkpoints").rglob("*"):
+    if f.is_file() and f.stat().st_size > 100:
+      f.write_bytes(b"\0" * 64)
+  for args in (("mjx_flipper.eval", "--checkpoint", str(bad), "--envs", "single-step",
+                "--out", str(tmp_path / "e")),
+               ("mjx_flipper.train", "--resume", str(bad), "--no-progress")):
+    res = _run(*args)
+    _refused(res, "unreadable")
+    assert "Event loop is closed" not in res.stderr
+
+
+def test_refused_commands_leave_nothing_behind(tmp_path):
+  _refused(_run("mjx_flipper.train", *TRAIN, "--resume", str(tmp_path / "missing")),
+           "no such run")
+  assert not (tmp_path / "missing").exists()
+  _refused(_run("mjx_flipper.train", *TRAIN, "--out", str(tmp_path / "a"), "--init-from",
+                str(tmp_path / "missing")), "no such")
+  assert not (tmp_path / "a").exists()
+  _refused(_run("mjx_flipper.train", "--backend", "mjx", "--devices", "3", "--num-envs", "3",
+                "--steps", "1", "--no-progress", "--out", str(tmp_path / "b")), "devices")
+  assert not (tmp_path / "b").exists()
+  _refused(_run("mjx_flipper.train", "--coordinator", "localhost:1", "--num-processes", "2",
+                "--process-id", "5", "--out", str(tmp_path / "c")), "process-id")
+  assert not (tmp_path / "c").exists()
+
+
+def test_episodes_csv_is_lf_only_and_byte_identical_across_resume(tmp_path):
+  a, b = tmp_path / "a", tmp_path / "b"
+  base = ("--backend", "cpu", "--num-envs", "2", "--state-spec", "tiny", "--no-progress",
+          "--terrain", "single-step")
+  assert _run("mjx_flipper.train", *base, "--steps", "160", "--out", str(a)).returncode == 0
+  assert _run("mjx_flipper.train", *base, "--steps", "80", "--checkpoint-every", "1",
+              "--out", str(b)).returncode == 0
+  res = _run("mjx_flipper.train", "--resume", str(b), "--steps", "160", "--no-progress")
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert "nan" not in res.stdout
+  raw = (a / "episodes.csv").read_bytes()
+  assert b"\r" not in raw and raw.count(b"\n") > 1
+  assert (b / "episodes.csv").read_bytes() == raw
+
+
+# -- eval and drive ----------------------------------------------------------------------------
+def test_eval_checks_its_out_before_any_run(tmp_path, run_dir):
+  f = tmp_path / "file"
+  f.write_text("keep me")
+  _refused(_run("mjx_flipper.eval", "--checkpoint", str(run_dir), "--out", str(f)),
+           "not a directory")
+  assert f.read_text() == "keep me"
+  _refused(_run("mjx_flipper.eval", "--checkpoint", str(run_dir), "--envs", "single-step",
+                "--cloud", str(f), "--out", str(tmp_path / "e")), "lidar")
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--fps", "0"), ("--fps",)), (("--fps", "-5"), ("--fps",)),
+    (("--script", "forward 1s", "--record", "x.txt"), ("mp4",)),
+    (("--script", "forward 0s"), ("more than 0",)),
+    ((), ("--script",)),  # The viewer without a display.
+])
+def test_drive_refuses_bad_flags_in_one_line(tmp_path, args, words):
+  env_display = os.environ.pop("DISPLAY", None)
+  try:
+    res = _run("mjx_flipper.drive", "--fixed", *args, cwd=tmp_path)
+  finally:
+    if env_display is not None:
+      os.environ["DISPLAY"] = env_display
+  _refused(res, *words)
+  assert list(tmp_path.iterdir()) == []
+
+
+def test_video_without_osmesa_gets_the_hint(tmp_path):
+  code = ("import ctypes.util, sys; ctypes.util.find_library = lambda name: None; "
+          "sys.argv = ['drive', '--fixed', '--script', 'forward 1s', '--record', 'v.mp4']; "
+          "from mjx_flipper import drive; sys.exit(drive.main())")
+  env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+  env["PYTHONPATH"] = str(ROOT)
+  res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                       env=env, timeout=120)
+  _refused(res, "libosmesa6", "MUJOCO_GL=egl")
+
+
+# -- benchmarks and experiments ----------------------------------------------------------------
+@pytest.mark.parametrize("script, args", [
+    ("benchmarks/scaling.py", ("--devices", "0")),
+    ("benchmarks/scaling.py", ("--devices", "2")),  # One CPU device here.
+    ("benchmarks/time_to_skill.py", ("--budget-s", "-1")),
+    ("benchmarks/fixed_baseline.py", ("--stairs", "0")),
+    ("benchmarks/fixed_baseline.py", ("--stairs", "-3")),
+    ("experiments/scale_up.py", ("--scaled-envs", "0")),
+    ("experiments/reproduce_paper.py", ("--seeds", "0")),
+])
+def test_scripts_refuse_bad_counts(tmp_path, script, args):
+  res = _run(script, *args, cwd=tmp_path)
+  assert res.returncode == 2, res.stderr[-1500:]
+  assert "error" in res.stderr.strip().splitlines()[-1]
+  assert list(tmp_path.iterdir()) == []
