@@ -2,9 +2,12 @@
 
 Each control tick, every env's sensors are read; an env *decides* when its base has moved
 `decision_distance` since its last decision, after `decision_timeout`, or when its episode ends.
-A deciding env closes its transition (reward, TD error) and picks a new flipper action by
-Boltzmann sampling; the Q-table gets one masked, averaged scatter per tick. Envs whose episode
-ended (goal, tip-over, time limit, or a non-finite state) are flagged for reset with a freshly
+The task's side of that (`task_tick`, `task_decide`, `task_reset`: observation, reward,
+termination, episodes) is separate from the agent's, so other learners reuse it through
+`mjx_flipper.envs` and `mjx_flipper.gym`. `tick` joins it to the paper's tabular agent: a
+deciding env closes its transition (TD error) and picks a new flipper action by Boltzmann
+sampling; the Q-table gets one masked, averaged scatter per tick. Envs whose episode ended
+(goal, tip-over, time limit, or a non-finite state) are flagged for reset with a freshly
 sampled stair. The physics backends (`mjx_backend`, `cpu_backend`) only step the worlds.
 
 Everything here is written for a batch of n envs (leading axis) and is jittable.
@@ -209,21 +212,30 @@ class Shard(NamedTuple):
     return n_local if self.axis is None else n_local * jax.lax.axis_size(self.axis)
 
 
-def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measurement,
-         finite, shard: Shard = Shard()) -> tuple[TrainState, EnvState, Episodes, jax.Array]:
-  """Advances the learner by one control tick, after the physics has been stepped.
+class Transition(NamedTuple):
+  """What one control tick did to each env's episode (leading axis n); see `task_tick`."""
 
-  Args:
-    meas: the sensors after this tick's physics, each with leading axis (n,).
-    finite: (n,) bool, False where the physics state is NaN/inf or exploded.
+  decide: jax.Array  # bool: the env takes a new decision now
+  learn: jax.Array  # bool: ... and closes a transition to learn from (not its first, finite)
+  first: jax.Array  # bool: no decision yet this episode
+  s_next: jax.Array  # int32 state index now
+  reward: jax.Array  # eqs. 3-5 of the transition that closes (valid where `learn`)
+  terminal: jax.Array  # bool: goal or tip-over (no bootstrap); the time limit truncates
+  done: jax.Array  # bool: the episode ended (goal, tip-over, time limit, bad state)
+  success: jax.Array
+  tipped: jax.Array
+  bad: jax.Array  # bool: NaN/inf or exploded physics state
 
-  Returns:
-    (train, env, episodes, reset): `reset` (n,) flags the envs whose world must be reset; their
-    `env.stair` already holds the new stair and the rest of their env state is fresh after
-    `reset_envs`.
+
+def task_tick(cfg: EnvConfig, env: EnvState, meas: measure.Measurement, finite
+              ) -> tuple[EnvState, Transition]:
+  """The task's side of a control tick, after the physics stepped: flipper-move bookkeeping,
+  the decision rule, goal / tip / time / bad-state ends, the observation and the reward.
+
+  Returns the env state with its clocks advanced (decision fields untouched: `task_decide`
+  writes them once the agent chose) and the tick's `Transition`. Batched over n envs.
   """
   rcfg = cfg.reward
-  n = env.action.shape[0]
   dt = cfg.control_dt
   since = env.since_decision + dt
   ep_time = env.episode_time + dt
@@ -245,7 +257,6 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
   first = env.action < 0
   decide = (moved >= cfg.decision_distance) | (since >= cfg.decision_timeout) | done | first
 
-  # Close the transition of every env that decides (not at its first decision).
   moved_forward = (progress > 0) & ~first  # No previous decision to have moved from.
   safe = lambda x: jnp.where(finite, x, 0.0)  # Keep NaNs out of the table's arithmetic.
   s_next = cfg.state.index(jnp.where(finite[:, None], meas.ranges, jnp.inf), safe(meas.roll),
@@ -255,43 +266,78 @@ def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measure
                    jnp.where(settled, settle_pitch, safe(meas.pitch)) - env.decision_pitch,
                    safe(meas.pitch) - jnp.where(settled, settle_pitch, safe(meas.pitch)))
   learn = decide & ~first & finite
+  env = env._replace(settle_pitch=settle_pitch, settled=settled, since_decision=since,
+                     episode_time=ep_time,
+                     episode_return=env.episode_return + jnp.where(learn, r, 0.0),
+                     decisions=env.decisions + learn.astype(jnp.int32))
+  return env, Transition(decide, learn, first, s_next, r, success | tipped, done, success,
+                         tipped, done & ~finite)
+
+
+def task_decide(env: EnvState, tr: Transition, meas: measure.Measurement, action) -> EnvState:
+  """Where an env decides, starts its next transition with `action` (n,) int32."""
+  d = tr.decide
+  return env._replace(
+      state=jnp.where(d, tr.s_next, env.state), action=jnp.where(d, action, env.action),
+      decision_pos=jnp.where(d[:, None], meas.pos, env.decision_pos),
+      decision_yaw=jnp.where(d, meas.yaw, env.decision_yaw),
+      decision_pitch=jnp.where(d, meas.pitch, env.decision_pitch),
+      settle_pitch=jnp.where(d, meas.pitch, env.settle_pitch),
+      settled=jnp.where(d, False, env.settled),
+      since_decision=jnp.where(d, 0.0, env.since_decision))
+
+
+def episodes_of(env: EnvState, tr: Transition) -> Episodes:
+  """The record of the episodes that `tr` ended (`env` from `task_tick`)."""
+  return Episodes(tr.done, env.stair.direction, env.stair.rise, env.stair.tread, env.decisions,
+                  env.episode_return, tr.success, tr.tipped, tr.bad, env.episode_time)
+
+
+def task_reset(env: EnvState, done, new_stairs: Stairs, pos) -> EnvState:
+  """Fresh episode state on `new_stairs` where `done` (n,), from base positions `pos` (n, 3)."""
+  fresh = init_env_state(new_stairs, pos)
+  n = done.shape[0]
+  return jax.tree.map(
+      lambda f, s: jnp.where(done.reshape((n,) + (1,) * (s.ndim - 1)), f, s), fresh, env)
+
+
+def tick(cfg: EnvConfig, train: TrainState, env: EnvState, meas: measure.Measurement,
+         finite, shard: Shard = Shard()) -> tuple[TrainState, EnvState, Episodes, jax.Array]:
+  """Advances task and agent by one control tick, after the physics has been stepped.
+
+  The task (`task_tick`, `task_decide`, `task_reset`) and the paper's tabular agent (TD
+  update, Boltzmann action) meet here and only here.
+
+  Args:
+    meas: the sensors after this tick's physics, each with leading axis (n,).
+    finite: (n,) bool, False where the physics state is NaN/inf or exploded.
+
+  Returns:
+    (train, env, episodes, reset): `reset` (n,) flags the envs whose world must be reset; their
+    `env.stair` already holds the new stair and the rest of their env state is fresh.
+  """
+  n = env.action.shape[0]
+  env, tr = task_tick(cfg, env, meas, finite)
   a_prev = jnp.maximum(env.action, 0)
-  terminal = success | tipped  # The time limit truncates: it still bootstraps.
-  delta = qlearning.td_errors(train.q, env.state, a_prev, r, s_next, terminal, cfg.q.gamma)
+  delta = qlearning.td_errors(train.q, env.state, a_prev, tr.reward, tr.s_next, tr.terminal,
+                              cfg.q.gamma)
   g = shard.gather
-  q = (qlearning.apply_updates(train.q, g(env.state), g(a_prev), g(delta), g(learn), cfg.q.alpha)
-       if cfg.learn else train.q)
+  q = (qlearning.apply_updates(train.q, g(env.state), g(a_prev), g(delta), g(tr.learn),
+                               cfg.q.alpha) if cfg.learn else train.q)
 
   key, k_act, k_stair = jax.random.split(train.key, 3)
   n_all = shard.n_global(n)
   # Noise drawn for all envs and sliced to this block (see `Shard`).
   gumbel = shard.local(jax.random.gumbel(k_act, (n_all, spec.N_ACTIONS)), n)
-  new_action = (jnp.argmax(q[s_next], axis=-1).astype(jnp.int32) if cfg.greedy
-                else qlearning.actions_from_noise(q[s_next], cfg.q.temperature, gumbel))
-  ret = env.episode_return + jnp.where(learn, r, 0.0)
-  decisions = env.decisions + learn.astype(jnp.int32)
-  episodes = Episodes(done, env.stair.direction, env.stair.rise, env.stair.tread, decisions,
-                      ret, success, tipped, done & ~finite, ep_time)
-
-  stepped = EnvState(
-      env.stair,
-      jnp.where(decide, s_next, env.state),
-      jnp.where(decide, new_action, env.action),
-      jnp.where(decide[:, None], meas.pos, env.decision_pos),
-      jnp.where(decide, meas.yaw, env.decision_yaw),
-      jnp.where(decide, meas.pitch, env.decision_pitch),
-      jnp.where(decide, meas.pitch, settle_pitch),
-      jnp.where(decide, False, settled),
-      jnp.where(decide, 0.0, since),
-      ep_time, ret, decisions)
+  new_action = (jnp.argmax(q[tr.s_next], axis=-1).astype(jnp.int32) if cfg.greedy
+                else qlearning.actions_from_noise(q[tr.s_next], cfg.q.temperature, gumbel))
+  episodes = episodes_of(env, tr)
   new_stairs = jax.tree.map(lambda x: shard.local(x, n),
                             sample_stairs(cfg, k_stair, n_all, train.episodes))
-  fresh = init_env_state(new_stairs, meas.pos)
-  env_next = jax.tree.map(
-      lambda f, s: jnp.where(done.reshape((n,) + (1,) * (s.ndim - 1)), f, s), fresh, stepped)
+  env_next = task_reset(task_decide(env, tr, meas, new_action), tr.done, new_stairs, meas.pos)
   count = lambda x: shard.total(jnp.sum(x).astype(jnp.int32))
   train_next = TrainState(
-      q, key, train.episodes + count(done), train.successes + count(success),
-      train.tips + count(tipped), train.bad_resets + count(done & ~finite),
-      train.decisions + count(learn), train.ticks + 1)
-  return train_next, env_next, episodes, done
+      q, key, train.episodes + count(tr.done), train.successes + count(tr.success),
+      train.tips + count(tr.tipped), train.bad_resets + count(tr.bad),
+      train.decisions + count(tr.learn), train.ticks + 1)
+  return train_next, env_next, episodes, tr.done

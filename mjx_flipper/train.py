@@ -316,6 +316,11 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     args.physics_impl = saved.get("physics_impl") or "auto"
     args.devices = saved.get("devices", args.devices)
     args.state_spec = saved.get("state_spec", "(from checkpoint)")
+    if not {"episodes", "steps"} & explicit:  # Where the run was going, unless told anew.
+      args.episodes = saved.get("episodes") or args.episodes
+      args.steps = saved.get("steps")
+    if "checkpoint_every" not in explicit:
+      args.checkpoint_every = saved.get("checkpoint_every") or args.checkpoint_every
   else:
     cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
                             terrain=args.terrain,

@@ -1,0 +1,149 @@
+"""The paper's MDP as a functional JAX environment, for learners other than the tabular one.
+
+  env = envs.make_env()                       # learner.EnvConfig() unless given
+  state = jax.vmap(env.reset)(keys)           # keys (n, 2) -> a batch of n worlds
+  state = jax.vmap(env.step)(state, actions)  # actions (n,) int32 in [0, 25)
+
+Written for one world (MuJoCo Playground's `reset(rng) -> state`, `step(state, action) ->
+state`, with `obs`, `reward`, `done`, `info` in the state) and batched with `vmap` at the edge.
+One step is one decision of the paper: the flippers drive to the action's (front, rear) pair
+(`spec.action_angles`) and the tracks advance until the base moved 0.3 m, 3 s passed or the
+episode ended (goal, tip-over, 40 s, or a NaN state). The rules are `learner.task_tick`, the
+very code the tabular trainer runs; a finished world starts a new stair by itself (`done`
+marks the step that ended the episode, `obs` is then the new episode's first).
+
+Physics: MJX on the JAX implementation with the surface-velocity shim (`surfacevel.py`), so
+it runs on CPU and GPU alike under `jit(vmap(...))`; the batched trainer's MJX-Warp path is
+`mjx_backend`. C MuJoCo users: `mjx_flipper.gym` (Gymnasium, same task functions).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from mjx_flipper import learner, measure, mjx_backend
+
+
+class Observation(NamedTuple):
+  """What the robot senses at a decision (one world).
+
+  ranges: (12,) rangefinder distances, m (inf: no hit).  roll, pitch: deg.
+  moved_forward: bool, the base moved forward since the last decision (the GPS bit).
+  flippers: (4,) flipper angles, deg.  index: int32, the state index of `cfg.state`.
+  """
+
+  ranges: jax.Array
+  roll: jax.Array
+  pitch: jax.Array
+  moved_forward: jax.Array
+  flippers: jax.Array
+  index: jax.Array
+
+
+class State(NamedTuple):
+  """One world between decisions. `task` and the physics fields have a leading axis of 1."""
+
+  data: mjx.Data
+  geom_pos: jax.Array  # (1, ngeom, 3): this world's stair boxes
+  task: learner.EnvState
+  key: jax.Array
+  episodes: jax.Array  # int32: episodes this world finished (drives the Table I schedule)
+  obs: Observation
+  reward: jax.Array  # float32: eqs. 3-5 of the decision that ended at this state
+  done: jax.Array  # bool: that decision ended the episode (the world has been reset)
+  info: dict  # success, tipped, bad, truncated (bool); episode_return, ticks
+
+
+class Env:
+  """`reset(key) -> State` and `step(state, action) -> State` for one world; vmap them."""
+
+  def __init__(self, cfg: learner.EnvConfig = learner.EnvConfig()):
+    self.cfg = cfg
+    # One world's MJX model and helpers (JAX impl: a single-world function under vmap).
+    self.physics = mjx_backend.MjxBackend(cfg, 1, devices=1, impl="jax")
+    self.ids = self.physics.ids
+    self.n_actions = 25
+
+  # -- helpers --------------------------------------------------------------------------------
+  def _measure(self, data):
+    meas = measure.from_sensordata(data.sensordata, self.ids)
+    finite = (jnp.all(jnp.isfinite(data.qpos), -1) & jnp.all(jnp.abs(data.qvel) < 1e3, -1)
+              & (data.qpos[:, 2] > -2.0))
+    return meas, finite
+
+  def _observation(self, meas, index, moved_forward) -> Observation:
+    return Observation(meas.ranges[0], meas.roll[0], meas.pitch[0], moved_forward[0],
+                       meas.flippers[0], index[0].astype(jnp.int32))
+
+  def _new_episode(self, key, episodes):
+    """(data, geom_pos, task, obs) of a fresh world on a stair drawn from `key`."""
+    stair = learner.sample_stairs(self.cfg, key, 1, episodes)
+    geom_pos = self.physics._geom_pos(stair)
+    data = self.physics._fresh_data(stair)
+    model, in_axes = mjx_backend.randomize(self.physics.mx, geom_pos)
+    data = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors at the start.
+    meas, _ = self._measure(data)
+    task = learner.init_env_state(stair, meas.pos)
+    no = jnp.zeros((1,), bool)
+    index = self.cfg.state.index(meas.ranges, meas.roll, meas.pitch, no)
+    return data, geom_pos, task._replace(state=index.astype(jnp.int32)), \
+        self._observation(meas, index, no)
+
+  # -- the API -------------------------------------------------------------------------------
+  def reset(self, key) -> State:
+    key, k_stair = jax.random.split(key)
+    zero = jnp.zeros((), jnp.int32)
+    data, geom_pos, task, obs = self._new_episode(k_stair, zero)
+    false = jnp.zeros((), bool)
+    info = dict(success=false, tipped=false, bad=false, truncated=false,
+                episode_return=jnp.zeros(()), ticks=zero)
+    return State(data, geom_pos, task, key, zero, obs, jnp.zeros(()), false, info)
+
+  def step(self, state: State, action) -> State:
+    """Runs one decision with `action` (int32 in [0, 25)); auto-resets a finished world."""
+    cfg = self.cfg
+    meas, _ = self._measure(state.data)
+    start_x = meas.pos[:, 0]
+    start = learner.Transition(
+        decide=jnp.ones((1,), bool), learn=jnp.zeros((1,), bool), first=jnp.zeros((1,), bool),
+        s_next=state.task.state, reward=jnp.zeros((1,)), terminal=jnp.zeros((1,), bool),
+        done=jnp.zeros((1,), bool), success=jnp.zeros((1,), bool),
+        tipped=jnp.zeros((1,), bool), bad=jnp.zeros((1,), bool))
+    action = jnp.asarray(action, jnp.int32).reshape(1)
+    task = learner.task_decide(state.task, start, meas, action)
+
+    def one_tick(carry):
+      data, task, _, ticks = carry
+      data = self.physics.physics(state.geom_pos, data, self.physics._ctrl(task))
+      meas, finite = self._measure(data)
+      task, tr = learner.task_tick(cfg, task, meas, finite)
+      return data, task, tr, ticks + 1
+
+    not_decided = lambda carry: ~carry[2].decide[0]
+    no_tr = start._replace(decide=jnp.zeros((1,), bool))
+    data, task, tr, ticks = jax.lax.while_loop(not_decided, one_tick,
+                                               (state.data, task, no_tr, jnp.zeros((), jnp.int32)))
+    meas, _ = self._measure(data)
+    episode_return = task.episode_return[0]
+    obs = self._observation(meas, tr.s_next, meas.pos[:, 0] > start_x)
+    task = task._replace(state=tr.s_next)
+    done = tr.done[0]
+    info = dict(success=tr.success[0], tipped=tr.tipped[0], bad=tr.bad[0],
+                truncated=done & ~tr.terminal[0] & ~tr.bad[0],
+                episode_return=episode_return, ticks=ticks)
+    reward = jnp.where(tr.bad[0], 0.0, tr.reward[0])  # A NaN state teaches nothing.
+    episodes = state.episodes + done.astype(jnp.int32)
+    key, k_stair = jax.random.split(state.key)
+    fresh = self._new_episode(k_stair, episodes)
+    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)
+    data, geom_pos, task, obs = pick(fresh, (data, state.geom_pos, task, obs))
+    return State(data, geom_pos, task, key, episodes, obs, reward, done, info)
+
+
+def make_env(cfg: learner.EnvConfig = learner.EnvConfig()) -> Env:
+  """The functional environment for `cfg` (the paper's settings by default)."""
+  return Env(cfg)

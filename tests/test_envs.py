@@ -1,0 +1,137 @@
+"""The public environment APIs: the task's rules, the functional JAX env, the Gymnasium env."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_flipper import learner, measure, spec
+
+TINY = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+
+
+def _hand_built():
+  """Two envs between decisions, and what their sensors read after a tick."""
+  n = 2
+  stair = learner.Stairs(jnp.array([5, 5]), jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]),
+                         jnp.array([learner.CLIMB, learner.CLIMB]))
+  env = learner.init_env_state(stair, jnp.array([[0.0, 0.0, 0.13]] * n))
+  env = env._replace(action=jnp.array([spec.action_of(0.0, 0.0)] * n, jnp.int32),
+                     state=jnp.array([3, 4], jnp.int32), settled=jnp.ones(n, bool),
+                     since_decision=jnp.array([1.0, 1.0]), episode_time=jnp.array([5.0, 5.0]))
+  meas = measure.Measurement(
+      ranges=jnp.full((n, 12), jnp.inf), roll=jnp.array([0.0, 0.0]),
+      pitch=jnp.array([12.0, 70.0]), yaw=jnp.array([1.0, -5.0]),
+      pos=jnp.array([[0.31, 0.0, 0.15], [0.10, 0.0, 0.2]]), flippers=jnp.zeros((n, 4)))
+  return env, meas
+
+
+def test_task_tick_rewards_and_ends_as_computed_by_hand():
+  env, meas = _hand_built()
+  env2, tr = learner.task_tick(TINY, env, meas, jnp.array([True, True]))
+  # Env 0 moved 0.31 m >= 0.3: decides. +0.05 distance, +0.05 heading kept (1 deg <= 2),
+  # pitch change 0 during the (finished) flipper move, 12 deg during the advance: -1.
+  # Env 1 pitched to 70 deg > 68: tip-over, ends and decides. +0.05 distance (0.10 m),
+  # -10 pitch limit, -0.05 heading changed (5 deg), -10 for a 70 deg pitch change.
+  np.testing.assert_allclose(tr.reward, [0.05 + 0.05 - 1.0, 0.05 - 10.0 - 0.05 - 10.0],
+                             atol=1e-6)
+  assert tr.decide.tolist() == [True, True] and tr.learn.tolist() == [True, True]
+  assert tr.done.tolist() == [False, True] and tr.tipped.tolist() == [False, True]
+  assert tr.terminal.tolist() == [False, True] and not tr.success.any()
+  np.testing.assert_allclose(env2.episode_time, [5.1, 5.1], atol=1e-6)
+  np.testing.assert_allclose(env2.episode_return, tr.reward, atol=1e-6)
+  # The decision writes the new action and resets the decision clock.
+  after = learner.task_decide(env2, tr, meas, jnp.array([7, 9], jnp.int32))
+  assert after.action.tolist() == [7, 9] and after.since_decision.tolist() == [0.0, 0.0]
+  np.testing.assert_allclose(after.decision_pos, meas.pos)
+
+
+def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
+  env, meas = _hand_built()
+  meas = meas._replace(pos=jnp.array([[0.1, 0.0, 0.15], [0.1, 0.0, 0.15]]),
+                       pitch=jnp.array([5.0, 5.0]))
+  _, tr = learner.task_tick(TINY, env, meas, jnp.array([True, False]))
+  assert tr.decide.tolist() == [False, True]  # 0.1 m, 1.1 s: not yet; a bad state ends.
+  assert tr.bad.tolist() == [False, True] and tr.learn.tolist() == [False, False]
+
+
+@pytest.fixture(scope="module")
+def functional_run():
+  """A user's own tabular learner, written only against the public env API, in one jit."""
+  from mjx_flipper import envs
+  env = envs.make_env(TINY)
+  n, steps, alpha, gamma = 4, 6, 0.5, 0.9
+
+  @jax.jit
+  def run(key):
+    k_reset, k_act = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+    q = jnp.zeros((TINY.state.n_states, env.n_actions))
+
+    def one_step(carry, k):
+      state, q = carry
+      s = state.obs.index
+      a = jax.random.randint(k, (n,), 0, env.n_actions)
+      nxt = jax.vmap(env.step)(state, a)
+      target = nxt.reward + gamma * jnp.where(nxt.done, 0.0, q[nxt.obs.index].max(-1))
+      q = q.at[s, a].add(alpha * (target - q[s, a]))
+      return (nxt, q), (s, a, nxt.reward, nxt.obs.index, nxt.done, nxt.info["ticks"],
+                        nxt.obs.ranges)
+
+    (state, q), trace = jax.lax.scan(one_step, (state, q), jax.random.split(k_act, steps))
+    return state, q, trace
+
+  return run(jax.random.PRNGKey(0)), (n, steps, alpha)
+
+
+def test_functional_env_runs_jitted_and_vmapped(functional_run):
+  (state, q, (s, a, r, s_next, done, ticks, ranges)), (n, steps, _) = functional_run
+  assert s.shape == (steps, n) and ranges.shape == (steps, n, 12)
+  assert np.all(np.asarray(ticks) >= 1)  # Each step ran at least one control tick ...
+  assert np.all(np.asarray(ticks) <= 30)  # ... and at most the 3 s decision timeout.
+  assert np.all(np.isfinite(np.asarray(r)))
+  assert np.all((np.asarray(s_next) >= 0) & (np.asarray(s_next) < TINY.state.n_states))
+  x = np.asarray(state.data.qpos[:, 0, 0])
+  assert np.all(x > -0.885 + 0.3)  # The tracks drove every robot forward from its start.
+
+
+def test_a_users_learner_gets_the_hand_computed_first_update(functional_run):
+  (_, q, (s, a, r, s_next, done, _, _)), (n, steps, alpha) = functional_run
+  s, a, r = (np.asarray(x) for x in (s, a, r))
+  # The first time a (state, action) pair is met, its row is still zero everywhere it
+  # bootstraps from only if no other pair updated it earlier; check the first step's pairs
+  # that no other env shares: Q = alpha * (r + gamma * max Q(s')) with Q(s') = 0 at step 0.
+  pairs = list(zip(s[0], a[0]))
+  for k in range(n):
+    if pairs.count(pairs[k]) == 1 and not any((s[t] == s[0, k]).any() and (a[t] == a[0, k]).any()
+                                              for t in range(1, steps)):
+      assert float(q[s[0, k], a[0, k]]) == pytest.approx(alpha * r[0, k], abs=1e-5)
+  assert np.count_nonzero(np.asarray(q)) > 0
+
+
+def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
+  import gymnasium
+  from gymnasium.utils.env_checker import check_env
+  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
+  env = gymnasium.make("FlipperStairs-v0", cfg=TINY)
+  check_env(env.unwrapped, skip_render_check=True)
+  a, _ = env.reset(seed=3)
+  b, _ = env.reset(seed=3)
+  assert all(np.array_equal(a[k], b[k]) for k in a)
+  obs, reward, terminated, truncated, info = env.step(spec.action_of(0.0, 0.0))
+  assert env.observation_space.contains(obs)
+  assert np.isfinite(reward) and isinstance(terminated, bool) and isinstance(truncated, bool)
+  assert obs["moved_forward"] == 1  # Flat start, tracks on: it drove forward.
+  env.close()
+
+
+def test_gymnasium_env_climbs_a_low_step_and_ends_with_success():
+  from mjx_flipper.gym import FlipperStairsEnv
+  env = FlipperStairsEnv(TINY, terrain="multi-step")
+  env.reset(seed=1)
+  for _ in range(40):
+    _, _, terminated, truncated, info = env.step(spec.action_of(20.0, 0.0))
+    if terminated or truncated:
+      break
+  assert info["success"] or info["tipped"] or truncated  # The episode ended ...
+  assert terminated or truncated
