@@ -18,7 +18,7 @@ import common  # Also puts the project on sys.path.
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import learner, qlearning, spec, train
+from mjx_flipper import backends, learner, qlearning, spec
 
 
 def _time(fn, *args):
@@ -34,7 +34,7 @@ def _time(fn, *args):
 
 def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
   cfg = learner.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
-  backend = train.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl)
+  backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl)
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper import learner, spec, train
+from mjx_flipper import backends, learner, spec
 
 CLIMBABLE_DEG = 40.0
 
@@ -69,8 +69,8 @@ def main() -> None:
   a = p.parse_args()
   cfg = learner.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
   eval_cfg = learner.EnvConfig(state=cfg.state, schedule="mixed", learn=False, greedy=True)
-  trainer = train.make_backend(cfg, a.backend, a.num_envs)
-  evaluator = train.make_backend(eval_cfg, a.backend, a.eval_envs)
+  trainer = backends.make_backend(cfg, a.backend, a.num_envs)
+  evaluator = backends.make_backend(eval_cfg, a.backend, a.eval_envs)
   eval_start = evaluator.init(jax.random.PRNGKey(10_000))  # Never used by training.
   carry = trainer.init(jax.random.PRNGKey(0))
   t_train, compile_s, rows, marks = 0.0, None, [], {}

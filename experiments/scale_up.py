@@ -34,7 +34,7 @@ def main(argv=None) -> int:
   p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper import evaluation as eval_lib
   q = a.quick
   base = ["--backend", a.backend, "--schedule", "mixed"]
   paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, base)

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import learner, spec
+from mjx_flipper import distributed, learner, spec
 
 
 class CheckpointError(ValueError):
@@ -102,23 +102,12 @@ def read_config(run_dir: Path) -> dict:
   return config
 
 
-def _to_host(x) -> np.ndarray:
-  if isinstance(x, jax.Array) and not x.is_fully_addressable:
-    if x.is_fully_replicated:
-      return np.asarray(x.addressable_data(0))
-    from jax.experimental import multihost_utils
-    from mjx_flipper.train import barrier
-    barrier("checkpoint")
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-  return np.asarray(x)
-
-
 def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
   # Orbax refuses zero-size arrays (e.g. MJX's empty `act`); a backend restores those itself.
   physics = {k: v for k, v in physics.items() if np.size(v)}
   # Host arrays, so that any machine can restore (and resume or evaluate) the checkpoint. With
   # several hosts the env-sharded leaves are gathered first; orbax then writes once.
-  tree = jax.tree.map(_to_host, _as_tree(train, env, physics))
+  tree = jax.tree.map(distributed.to_host, _as_tree(train, env, physics))
   mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
   mgr.wait_until_finished()
 
@@ -199,3 +188,74 @@ def save_table(run_dir: Path, q: np.ndarray, cfg: learner.EnvConfig) -> None:
                                                     jnp.int32)))
   env = learner.init_env_state(stair, jnp.zeros((1, 3)))
   save(manager(run_dir), 0, train, env, {})
+
+
+def newest_run(root: Path = Path("runs")) -> Path:
+  """The most recently written training output dir under `root`."""
+  runs = sorted(Path(root).glob("*/config.json"), key=lambda p: p.stat().st_mtime)
+  if not runs:
+    raise CheckpointError(f"no training run under {root}/; pass --checkpoint DIR")
+  return runs[-1].parent
+
+
+def check_robot(path: Path) -> None:
+  """Refuses a table learned on another robot (e.g. the sphere-roller tracks) or sensor
+  layout: its states and actions would mean other things on this one."""
+  path = Path(path)
+  run_dir = path if (path / "config.json").exists() else path.parent.parent
+  _check_robot_config(path, read_config(run_dir)["env"]["world"]["robot"])
+
+
+class SparseTable:
+  """A Q-table of which only some rows are stored (an exported policy); others read zero.
+
+  Indexed like the dense table by one state (`table[s] -> (25,)`), which is all a controller
+  does.
+  """
+
+  def __init__(self, states: np.ndarray, rows: np.ndarray, n_states: int):
+    self.rows = {int(s): r for s, r in zip(states, rows)}
+    self.shape = (n_states, spec.N_ACTIONS)
+
+  def __getitem__(self, s) -> np.ndarray:
+    return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
+
+
+def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
+  """(table, state spec, robot config) of an exported policy file (`mjx_flipper.export`)."""
+  try:
+    with np.load(path, allow_pickle=False) as z:
+      st = spec.StateSpec.from_dict(json.loads(str(z["spec"])))
+      robot_cfg = json.loads(str(z["robot"]))
+      states, rows = np.asarray(z["states"]), np.asarray(z["rows"], np.float32)
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    raise CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
+  if rows.shape != (len(states), spec.N_ACTIONS) or np.any(states < 0) or np.any(
+      states >= st.n_states):
+    raise CheckpointError(f"{path}: its rows do not match its state spec")
+  return SparseTable(states, rows, st.n_states), st, robot_cfg
+
+
+def _check_robot_config(path, saved: dict) -> None:
+  from mjx_flipper import robot
+  here = json.loads(json.dumps(dataclasses.asdict(robot.RobotConfig())))
+  diff = sorted(k for k in set(saved) | set(here) if saved.get(k) != here.get(k))
+  if diff:
+    raise CheckpointError(f"{path}: trained on another robot (differs in {', '.join(diff[:3])})"
+                          "; retrain it on this one")
+
+
+def load_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
+  """A run's (or an exported policy's) Q-table and state spec, checked against this robot's
+  sensors and build."""
+  from mjx_flipper import robot
+  path = Path(path)
+  if path.is_file() and path.suffix == ".npz":
+    q, st, robot_cfg = load_policy(path)
+    _check_robot_config(path, robot_cfg)
+  else:
+    q, st = load_q_table(path)
+    check_robot(path)
+  if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
+    raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
+  return q, st

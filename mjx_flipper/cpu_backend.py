@@ -57,10 +57,13 @@ class CpuBackend:
     mujoco.mj_forward(m, d)
     self.models[i], self.datas[i] = m, d
 
-  def init(self, key) -> Carry:
+  def init(self, key, stair: learner.Stairs | None = None) -> Carry:
+    """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
     train = learner.init_train_state(self.cfg, k_train)
-    stair = jax.device_get(learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes))
+    if stair is None:
+      stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
+    stair = jax.device_get(stair)
     for i in range(self.n):
       self._reset_world(i, stair)
     pos = np.stack([d.qpos[:3] for d in self.datas]).astype(np.float32)

@@ -21,7 +21,7 @@ SPEED = 0.3  # m/s of the operator's forward command.
 TURN = 0.6  # rad/s of a turn command (in place).
 COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
             "right": (0.0, -TURN), "stop": (0.0, 0.0)}
-TERRAINS = ("single-step", "multi-step", "lidar", "random")
+from terrains.catalog import NAMES as TERRAINS  # noqa: E402
 
 
 class ScriptError(ValueError):
@@ -53,13 +53,13 @@ def parse_script(text: str) -> list[Segment]:
 
 
 def terrain(name: str, seed: int = 0):
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper import evaluation
   if name in TERRAINS:
-    return eval_lib.stair_for(name, "climb", seed)
+    return evaluation.stair_for(name, "climb", seed)
   path = Path(name)
   if not path.exists():
     raise ScriptError(f"--terrain {name!r}: not one of {', '.join(TERRAINS)} and no such file")
-  return eval_lib.lidar_stair("climb", path)  # A user's point cloud.
+  return evaluation.lidar_stair("climb", path)  # A user's point cloud.
 
 
 class Operator:
@@ -154,10 +154,10 @@ def main(argv=None) -> int:
     except video.VideoError as e:
       print(f"error: {e}", file=sys.stderr)
       return 2
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper import evaluation as eval_lib
   from mjx_flipper import policy
-  from mjx_flipper.train import _Parser, _positive_int
-  p = _Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
+  from mjx_flipper.cli import Parser, positive_int
+  p = Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
   p.add_argument("--terrain", default="multi-step",
                  help=f"{', '.join(TERRAINS)} or a point-cloud FILE (default multi-step)")
@@ -166,7 +166,7 @@ def main(argv=None) -> int:
   p.add_argument("--script-file", type=Path, default=None)
   p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
                  help="render the run offscreen to this MP4 (needs --script)")
-  p.add_argument("--fps", type=_positive_int, default=20)
+  p.add_argument("--fps", type=positive_int, default=20)
   a = p.parse_args(argv)
   try:
     text = a.script_file.read_text() if a.script_file else a.script

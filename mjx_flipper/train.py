@@ -19,43 +19,23 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_flipper import cli, distributed
 from mjx_flipper import spec as spec_lib
+from mjx_flipper.backends import make_backend, pick_backend, pick_impl
 
 CHUNK_TICKS = 50  # Control ticks per host-loop iteration (5 s of simulated time).
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
               "tipped", "bad", "sim_time")
 
 
-class _Parser(argparse.ArgumentParser):
-  def error(self, message):  # One clear line and exit 2, not the whole usage text.
-    self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _positive_int(text: str) -> int:
-  try:
-    v = int(text)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-  if v <= 0:
-    raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-  return v
-
-
-def _rate(text: str) -> float:
-  v = float(text)
-  if not 0.0 <= v <= 1.0:
-    raise argparse.ArgumentTypeError(f"transfer rate must be in [0, 1], got {v}")
-  return v
-
-
 def parser() -> argparse.ArgumentParser:
   from mjx_flipper import learner
-  p = _Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
-  p.add_argument("--num-envs", type=_positive_int, default=64, help="worlds stepped in parallel")
-  p.add_argument("--episodes", type=_positive_int, default=1000,
+  p = cli.Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
+  p.add_argument("--num-envs", type=cli.positive_int, default=64, help="worlds stepped in parallel")
+  p.add_argument("--episodes", type=cli.positive_int, default=1000,
                  help="stop once at least this many episodes completed (paper: 1000); envs "
                  "that finish in the same tick all count, so a run may end a few past it")
-  p.add_argument("--steps", type=_positive_int, default=None,
+  p.add_argument("--steps", type=cli.positive_int, default=None,
                  help="stop after this many control ticks (0.1 s each) instead")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--schedule", choices=learner.SCHEDULES, default="paper",
@@ -69,34 +49,33 @@ def parser() -> argparse.ArgumentParser:
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
   p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto",
                  help="mjx backend: MJX-Warp or MJX-JAX (auto: warp on a GPU, jax on a CPU)")
-  p.add_argument("--threads", type=_positive_int, default=None, help="cpu backend threads")
-  p.add_argument("--devices", type=_positive_int, default=None,
+  p.add_argument("--threads", type=cli.positive_int, default=None, help="cpu backend threads")
+  p.add_argument("--devices", type=cli.positive_int, default=None,
                  help="mjx backend: shard the envs over this many devices (default: all)")
   p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                  help="multi-host: jax.distributed coordinator address")
-  p.add_argument("--num-processes", type=_positive_int, default=None)
+  p.add_argument("--num-processes", type=cli.positive_int, default=None)
   p.add_argument("--process-id", type=int, default=None)
   p.add_argument("--out", type=Path, default=None, help="output dir (default runs/<timestamp>)")
   p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                  help="continue the run in DIR exactly where its last checkpoint left off")
-  p.add_argument("--checkpoint-every", type=_positive_int, default=200, metavar="EPISODES",
+  p.add_argument("--checkpoint-every", type=cli.positive_int, default=200, metavar="EPISODES",
                  help="checkpoint each time this many more episodes completed (and at the end)")
   p.add_argument("--init-from", type=Path, default=None, metavar="CKPT",
                  help="transfer RL (eq. 7): start from Q_t + tau * Q_s of this run's table")
-  p.add_argument("--transfer-rate", type=_rate, default=0.5, metavar="TAU")
+  p.add_argument("--transfer-rate", type=cli.rate, default=0.5, metavar="TAU")
+  p.add_argument("--heldout-every", type=int, default=200, metavar="EPISODES",
+                 help="log greedy success on held-out stairs to heldout.csv each this many "
+                 "episodes (0: never)")
+  p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
+                 help="held-out stairs per direction for that log")
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
 
 
-def pick_backend(name: str) -> str:
-  import jax
-  if name != "auto":
-    return name
-  return "mjx" if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu") else "cpu"
-
-
 # Flags whose value may change when a run is resumed; every other flag must match the run's.
-RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_progress")
+RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_progress",
+                     "heldout_every", "heldout_stairs")
 # Flags and the config.json key each is saved under.
 _CONFIG_OF_FLAG = {"state_spec": "state_spec", "terrain": "terrain", "schedule": "schedule",
                    "seed": "seed", "backend": "backend", "num_envs": "num_envs",
@@ -182,8 +161,10 @@ def _truncate_csv(path: Path, n_rows: int) -> None:
   path.write_text("".join(lines[: n_rows + 1]))
 
 
-def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None) -> None:
-  """Fig. 8: decisions per episode vs episode, with a moving average."""
+def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,
+                        heldout_csv: Path | None = None) -> None:
+  """Fig. 8: decisions per episode vs episode, with a moving average; beside it, held-out
+  greedy success vs episode when `heldout_csv` has rows."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
@@ -200,44 +181,18 @@ def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None) -> No
       for b in range(block, int(data["episode"].max()) + 1, block):
         ax.axvline(b, color="grey", lw=0.5, ls="--")
   ax.set(xlabel="episode", ylabel="decisions per episode", title="Learning curve")
-  ax.legend(loc="upper right")
+  ax.legend(loc="upper left" if data.size else "upper right")
+  if heldout_csv is not None and heldout_csv.exists():
+    ho = np.atleast_1d(np.genfromtxt(heldout_csv, delimiter=",", names=True))
+    if ho.size:
+      right = ax.twinx()
+      right.plot(ho["episode"], ho["heldout_success"], "o-", color="tab:green",
+                 label="held-out greedy success")
+      right.set(ylabel="held-out success", ylim=(0, 1))
+      right.legend(loc="upper right")
   fig.tight_layout()
   fig.savefig(png_path, dpi=120)
   plt.close(fig)
-
-
-_BARRIERS = [0]
-
-
-def barrier(name: str) -> None:
-  """Waits for every process (a no-op with one). gloo gives a collective 30 s for all
-  processes to arrive, so each host-side collective and the first (compiling) chunk are
-  preceded by this barrier, which waits as long as needed."""
-  import jax
-  if jax.process_count() == 1:
-    return
-  from jax._src import distributed
-  _BARRIERS[0] += 1
-  distributed.global_state.client.wait_at_barrier(f"{name}-{_BARRIERS[0]}", 3_600_000)
-
-
-def pick_impl(backend: str, impl: str) -> str | None:
-  """The MJX implementation a run uses (None for the cpu backend)."""
-  if backend != "mjx":
-    return None
-  from mjx_flipper import mjx_backend
-  return mjx_backend.default_impl() if impl in (None, "auto") else impl
-
-
-def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None):
-  if backend == "mjx":
-    from mjx_flipper import mjx_backend
-    try:
-      return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl))
-    except ValueError as e:
-      raise SystemExit(f"error: {e}") from None
-  from mjx_flipper import cpu_backend
-  return cpu_backend.CpuBackend(cfg, num_envs, threads)
 
 
 def main(argv=None) -> int:
@@ -406,6 +361,15 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
              initial=int(carry.train.ticks) if args.steps else done_eps,
              unit="tick" if args.steps else "ep", dynamic_ncols=True)
   next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
+  probe = None
+  if args.heldout_every > 0 and primary:
+    from mjx_flipper import heldout
+    probe = heldout.Probe(cfg, backend.name, args.heldout_stairs, threads=args.threads,
+                          impl=getattr(backend, "impl", None))
+    next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
+    heldout_csv = out / "heldout.csv"
+    if not resume:
+      heldout_csv.write_text("episode,heldout_success,stairs,wall_s\n")
   steps_per_tick = args.num_envs * cfg.substeps
   decisions0 = int(carry.train.decisions)
   start = time.perf_counter()
@@ -417,13 +381,10 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
     if jax.process_count() > 1:
       backend.compile(carry, n)  # Into the persistent cache, then all start together.
-      barrier("chunk")
+      distributed.barrier("chunk")
     carry, episodes = backend.run(carry, n)
     run_ticks += n
-    if jax.process_count() > 1:  # Each process holds its envs' rows; all of them are logged.
-      from jax.experimental import multihost_utils
-      barrier("episodes")
-      episodes = multihost_utils.process_allgather(episodes, tiled=True)
+    episodes = distributed.gather_episodes(episodes)  # Each process holds its envs' rows.
     episodes = jax.device_get(episodes)
     if primary:
       count, succ = _write_episodes(csv_path, episodes, done_eps)
@@ -435,6 +396,11 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     bar.update(n if args.steps else count)
     bar.set_postfix(success=f"{np.mean(successes) if successes else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
+    if probe is not None and done_eps >= next_probe:
+      rate = probe.success(carry.train.q)
+      with heldout_csv.open("a") as f:
+        f.write(f"{done_eps},{rate:.4f},{probe.n},{time.perf_counter() - start:.1f}\n")
+      next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
     if done_eps >= next_ckpt:
       checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
                       backend.physics_state(carry))
@@ -447,7 +413,8 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   mgr.close()
   if primary:
     plot_learning_curve(csv_path, out / "learning_curve.png",
-                        cfg.block_episodes if cfg.schedule == "paper" else None)
+                        cfg.block_episodes if cfg.schedule == "paper" else None,
+                        out / "heldout.csv")
   t = carry.train
   print(f"done: {int(t.episodes)} episodes, success rate (last 100) "
         f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "

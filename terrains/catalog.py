@@ -11,7 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from terrains import cloud_io, lidar, reconstruct, stairs
+from terrains import stairs
+
+# `lidar` and `reconstruct` are imported where used: they import mujoco, which must not be
+# loaded before a CLI picks its OpenGL backend (video.ensure_backend).
 
 NAMES = ("single-step", "multi-step", "lidar", "random")
 PAPER = ("single-step", "multi-step", "lidar")  # The paper's evaluation terrains.
@@ -23,6 +26,7 @@ def lidar_stair(direction: str, cloud: Path | None = None) -> stairs.Stair:
   """The LiDAR stair: the default simulated scan, or a user's cloud, reconstructed (cached).
 
   Raises `cloud_io.CloudError` (one line) for a bad cloud."""
+  from terrains import lidar, reconstruct
   if cloud not in _LIDAR:
     _LIDAR[cloud] = lidar.load_terrain(cloud).stair
   stair = _LIDAR[cloud]
@@ -42,4 +46,3 @@ def stair(name: str, direction: str = "climb", seed: int = 0,
   raise ValueError(f"unknown terrain {name!r}; choose {', '.join(NAMES)}")
 
 
-__all__ = ["NAMES", "PAPER", "lidar_stair", "stair", "cloud_io"]

@@ -88,7 +88,7 @@ def test_functional_env_runs_jitted_and_vmapped(functional_run):
   (state, q, (s, a, r, s_next, done, ticks, ranges)), (n, steps, _) = functional_run
   assert s.shape == (steps, n) and ranges.shape == (steps, n, 12)
   assert np.all(np.asarray(ticks) >= 1)  # Each step ran at least one control tick ...
-  assert np.all(np.asarray(ticks) <= 30)  # ... and at most the 3 s decision timeout.
+  assert np.all(np.asarray(ticks) <= 31)  # ... and at most the 3 s timeout (+ float rounding).
   assert np.all(np.isfinite(np.asarray(r)))
   assert np.all((np.asarray(s_next) >= 0) & (np.asarray(s_next) < TINY.state.n_states))
   x = np.asarray(state.data.qpos[:, 0, 0])

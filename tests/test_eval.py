@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import eval as eval_lib
+from mjx_flipper import evaluation as eval_lib
 from mjx_flipper import learner, metrics, mjx_backend, policy, sim, spec
 from terrains import stairs
 

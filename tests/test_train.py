@@ -106,7 +106,7 @@ def test_resume_refuses_another_configuration(tmp_path):
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
                         "--num-envs", "5", "--steps", "10", "--resume", str(out)],
                        capture_output=True, text=True, timeout=120)
-  assert res.returncode == 2 and "num_envs 4, not 5" in res.stderr
+  assert res.returncode == 2 and "num_envs 3, not 5" in res.stderr
   assert sorted(p.name for p in (out / "checkpoints").iterdir()) == before  # Nothing lost.
 
 

@@ -1,0 +1,60 @@
+"""Export a trained table as a small policy file: `python -m mjx_flipper.export --help`.
+
+A paper-spec checkpoint is a 1 GiB table of which a trained run visits a few dozen rows. The
+policy file (`.npz`) holds the state spec, the robot it was trained on and only the visited
+rows (kilobytes): what a team copies onto a robot. `eval --checkpoint`, `drive --checkpoint`
+and the Gymnasium env take it wherever they take a run directory (`checkpoint.load_table`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_flipper import checkpoint, cli
+
+
+def export(run: Path, out: Path) -> int:
+  """Writes the policy of `run` to `out` (atomically); returns the number of rows kept."""
+  q, st = checkpoint.load_table(run)
+  run_dir = run if (run / "config.json").exists() else run.parent.parent
+  config = checkpoint.read_config(run_dir)
+  states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
+  tmp = out.with_name(f".{out.name}.tmp")
+  with open(tmp, "wb") as f:
+    np.savez_compressed(f, states=states, rows=q[states].astype(np.float32),
+                        spec=json.dumps(st.to_dict()),
+                        robot=json.dumps(config["env"]["world"]["robot"]),
+                        source=str(Path(run).resolve()))
+  os.replace(tmp, out)
+  return len(states)
+
+
+def main(argv=None) -> int:
+  p = cli.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
+  p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")
+  p.add_argument("--out", type=Path, required=True, metavar="POLICY.npz")
+  a = p.parse_args(argv)
+  if a.out.suffix != ".npz":
+    p.error(f"--out {a.out}: the policy is written as .npz; name it *.npz")
+  if a.out.exists():
+    print(f"error: --out {a.out} exists; choose a new file", file=sys.stderr)
+    return 2
+  try:
+    n = export(a.checkpoint, a.out)
+  except checkpoint.CheckpointError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  except OSError as e:
+    print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)
+    return 2
+  print(f"{n} visited states -> {a.out} ({a.out.stat().st_size:,} bytes)")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

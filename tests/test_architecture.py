@@ -1,0 +1,65 @@
+"""One home per stage: no import loops, terrains stand alone, nothing imports the train CLI."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("mjx_flipper", "terrains")
+
+
+def _imports() -> dict[str, set[str]]:
+  """module -> the project modules it imports anywhere in its file (lazy imports too)."""
+  graph = {}
+  for pkg in PACKAGES:
+    for path in (ROOT / pkg).glob("*.py"):
+      mod = f"{pkg}.{path.stem}"
+      deps = set()
+      for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in PACKAGES:
+          base = node.module
+          for alias in node.names:
+            sub = f"{base}.{alias.name}"
+            deps.add(sub if (ROOT / (sub.replace(".", "/") + ".py")).exists() else base)
+        elif isinstance(node, ast.Import):
+          deps |= {a.name for a in node.names if a.name.split(".")[0] in PACKAGES}
+      graph[mod] = {d for d in deps if d != mod and not d.endswith("__init__")}
+  return graph
+
+
+def test_terrains_import_nothing_from_mjx_flipper():
+  bad = {m: d for m, d in _imports().items() if m.startswith("terrains.")
+         and any(x.startswith("mjx_flipper") for x in d)}
+  assert not bad
+
+
+def test_only_the_cli_itself_imports_train():
+  assert [m for m, d in _imports().items() if "mjx_flipper.train" in d] == []
+
+
+def test_no_import_loops():
+  graph = _imports()
+  seen, stack, loops = set(), [], []
+
+  def visit(m):
+    if m in stack:
+      loops.append(stack[stack.index(m):] + [m])
+      return
+    if m in seen:
+      return
+    seen.add(m)
+    stack.append(m)
+    for d in sorted(graph.get(m, ())):
+      visit(d)
+    stack.pop()
+
+  for m in sorted(graph):
+    visit(m)
+  assert loops == []
+
+
+def test_no_module_shadows_a_builtin():
+  import builtins
+  names = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")}
+  # eval.py is only the `python -m mjx_flipper.eval` entry point; the library is evaluation.
+  assert names & set(dir(builtins)) <= {"eval"}
+  assert "def " not in (ROOT / "mjx_flipper" / "eval.py").read_text()
