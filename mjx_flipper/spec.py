@@ -44,6 +44,7 @@ class StateSpec:
     tilted_edges: bin edges (m) of the 15 deg up / 30 deg down rangefinders: <1, >=1.
     attitude_edges: bin edges (deg) for roll and pitch: 9 bins of 20 deg over +-90.
     gps: whether the "moved forward since last decision" bit is part of the state.
+    roll_edges: bin edges (deg) for roll alone; None: `attitude_edges` (the paper).
   """
 
   rangefinders: tuple[int, ...] = tuple(range(len(robot.RANGEFINDERS)))
@@ -51,6 +52,11 @@ class StateSpec:
   tilted_edges: tuple[float, ...] = (1.0,)
   attitude_edges: tuple[float, ...] = (-70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0)
   gps: bool = True
+  roll_edges: tuple[float, ...] | None = None
+
+  @property
+  def _roll_edges(self) -> tuple[float, ...]:
+    return self.attitude_edges if self.roll_edges is None else self.roll_edges
 
   def _range_edges(self, i: int) -> tuple[float, ...]:
     return self.horizontal_edges if i in robot.HORIZONTAL_RANGEFINDERS else self.tilted_edges
@@ -58,7 +64,7 @@ class StateSpec:
   @property
   def radices(self) -> tuple[int, ...]:
     r = [len(self._range_edges(i)) + 1 for i in self.rangefinders]
-    r += [len(self.attitude_edges) + 1] * 2
+    r += [len(self._roll_edges) + 1, len(self.attitude_edges) + 1]
     return tuple(r + ([2] if self.gps else []))
 
   @property
@@ -77,7 +83,8 @@ class StateSpec:
     cols = [jnp.searchsorted(jnp.asarray(self._range_edges(i)), ranges[..., i], side="right")
             for i in self.rangefinders]
     att = jnp.asarray(self.attitude_edges)
-    cols += [jnp.searchsorted(att, roll, side="right"), jnp.searchsorted(att, pitch, side="right")]
+    cols += [jnp.searchsorted(jnp.asarray(self._roll_edges), roll, side="right"),
+             jnp.searchsorted(att, pitch, side="right")]
     if self.gps:
       cols.append(moved_forward.astype(jnp.int32))
     return jnp.stack([jnp.asarray(c, jnp.int32) for c in cols], axis=-1)
@@ -99,4 +106,11 @@ class StateSpec:
 # A small spec for tests and quick CPU runs: two front rangefinders (horizontal and 30 deg
 # down, left column), roll, pitch and the GPS bit: 4 * 2 * 9 * 9 * 2 = 1296 states.
 TINY = StateSpec(rangefinders=(0, 2))
-PRESETS = {"paper": StateSpec(), "tiny": TINY}
+# What the learning study (experiments/learning_study.py) ranked best: the left front column
+# only (the side rays see no walls on these stairs and the right column repeats the left),
+# the tilted rays binned where nosings are (0.3-0.6 m ahead), pitch in 10 deg bins, roll in 3.
+# 4 * 5 * 5 * 3 * 14 * 2 = 8400 states.
+TUNED = StateSpec(rangefinders=(0, 1, 2), tilted_edges=(0.3, 0.45, 0.6, 1.0),
+                  attitude_edges=tuple(float(x) for x in range(-60, 61, 10)),
+                  roll_edges=(-10.0, 10.0))
+PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED}
