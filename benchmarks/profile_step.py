@@ -51,9 +51,9 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
   }
 
 
-def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int):
+def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int, surfacevel):
   def one_world(m, d, c):
-    tick = lambda _, x: mjx_backend.step_tick(m, x, substeps, every_substep)
+    tick = lambda _, x: mjx_backend.step_tick(m, x, substeps, every_substep, surfacevel)
     return jax.lax.fori_loop(0, ticks, tick, d.replace(ctrl=c))
 
   @jax.jit
@@ -78,13 +78,16 @@ def main() -> None:
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")
-  backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1)
+  # The JAX impl, whose options (solver, iterations, flags) the variants change; its belts
+  # move through the surfacevel shim, as in training.
+  backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1, impl="jax")
   carry = backend.init(jax.random.PRNGKey(0))
   ctrl = backend._ctrl(carry.env)
-  data = stepper(backend.mx, False, cfg.substeps, 10)(carry.geom_pos, carry.data, ctrl)
+  sv = backend.surfacevel
+  data = stepper(backend.mx, False, cfg.substeps, 10, sv)(carry.geom_pos, carry.data, ctrl)
   rows, base = [], None
   for name, (mx, every) in variants(backend.mx).items():
-    run = stepper(mx, every, cfg.substeps, a.ticks)
+    run = stepper(mx, every, cfg.substeps, a.ticks, sv)
     start = data_for(mx, data)
     t0 = time.perf_counter()
     jax.block_until_ready(run(carry.geom_pos, start, ctrl))

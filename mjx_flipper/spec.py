@@ -106,11 +106,11 @@ class StateSpec:
 # A small spec for tests and quick CPU runs: two front rangefinders (horizontal and 30 deg
 # down, left column), roll, pitch and the GPS bit: 4 * 2 * 9 * 9 * 2 = 1296 states.
 TINY = StateSpec(rangefinders=(0, 2))
-# What the learning study (experiments/learning_study.py) ranked best: the left front column
-# only (the side rays see no walls on these stairs and the right column repeats the left),
-# the tilted rays binned where nosings are (0.3-0.6 m ahead), pitch in 10 deg bins, roll in 3.
-# 4 * 5 * 5 * 3 * 14 * 2 = 8400 states.
-TUNED = StateSpec(rangefinders=(0, 1, 2), tilted_edges=(0.3, 0.45, 0.6, 1.0),
-                  attitude_edges=tuple(float(x) for x in range(-60, 61, 10)),
-                  roll_edges=(-10.0, 10.0))
+# What the learning study (experiments/learning_study.py --quick, experiments/RESULTS.md)
+# ranked best on held-out stairs: the tiny layout (front-left horizontal and 30 deg down rays,
+# the paper's attitude bins). It beat the paper's spec and a finer candidate (the front-left
+# column with nosing-distance bins, 10 deg pitch bins: 8,400 states) by 1-3 stairs of 60,
+# inside the 95 % interval: a larger study (GPU) may rank them otherwise. Small tables learn
+# from few episodes; the side and right rays add states the stairs never tell apart.
+TUNED = StateSpec(rangefinders=(0, 2))
 PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED}

@@ -45,7 +45,7 @@ def parser() -> argparse.ArgumentParser:
                  "or the LiDAR stair (default simulated scan)")
   p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
                  help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders; tuned: the "
-                 "learning study's best (8400 states)")
+                 "learning study's best (1296 states)")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
   p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto",
