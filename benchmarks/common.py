@@ -30,7 +30,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
   path.parent.mkdir(parents=True, exist_ok=True)
   new = not path.exists()
   with path.open("a", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     if new:
       w.writeheader()
     w.writerows(rows)
