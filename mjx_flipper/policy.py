@@ -1,14 +1,16 @@
 """Flipper controllers for C MuJoCo runs: the learned table, or flippers held fixed.
 
-`TableController` takes decisions exactly when `learner.tick` would (every
-`decision_distance` m of travel or after `decision_timeout` s), reads the state with the same
-`StateSpec`, and picks the action with the highest Q (or samples eq. 2 with `greedy=False`).
+`TableController` takes its decisions with the learner's own rule (`learner.task_tick`: every
+`decision_distance` m of travel, after `decision_timeout` s, at a tip-over), reads the state
+with the same `StateSpec`, and picks the action with the highest Q (or samples eq. 2 with
+`greedy=False`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -17,7 +19,7 @@ from mjx_flipper import learner, measure, qlearning, sim, spec
 
 @dataclasses.dataclass
 class TableController:
-  q: np.ndarray  # (n_states, 25)
+  q: np.ndarray  # (n_states, 25), or a `checkpoint.SparseTable`
   state_spec: spec.StateSpec
   cfg: learner.EnvConfig = learner.EnvConfig()
   greedy: bool = True
@@ -27,32 +29,39 @@ class TableController:
 
   def __post_init__(self):
     self.rng = np.random.default_rng(self.seed)
-    self.last_pos = None
-    self.last_t = 0.0
+    self.cfg = dataclasses.replace(self.cfg, state=self.state_spec)
+    self.task = None
     self.front = self.rear = 0.0
     self.decisions: list[tuple[float, int, int]] = []  # (t, state, action)
 
-  def decide(self, meas: measure.Measurement) -> int:
-    moved_forward = self.last_pos is not None and meas.pos[0] - self.last_pos[0] > 0
-    s = int(self.state_spec.index(jnp.asarray(meas.ranges)[None], jnp.asarray([meas.roll]),
-                                  jnp.asarray([meas.pitch]), jnp.asarray([moved_forward]))[0])
-    row = self.q[s]
+  def pick(self, s: int) -> int:
+    """The action for state `s`: highest Q (ties: the first, as `learner.tick`) or eq. 2."""
+    row = np.asarray(self.q[s])
     if self.greedy:
-      a = int(np.argmax(row))  # Ties: the first, as jnp.argmax in `learner.tick`.
-    else:
-      p = np.asarray(qlearning.boltzmann_probs(jnp.asarray(row), self.cfg.q.temperature))
-      a = int(self.rng.choice(len(row), p=p / p.sum()))
-    return s, a
+      return int(np.argmax(row))
+    p = np.asarray(qlearning.boltzmann_probs(jnp.asarray(row), self.cfg.q.temperature))
+    return int(self.rng.choice(len(row), p=p / p.sum()))
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
-    # The learner's first decision comes one control tick after a reset, flippers at 0/0.
-    first_due = self.last_pos is None and t >= self.cfg.control_dt - 1e-9
-    if first_due or (self.last_pos is not None and (
-        np.linalg.norm(meas.pos[:2] - self.last_pos[:2]) >= self.cfg.decision_distance
-        or t - self.last_t >= self.cfg.decision_timeout - 1e-9)):
-      s, a = self.decide(meas)
-      self.decisions.append((t, s, a))
-      f, r = spec.action_angles(jnp.asarray(a))
-      self.front, self.rear = float(f), float(r)
-      self.last_pos, self.last_t = np.array(meas.pos), t
+    batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
+    if self.task is None:  # At the reset: no decision yet, flippers to 0/0 for one tick.
+      self.task = learner.init_env_state(_NO_GOAL, batched.pos)
+    else:
+      # The learner's own decision rule (`learner.task_tick`); this controller has no stair,
+      # so only tip-over and the time limit end its episode (the simulation stops at a goal).
+      task, tr = _task_tick(self.cfg, self.task, batched, jnp.ones((1,), bool))
+      if bool(tr.decide[0]):
+        s = int(tr.s_next[0])
+        a = self.pick(s)
+        self.decisions.append((t, s, a))
+        task = _task_decide(task, tr, batched, jnp.array([a], jnp.int32))
+        f, r = spec.action_angles(jnp.asarray(a))
+        self.front, self.rear = float(f), float(r)
+      self.task = task
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
+
+
+_NO_GOAL = learner.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
+                          jnp.array([learner.CLIMB]))
+_task_tick = jax.jit(learner.task_tick, static_argnums=0)
+_task_decide = jax.jit(learner.task_decide)

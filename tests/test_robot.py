@@ -1,10 +1,9 @@
 """The crawler drives, climbs and descends in C MuJoCo; MJX agrees; sensors read true."""
 
-import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import measure, robot, sim, world
+from mjx_flipper import robot, sim, world
 from terrains import stairs
 
 

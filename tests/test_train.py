@@ -143,7 +143,6 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
 
 
 def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
-  from mujoco import mjx
 
   from mjx_flipper import mjx_backend
   cfg = learner.EnvConfig(**TINY)
