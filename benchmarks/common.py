@@ -11,6 +11,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count type.
+
 
 def versions() -> dict:
   import jax
@@ -63,15 +65,6 @@ def append_results(path: Path, title: str, rows: list[dict]) -> None:
                               for c in cols) + " |" for r in rows]
   with path.open("a") as f:
     f.write("\n".join(lines) + "\n")
-
-
-def positive_int(text: str) -> int:
-  """argparse type: a count of envs or ticks."""
-  n = int(text)
-  if n < 1:
-    import argparse
-    raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-  return n
 
 
 def positive_float(text: str) -> float:

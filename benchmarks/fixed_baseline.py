@@ -26,19 +26,14 @@ import common  # noqa: E402
 
 import numpy as np
 
-from mjx_flipper import learner, sim, spec
+from mjx_flipper import heldout, learner, sim, spec
 from terrains import stairs
 
 POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 
 
 def passes(stair: stairs.Stair, front: float, rear: float) -> bool:
-  cfg = learner.EnvConfig()
-  cs = sim.CpuSim(stair)
-  over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
-  cs.run(sim.fixed(front, rear, cfg.speed), cfg.episode_time, cfg.control_dt, stop=over)
-  m = cs.measurement()
-  return cs.reached_goal(m) and not sim.tipped(m, cfg.reward)
+  return heldout.passes(stair, sim.fixed(front, rear, learner.EnvConfig().speed))
 
 
 def any_pose(stair: stairs.Stair) -> bool:

@@ -10,6 +10,8 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count type.
+
 
 def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:
   from mjx_flipper import train
@@ -42,14 +44,3 @@ def md_table(rows: list[dict]) -> str:
   lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
   return "\n".join(lines) + "\n"
 
-
-def positive_int(text: str) -> int:
-  """argparse type: counts of seeds, episodes, envs (0 is refused, not taken as the default)."""
-  import argparse
-  try:
-    v = int(text)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-  if v < 1:
-    raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-  return v

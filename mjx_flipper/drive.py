@@ -148,12 +148,8 @@ def _has_display() -> bool:
 
 def main(argv=None) -> int:
   from mjx_flipper import video
-  if "--record" in (sys.argv if argv is None else argv):
-    try:
-      video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
-    except video.VideoError as e:
-      print(f"error: {e}", file=sys.stderr)
-      return 2
+  if not video.backend_ready(sys.argv if argv is None else argv, "--record"):
+    return 2
   from mjx_flipper import evaluation as eval_lib
   from mjx_flipper import policy
   from mjx_flipper.cli import Parser, positive_int

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_flipper import learner, measure, mjx_backend
+from mjx_flipper import learner, measure, mjx_backend, spec
 
 
 class Observation(NamedTuple):
@@ -66,7 +66,7 @@ class Env:
     # One world's MJX model and helpers (JAX impl: a single-world function under vmap).
     self.physics = mjx_backend.MjxBackend(cfg, 1, devices=1, impl="jax")
     self.ids = self.physics.ids
-    self.n_actions = 25
+    self.n_actions = spec.N_ACTIONS
 
   # -- helpers --------------------------------------------------------------------------------
   def _measure(self, data):

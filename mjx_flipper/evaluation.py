@@ -229,12 +229,8 @@ def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False,
 
 def main(argv=None) -> int:
   from mjx_flipper import video
-  if "--video" in (sys.argv if argv is None else argv):
-    try:
-      video.ensure_backend()  # Before mujoco is imported: it reads MUJOCO_GL once.
-    except video.VideoError as e:
-      print(f"error: {e}", file=sys.stderr)
-      return 2
+  if not video.backend_ready(sys.argv if argv is None else argv, "--video"):
+    return 2
   from mjx_flipper.video import VideoError
   args = parser().parse_args(argv)
   try:

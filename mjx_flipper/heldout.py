@@ -57,21 +57,16 @@ def _scripted(direction: str):
   return climb if direction == "climb" else sim.fixed(-40.0, 0.0)
 
 
-def _passes(stair, controller) -> bool:
+def passes(stair, controller) -> bool:
+  """Whether `controller` drives the robot from the start to the goal of `stair` (C MuJoCo,
+  the training episode's time limit) without tipping over."""
   from mjx_flipper import learner, sim
   cfg = learner.EnvConfig()
   cs = sim.CpuSim(stair)
   over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
-  tipped = False
-
-  def stop(m):
-    nonlocal tipped
-    tipped = tipped or sim.tipped(m, cfg.reward)
-    return over(m)
-
-  cs.run(controller, cfg.episode_time, cfg.control_dt, stop=stop)
+  cs.run(controller, cfg.episode_time, cfg.control_dt, stop=over)
   m = cs.measurement()
-  return bool(cs.reached_goal(m) and not tipped and not sim.tipped(m, cfg.reward))
+  return bool(cs.reached_goal(m) and not sim.tipped(m, cfg.reward))
 
 
 _TABLE = {}
@@ -84,37 +79,28 @@ def _init_worker(table):
 def run_stair(args) -> dict:
   """Every policy on one stair: {policy: passed}."""
   (direction, rise, tread), tries = args
-  from mjx_flipper import policy, sim, spec
+  from mjx_flipper import checkpoint, policy, sim, spec
   from terrains import stairs as stairs_lib
   stair = stairs_lib.stairs(stairs_lib.RANDOM_STEPS, rise, tread, direction)
   q, st = _TABLE["table"]
-  zeros = np.zeros((1, spec.N_ACTIONS), np.float32)
-  untrained = _ZeroTable(zeros[0], st.n_states)
-  out = {"fixed45": _passes(stair, sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG)),
-         "untrained": _passes(stair, policy.TableController(untrained, st)),
-         "greedy": _passes(stair, policy.TableController(q, st))}
-  boltz = [_passes(stair, policy.TableController(q, st, greedy=False, seed=k))
+  # The untrained table without its 1 GiB: no stored rows, every row reads zero.
+  untrained = checkpoint.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
+                                     st.n_states)
+  out = {"fixed45": passes(stair, sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG)),
+         "untrained": passes(stair, policy.TableController(untrained, st)),
+         "greedy": passes(stair, policy.TableController(q, st))}
+  boltz = [passes(stair, policy.TableController(q, st, greedy=False, seed=k))
            for k in range(tries)]
   out["best_of_K"] = any(boltz)
   oracle = out["fixed45"] or out["untrained"] or out["greedy"] or out["best_of_K"]
   if not oracle:
-    oracle = _passes(stair, _scripted(direction))
+    oracle = passes(stair, _scripted(direction))
   for front, rear in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES):
     if oracle:
       break
-    oracle = _passes(stair, sim.fixed(front, rear))
+    oracle = passes(stair, sim.fixed(front, rear))
   out["oracle"] = oracle
   return out
-
-
-class _ZeroTable:
-  """The untrained table without its 1 GiB: every row zero."""
-
-  def __init__(self, row, n_states):
-    self.row, self.shape = row, (n_states, len(row))
-
-  def __getitem__(self, s):
-    return self.row
 
 
 def evaluate(table, n_per_direction: int, seed: int = 0, tries: int = 3,

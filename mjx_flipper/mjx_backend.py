@@ -103,9 +103,9 @@ class MjxBackend:
     self.mesh = jax.sharding.Mesh(np.array(devs), ("envs",)) if len(devs) > 1 else None
     self.shard = learner.Shard("envs" if self.mesh else None)
     self.model = world.build_model(cfg.world)
-    self.model.geom_surfacevel[world.Ids.of(self.model).track_geoms] = world.track_surfacevel(
-        cfg.speed, 0.0, cfg.world.robot)
     self.ids = world.Ids.of(self.model)
+    self.model.geom_surfacevel[self.ids.track_geoms] = world.track_surfacevel(
+        cfg.speed, 0.0, cfg.world.robot)
     local = jax.local_devices()[0]  # With several hosts, devices()[0] may be another's.
     if self.impl == "warp":
       import warp
@@ -148,11 +148,9 @@ class MjxBackend:
       data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
       return data.replace(qpos=self._start_qpos(stair))
     data = self.template.replace(qpos=self._start_qpos(stair))
-    if self.impl == "warp":
-      # World-body geoms are static under Warp: their poses are data, written here.
-      boxes = learner.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
-      data = data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(boxes))
-    return data
+    # World-body geoms are static under Warp: their poses are data, written here.
+    boxes = learner.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
+    return data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(boxes))
 
   def _pick(self, reset, fresh: mjx.Data, data: mjx.Data) -> mjx.Data:
     """`fresh` where `reset` (n,), else `data`; Warp's pooled contact buffer stays as it is."""

@@ -32,6 +32,20 @@ def ensure_backend() -> None:
       raise VideoError(f"no OSMesa library for headless video: {HINT}")
 
 
+def backend_ready(argv, flag: str) -> bool:
+  """For a CLI that renders when `flag` is in `argv`: picks the backend before mujoco is
+  imported (it reads MUJOCO_GL once); prints the one-line error and returns False if none."""
+  if flag not in argv:
+    return True
+  try:
+    ensure_backend()
+  except VideoError as e:
+    import sys
+    print(f"error: {e}", file=sys.stderr)
+    return False
+  return True
+
+
 class Recorder:
   """Renders frames from the model's "side" camera (it follows the robot) into an MP4."""
 
