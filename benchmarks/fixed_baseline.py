@@ -23,17 +23,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
-
 import numpy as np
 
-from mjx_flipper import heldout, learner, sim, spec
+from mjx_flipper import heldout, sim, spec, task
 from terrains import stairs
 
 POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 
 
 def passes(stair: stairs.Stair, front: float, rear: float) -> bool:
-  return heldout.passes(stair, sim.fixed(front, rear, learner.EnvConfig().speed))
+  return heldout.passes(stair, sim.fixed(front, rear, task.EnvConfig().speed))
 
 
 def any_pose(stair: stairs.Stair) -> bool:

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_flipper import learner, mjx_backend, spec
+from mjx_flipper import mjx_backend, randomize, spec, task
 
 OFF = mjx.DisableBit
 
@@ -58,7 +58,7 @@ def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int, surfa
 
   @jax.jit
   def run(geom_pos, data, ctrl):
-    model, in_axes = mjx_backend.randomize(mx, geom_pos)
+    model, in_axes = randomize.stair_model(mx, geom_pos)
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
   return run
 
@@ -77,7 +77,7 @@ def main() -> None:
   p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
-  cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+  cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
   # The JAX impl, whose options (solver, iterations, flags) the variants change; its belts
   # move through the surfacevel shim, as in training.
   backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1, impl="jax")

@@ -16,7 +16,7 @@ import common
 import jax
 import numpy as np
 
-from mjx_flipper import learner, mjx_backend, spec
+from mjx_flipper import mjx_backend, spec, task
 
 
 def main() -> None:
@@ -31,17 +31,17 @@ def main() -> None:
     p.error(f"--devices {max(a.devices)}: JAX sees only {len(jax.devices())} devices")
   rows, base = [], None
   for k in a.devices:
-    cfg = learner.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
+    cfg = task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
     backend = mjx_backend.MjxBackend(cfg, a.per_device * k, devices=k)
     carry = backend.init(jax.random.PRNGKey(0))
     carry, _ = backend.run(carry, a.ticks)  # Compile (the carry is donated: chain it).
-    jax.block_until_ready(carry.train.q)
+    jax.block_until_ready(carry.train.agent.q)
     t0 = time.perf_counter()
     carry, _ = backend.run(carry, a.ticks)
-    jax.block_until_ready(carry.train.q)
+    jax.block_until_ready(carry.train.agent.q)
     steady = time.perf_counter() - t0
     steps = a.per_device * k * a.ticks * cfg.substeps / steady
-    shards = [np.asarray(s.data) for s in carry.train.q.addressable_shards]
+    shards = [np.asarray(s.data) for s in carry.train.agent.q.addressable_shards]
     base = base or steps
     row = dict(devices=k, num_envs=a.per_device * k, env_steps_per_s=round(steps),
                speedup=round(steps / base, 2), efficiency_pct=round(100 * steps / base / k, 1),

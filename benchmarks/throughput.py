@@ -18,7 +18,8 @@ import common  # Also puts the project on sys.path.
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import backends, learner, qlearning, spec
+from mjx_flipper import backends, spec, task
+from mjx_flipper.agents import tabular
 
 
 def _time(fn, *args):
@@ -33,23 +34,23 @@ def _time(fn, *args):
 
 
 def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
-  cfg = learner.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
+  cfg = task.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
   backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl)
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
-  jax.block_until_ready(carry.train.q)
+  jax.block_until_ready(carry.train.agent.q)
   first = time.perf_counter() - t0
-  d0, e0 = int(carry.train.decisions), int(carry.train.episodes)
+  d0, e0 = int(carry.train.counters.decisions), int(carry.train.counters.episodes)
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
-  jax.block_until_ready(carry.train.q)
+  jax.block_until_ready(carry.train.agent.q)
   steady = time.perf_counter() - t0
   steps = n * ticks * cfg.substeps
   return dict(backend=backend_name, impl=getattr(backend, "impl", "c"), num_envs=n, compile_s=round(max(first - steady, 0), 1),
               env_steps_per_s=round(steps / steady),
-              decisions_per_s=round((int(carry.train.decisions) - d0) / steady),
-              episodes_per_s=round((int(carry.train.episodes) - e0) / steady, 1),
+              decisions_per_s=round((int(carry.train.counters.decisions) - d0) / steady),
+              episodes_per_s=round((int(carry.train.counters.episodes) - e0) / steady, 1),
               _backend=backend, _carry=carry, _tick_s=steady / ticks)
 
 
@@ -79,8 +80,8 @@ def qupdate_only(cfg_spec, n, ticks) -> float:
       s = jax.random.randint(k1, (n,), 0, st.n_states)
       a = jax.random.randint(k2, (n,), 0, spec.N_ACTIONS)
       s2 = jax.random.randint(k3, (n,), 0, st.n_states)
-      d = qlearning.td_errors(q, s, a, jnp.ones(n), s2, jnp.zeros(n, bool), 0.9)
-      return qlearning.apply_updates(q, s, a, d, jnp.ones(n, bool), 0.1), key
+      d = tabular.td_errors(q, s, a, jnp.ones(n), s2, jnp.zeros(n, bool), 0.9)
+      return tabular.apply_updates(q, s, a, d, jnp.ones(n, bool), 0.1), key
     return jax.lax.fori_loop(0, ticks, body, (q, key))
   _, steady, _ = _time(run, q, key)
   return steady / ticks

@@ -14,14 +14,17 @@ from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count 
 
 
 def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:
+  """Trains into `out`, or reuses the finished run there, or resumes an interrupted one
+  (never deletes it: train refuses a dir that is not one of its runs)."""
   from mjx_flipper import train
   if (out / "learning_curve.png").is_file():  # Written last: the run finished.
     return out  # Reuse it: experiments can be rerun after an interruption.
-  if out.exists():  # An interrupted run: start it again.
-    import shutil
-    shutil.rmtree(out)
-  rc = train.main(["--num-envs", str(num_envs), "--episodes", str(episodes), "--seed", str(seed),
-                   "--out", str(out), "--no-progress", *extra])
+  if (out / "config.json").is_file():  # Interrupted: continue from its last checkpoint.
+    args = ["--resume", str(out), "--episodes", str(episodes), "--no-progress"]
+  else:
+    args = ["--num-envs", str(num_envs), "--episodes", str(episodes), "--seed", str(seed),
+            "--out", str(out), "--no-progress", *extra]
+  rc = train.main(args)
   if rc != 0:
     raise SystemExit(f"training {out} failed ({rc})")
   return out

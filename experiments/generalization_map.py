@@ -36,7 +36,7 @@ def _lidar_cell(args):
   noise, policy_name, table = args
   from terrains import lidar
   t = lidar.default_terrain(seed=1, range_noise=noise)
-  n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
+  n = t.stair.n_steps
   err = float(max(np.abs(t.rises[:n] - 0.19).max(), np.abs(t.treads[: n - 1] - 0.25).max()))
   r = _run_stair(t.stair, policy_name, table)
   return dict(range_noise=noise, policy=policy_name, reconstruction_error_m=round(err, 4),

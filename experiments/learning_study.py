@@ -1,4 +1,5 @@
-"""What learns: train state-spec variants, rank them on the held-out suite.
+"""What learns: train state-spec, exploration, learning-rate, batch-update and reward variants,
+rank them on the held-out suite.
 
   python experiments/learning_study.py --quick          # minutes on a 2-core CPU
   python experiments/learning_study.py --backend mjx    # on a GPU: 4096 worlds per variant
@@ -22,18 +23,31 @@ from pathlib import Path
 
 import _shared
 
-# name -> extra train flags. The paper's reward and schedule throughout (paper-faithful).
+# name -> extra train flags for a run of `episodes` episodes. All but the goal-bonus variant
+# keep the paper's reward (eqs. 3-5); all train on the mixed schedule.
 VARIANTS = {
-    "paper": ["--state-spec", "paper"],
-    "tiny": ["--state-spec", "tiny"],
-    "tuned": ["--state-spec", "tuned"],
+    "paper": lambda e: ["--state-spec", "paper"],
+    "tuned": lambda e: ["--state-spec", "tuned"],
+    # Exploration: hot start cooled to near-greedy over the first half; an epsilon floor.
+    "tuned+T-anneal": lambda e: ["--state-spec", "tuned", "--temperature", "1.0",
+                                 "--temperature-end", "0.05", "--anneal-episodes", str(e // 2)],
+    "tuned+epsilon": lambda e: ["--state-spec", "tuned", "--epsilon", "0.1"],
+    # Learning rate: large early, small late.
+    "tuned+alpha-decay": lambda e: ["--state-spec", "tuned", "--alpha", "0.3", "--alpha-end",
+                                    "0.02", "--anneal-episodes", str(e // 2)],
+    # Batch update: duplicates as that many sequential updates instead of one averaged one.
+    "tuned+sequential": lambda e: ["--state-spec", "tuned", "--duplicates", "sequential"],
+    # Not paper-faithful: a reward for reaching the goal.
+    "tuned+goal-bonus": lambda e: ["--state-spec", "tuned", "--goal-bonus", "10"],
 }
+PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 
 
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="cpu")
+  p.add_argument("--physics-impl", default="auto", choices=("auto", "warp", "jax"))
   p.add_argument("--num-envs", type=_shared.positive_int, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
@@ -50,15 +64,16 @@ def main() -> None:
   for name in a.variants:
     t0 = time.perf_counter()
     run = _shared.train_run(a.out / name, 0, episodes, envs,
-                            ["--backend", a.backend, "--schedule", "mixed",
-                             "--heldout-every", str(max(1, episodes // 4)),
-                             "--heldout-stairs", "4", *VARIANTS[name]])
+                            ["--backend", a.backend, "--physics-impl", a.physics_impl,
+                             "--schedule", "mixed", "--heldout-every", str(max(1, episodes // 4)),
+                             "--heldout-stairs", "4", *VARIANTS[name](episodes)])
     wall = time.perf_counter() - t0
     runs = heldout.evaluate(checkpoint.load_table(run), n_heldout, seed=0, tries=3)
     heldout.write(runs, a.out / name / "heldout_suite")
     climbable = [r for r in runs if r["oracle"]]
     share = lambda key, sub: sum(r[key] for r in sub) / max(1, len(sub))
-    rows.append(dict(variant=name, episodes=episodes, envs=envs, train_wall_s=round(wall, 1),
+    rows.append(dict(variant=name, paper_reward="yes" if PAPER_REWARD[name] else "no",
+                     episodes=episodes, envs=envs, train_wall_s=round(wall, 1),
                      stairs=len(runs), climbable=len(climbable),
                      greedy_on_climbable=round(share("greedy", climbable), 3),
                      best_of_3_on_climbable=round(share("best_of_K", climbable), 3),

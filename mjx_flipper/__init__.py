@@ -10,3 +10,7 @@ if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
   _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 
 __version__ = "0.1.0"
+
+# Named here, where every module (and the import-light CLIs) can read them without MuJoCo.
+DRIVE_SPEED = 0.3  # m/s: the operator's "go forward", in training, evaluation and drive.
+FIXED_BASELINE_DEG = 45.0  # The paper's baseline holds both flipper pairs here.

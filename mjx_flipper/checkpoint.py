@@ -20,40 +20,44 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import distributed, learner, spec
+from mjx_flipper import distributed, learner, spec, task
+from mjx_flipper.agents import tabular
 
 
 class CheckpointError(ValueError):
   """A checkpoint that is missing, corrupt or from another configuration."""
 
 
-def config_dict(cfg: learner.EnvConfig, **extra) -> dict:
+def config_dict(cfg: task.EnvConfig, **extra) -> dict:
   return {"env": dataclasses.asdict(cfg), **extra}
 
 
-def env_config_from(d: dict) -> learner.EnvConfig:
-  from mjx_flipper import qlearning, reward, robot, world
+def env_config_from(d: dict) -> task.EnvConfig:
+  from mjx_flipper import reward, robot, task, world
   e = dict(d["env"])
   w = dict(e.pop("world"))
   w["robot"] = robot.RobotConfig(**{k: tuple(v) if isinstance(v, list) else v
                                    for k, v in w["robot"].items()})
-  return learner.EnvConfig(
+  return task.EnvConfig(
       state=spec.StateSpec.from_dict(e.pop("state")),
       reward=reward.RewardConfig(**{k: tuple(v) if isinstance(v, list) else v
                                     for k, v in e.pop("reward").items()}),
-      q=qlearning.QConfig(**e.pop("q")), world=world.WorldConfig(**w), **e)
+      q=tabular.QConfig(**e.pop("q")), world=world.WorldConfig(**w), **e)
 
 
 def _as_tree(train, env, physics) -> dict:
   env_d = env._asdict()
   env_d["stair"] = env.stair._asdict()
-  return {"train": train._asdict(), "env": env_d, "physics": dict(physics)}
+  train_d = {"agent": train.agent._asdict(), "counters": train.counters._asdict()}
+  return {"train": train_d, "env": env_d, "physics": dict(physics)}
 
 
 def _from_tree(tree: dict):
   env = dict(tree["env"])
-  env["stair"] = learner.Stairs(**env["stair"])
-  return learner.TrainState(**tree["train"]), learner.EnvState(**env), tree["physics"]
+  env["stair"] = task.Stairs(**env["stair"])
+  train = learner.TrainState(tabular.AgentState(**tree["train"]["agent"]),
+                             learner.Counters(**tree["train"]["counters"]))
+  return train, task.EnvState(**env), tree["physics"]
 
 
 @contextlib.contextmanager
@@ -161,7 +165,7 @@ def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   run_dir = path if (path / "config.json").exists() else path.parent.parent
   cfg = env_config_from(read_config(run_dir))
   train, _, _, _ = restore(run_dir)
-  q = np.asarray(train.q)
+  q = np.asarray(train.agent.q)
   if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
     raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
   return q, cfg.state
@@ -177,16 +181,16 @@ def check_compatible(saved: dict, current: dict,
           f"checkpoint was trained with a different {k!r}; refusing to resume it here")
 
 
-def save_table(run_dir: Path, q: np.ndarray, cfg: learner.EnvConfig) -> None:
+def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   """Writes a hand-made or imported Q-table as a run directory that eval and drive read."""
   import jax.numpy as jnp
   run_dir = Path(run_dir)
   run_dir.mkdir(parents=True, exist_ok=True)
   write_config(run_dir, config_dict(cfg, backend="table", num_envs=1, seed=0))
-  train = learner.init_train_state(cfg, jnp.zeros(2, jnp.uint32))._replace(q=jnp.asarray(q))
-  stair = learner.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
+  train = learner.init_train_state(cfg, jnp.zeros(2, jnp.uint32)).with_q(jnp.asarray(q))
+  stair = task.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
                                                     jnp.int32)))
-  env = learner.init_env_state(stair, jnp.zeros((1, 3)))
+  env = task.init_env_state(stair, jnp.zeros((1, 3)))
   save(manager(run_dir), 0, train, env, {})
 
 

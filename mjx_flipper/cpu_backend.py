@@ -17,17 +17,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_flipper import learner, measure, world
+from mjx_flipper import learner, measure, randomize, sim, task, world
 from terrains import stairs as stairs_lib
 
 
 class Carry(NamedTuple):
   train: learner.TrainState
-  env: learner.EnvState
+  env: task.EnvState
 
 
-def _stair(stair: learner.Stairs, i: int, n_boxes: int) -> stairs_lib.Stair:
-  direction = "climb" if int(stair.direction[i]) == learner.CLIMB else "descend"
+def _stair(stair: task.Stairs, i: int, n_boxes: int) -> stairs_lib.Stair:
+  direction = "climb" if int(stair.direction[i]) == task.CLIMB else "descend"
   return stairs_lib.stairs(int(stair.n_steps[i]), float(stair.rise[i]), float(stair.tread[i]),
                            direction, n_boxes=n_boxes)
 
@@ -37,7 +37,7 @@ class CpuBackend:
 
   name = "cpu"
 
-  def __init__(self, cfg: learner.EnvConfig, num_envs: int, threads: int | None = None):
+  def __init__(self, cfg: task.EnvConfig, num_envs: int, threads: int | None = None):
     self.cfg, self.n = cfg, num_envs
     self.threads = threads or os.cpu_count() or 1
     self.pool = concurrent.futures.ThreadPoolExecutor(self.threads)
@@ -45,10 +45,10 @@ class CpuBackend:
     self.models: list[mujoco.MjModel] = [None] * num_envs
     self.datas: list[mujoco.MjData] = [None] * num_envs
     self._tick = jax.jit(lambda t, e, m, f: learner.tick(cfg, t, e, m, f), donate_argnums=0)
-    self._targets = jax.jit(learner.flipper_targets)
+    self._targets = jax.jit(task.flipper_targets)
     self._belts = world.track_surfacevel(cfg.speed, 0.0, cfg.world.robot)
 
-  def _reset_world(self, i: int, stair: learner.Stairs) -> None:
+  def _reset_world(self, i: int, stair: task.Stairs) -> None:
     s = _stair(stair, i, self.cfg.world.n_boxes)
     m = world.compile_with_stair(self.cfg.world, s)
     m.geom_surfacevel[self.ids.track_geoms] = self._belts
@@ -57,29 +57,25 @@ class CpuBackend:
     mujoco.mj_forward(m, d)
     self.models[i], self.datas[i] = m, d
 
-  def init(self, key, stair: learner.Stairs | None = None) -> Carry:
+  def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
     train = learner.init_train_state(self.cfg, k_train)
     if stair is None:
-      stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
+      stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     stair = jax.device_get(stair)
     for i in range(self.n):
       self._reset_world(i, stair)
     pos = np.stack([d.qpos[:3] for d in self.datas]).astype(np.float32)
-    return Carry(train, learner.init_env_state(jax.tree.map(jnp.asarray, stair), jnp.asarray(pos)))
+    return Carry(train, task.init_env_state(jax.tree.map(jnp.asarray, stair), jnp.asarray(pos)))
 
   def _step_chunk(self, idx: range, ctrl: np.ndarray) -> None:
     for i in idx:
       m, d = self.models[i], self.datas[i]
       d.ctrl[:] = ctrl[i]
-      # As in MJX: only the last substep's sensors are read, so the others skip them.
-      m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-      mujoco.mj_step(m, d, nstep=self.cfg.substeps - 1)
-      m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-      mujoco.mj_step(m, d)
+      sim.advance(m, d, self.cfg.substeps)
 
-  def physics(self, env: learner.EnvState) -> tuple[np.ndarray, np.ndarray]:
+  def physics(self, env: task.EnvState) -> tuple[np.ndarray, np.ndarray]:
     """Steps every world one tick; returns sensordata (n, nsensordata) and finite (n,)."""
     ids = self.ids
     front, rear = (np.asarray(x) for x in self._targets(env))
@@ -89,8 +85,7 @@ class CpuBackend:
     chunks = np.array_split(np.arange(self.n), self.threads)
     list(self.pool.map(lambda c: self._step_chunk(c, ctrl), [c for c in chunks if len(c)]))
     sensordata = np.stack([d.sensordata for d in self.datas]).astype(np.float32)
-    finite = np.array([np.all(np.isfinite(d.qpos)) and np.all(np.abs(d.qvel) < 1e3)
-                       and d.qpos[2] > -2.0 for d in self.datas])
+    finite = np.array([sim.healthy(d) for d in self.datas])
     return sensordata, finite
 
   def run(self, carry: Carry, n_ticks: int):

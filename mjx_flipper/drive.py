@@ -17,11 +17,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-SPEED = 0.3  # m/s of the operator's forward command.
+from mjx_flipper import DRIVE_SPEED as SPEED
+from mjx_flipper import FIXED_BASELINE_DEG
+from terrains.catalog import NAMES as TERRAINS
+
 TURN = 0.6  # rad/s of a turn command (in place).
 COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
             "right": (0.0, -TURN), "stop": (0.0, 0.0)}
-from terrains.catalog import NAMES as TERRAINS  # noqa: E402
 
 
 class ScriptError(ValueError):
@@ -65,7 +67,7 @@ def terrain(name: str, seed: int = 0):
 class Operator:
   """Turns operator commands + the flipper controller into `sim.Command`s."""
 
-  def __init__(self, controller, fixed_deg: float = 45.0):
+  def __init__(self, controller, fixed_deg: float = FIXED_BASELINE_DEG):
     self.controller, self.fixed_deg = controller, fixed_deg
     self.auto = controller is not None
     self.speed, self.yaw_rate = SPEED, 0.0
@@ -80,7 +82,6 @@ class Operator:
 
 def run_script(stair, segments, controller, record: Path | None = None, fps: int = 20):
   """Runs the script headless; returns (sim, frames written)."""
-  import mujoco
   from mjx_flipper import sim
   cs = sim.CpuSim(stair)
   op = Operator(controller)
@@ -99,7 +100,7 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
         if cs.data.time >= next_control - 1e-9:
           cs.apply(op(cs.data.time, cs.measurement()))
           next_control += control_dt
-        mujoco.mj_step(cs.model, cs.data, nstep=sub)
+        cs.advance(sub)
         if recorder:
           recorder.add(cs.data)
   finally:
@@ -113,6 +114,7 @@ def interactive(stair, controller) -> None:  # pragma: no cover - needs a displa
 
   import mujoco
   import mujoco.viewer
+
   from mjx_flipper import sim
   cs = sim.CpuSim(stair)
   op = Operator(controller)
@@ -130,7 +132,7 @@ def interactive(stair, controller) -> None:  # pragma: no cover - needs a displa
     while v.is_running():
       start = time.time()
       cs.apply(op(cs.data.time, cs.measurement()))
-      mujoco.mj_step(cs.model, cs.data, nstep=20)
+      cs.advance(20)
       if hasattr(v, "set_texts") and controller is not None and controller.decisions:
         _, s, a = controller.decisions[-1]
         q = np.round(controller.q[s], 2)

@@ -1,6 +1,6 @@
 """The paper's MDP as a functional JAX environment, for learners other than the tabular one.
 
-  env = envs.make_env()                       # learner.EnvConfig() unless given
+  env = envs.make_env()                       # task.EnvConfig() unless given
   state = jax.vmap(env.reset)(keys)           # keys (n, 2) -> a batch of n worlds
   state = jax.vmap(env.step)(state, actions)  # actions (n,) int32 in [0, 25)
 
@@ -8,7 +8,7 @@ Written for one world (MuJoCo Playground's `reset(rng) -> state`, `step(state, a
 state`, with `obs`, `reward`, `done`, `info` in the state) and batched with `vmap` at the edge.
 One step is one decision of the paper: the flippers drive to the action's (front, rear) pair
 (`spec.action_angles`) and the tracks advance until the base moved 0.3 m, 3 s passed or the
-episode ended (goal, tip-over, 40 s, or a NaN state). The rules are `learner.task_tick`, the
+episode ended (goal, tip-over, 40 s, or a NaN state). The rules are `task.tick`, the
 very code the tabular trainer runs; a finished world starts a new stair by itself (`done`
 marks the step that ended the episode, `obs` is then the new episode's first).
 
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_flipper import learner, measure, mjx_backend, spec
+from mjx_flipper import measure, mjx_backend, randomize, spec, task
 
 
 class Observation(NamedTuple):
@@ -49,7 +49,7 @@ class State(NamedTuple):
 
   data: mjx.Data
   geom_pos: jax.Array  # (1, ngeom, 3): this world's stair boxes
-  task: learner.EnvState
+  task: task.EnvState
   key: jax.Array
   episodes: jax.Array  # int32: episodes this world finished (drives the Table I schedule)
   obs: Observation
@@ -61,7 +61,7 @@ class State(NamedTuple):
 class Env:
   """`reset(key) -> State` and `step(state, action) -> State` for one world; vmap them."""
 
-  def __init__(self, cfg: learner.EnvConfig = learner.EnvConfig()):
+  def __init__(self, cfg: task.EnvConfig = task.EnvConfig()):
     self.cfg = cfg
     # One world's MJX model and helpers (JAX impl: a single-world function under vmap).
     self.physics = mjx_backend.MjxBackend(cfg, 1, devices=1, impl="jax")
@@ -71,8 +71,7 @@ class Env:
   # -- helpers --------------------------------------------------------------------------------
   def _measure(self, data):
     meas = measure.from_sensordata(data.sensordata, self.ids)
-    finite = (jnp.all(jnp.isfinite(data.qpos), -1) & jnp.all(jnp.abs(data.qvel) < 1e3, -1)
-              & (data.qpos[:, 2] > -2.0))
+    finite = measure.healthy(data.qpos, data.qvel)
     return meas, finite
 
   def _observation(self, meas, index, moved_forward) -> Observation:
@@ -80,57 +79,53 @@ class Env:
                        meas.flippers[0], index[0].astype(jnp.int32))
 
   def _new_episode(self, key, episodes):
-    """(data, geom_pos, task, obs) of a fresh world on a stair drawn from `key`."""
-    stair = learner.sample_stairs(self.cfg, key, 1, episodes)
+    """(data, geom_pos, task state, obs) of a fresh world on a stair drawn from `key`."""
+    stair = randomize.sample_stairs(self.cfg, key, 1, episodes)
     geom_pos = self.physics._geom_pos(stair)
     data = self.physics._fresh_data(stair)
-    model, in_axes = mjx_backend.randomize(self.physics.mx, geom_pos)
+    model, in_axes = randomize.stair_model(self.physics.mx, geom_pos)
     data = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors at the start.
     meas, _ = self._measure(data)
-    task = learner.init_env_state(stair, meas.pos)
+    ts = task.init_env_state(stair, meas.pos)
     no = jnp.zeros((1,), bool)
     index = self.cfg.state.index(meas.ranges, meas.roll, meas.pitch, no)
-    return data, geom_pos, task._replace(state=index.astype(jnp.int32)), \
+    return data, geom_pos, ts._replace(state=index.astype(jnp.int32)), \
         self._observation(meas, index, no)
 
   # -- the API -------------------------------------------------------------------------------
   def reset(self, key) -> State:
     key, k_stair = jax.random.split(key)
     zero = jnp.zeros((), jnp.int32)
-    data, geom_pos, task, obs = self._new_episode(k_stair, zero)
+    data, geom_pos, ts, obs = self._new_episode(k_stair, zero)
     false = jnp.zeros((), bool)
     info = dict(success=false, tipped=false, bad=false, truncated=false,
                 episode_return=jnp.zeros(()), ticks=zero)
-    return State(data, geom_pos, task, key, zero, obs, jnp.zeros(()), false, info)
+    return State(data, geom_pos, ts, key, zero, obs, jnp.zeros(()), false, info)
 
   def step(self, state: State, action) -> State:
     """Runs one decision with `action` (int32 in [0, 25)); auto-resets a finished world."""
     cfg = self.cfg
     meas, _ = self._measure(state.data)
     start_x = meas.pos[:, 0]
-    start = learner.Transition(
-        decide=jnp.ones((1,), bool), learn=jnp.zeros((1,), bool), first=jnp.zeros((1,), bool),
-        s_next=state.task.state, reward=jnp.zeros((1,)), terminal=jnp.zeros((1,), bool),
-        done=jnp.zeros((1,), bool), success=jnp.zeros((1,), bool),
-        tipped=jnp.zeros((1,), bool), bad=jnp.zeros((1,), bool))
+    start = task.Transition.start(state.task.state)
     action = jnp.asarray(action, jnp.int32).reshape(1)
-    task = learner.task_decide(state.task, start, meas, action)
+    ts = task.decide(state.task, start, meas, action)
 
     def one_tick(carry):
-      data, task, _, ticks = carry
-      data = self.physics.physics(state.geom_pos, data, self.physics._ctrl(task))
+      data, ts, _, ticks = carry
+      data = self.physics.physics(state.geom_pos, data, self.physics._ctrl(ts))
       meas, finite = self._measure(data)
-      task, tr = learner.task_tick(cfg, task, meas, finite)
-      return data, task, tr, ticks + 1
+      ts, tr = task.tick(cfg, ts, meas, finite)
+      return data, ts, tr, ticks + 1
 
     not_decided = lambda carry: ~carry[2].decide[0]
     no_tr = start._replace(decide=jnp.zeros((1,), bool))
-    data, task, tr, ticks = jax.lax.while_loop(not_decided, one_tick,
-                                               (state.data, task, no_tr, jnp.zeros((), jnp.int32)))
+    data, ts, tr, ticks = jax.lax.while_loop(not_decided, one_tick,
+                                               (state.data, ts, no_tr, jnp.zeros((), jnp.int32)))
     meas, _ = self._measure(data)
-    episode_return = task.episode_return[0]
+    episode_return = ts.episode_return[0]
     obs = self._observation(meas, tr.s_next, meas.pos[:, 0] > start_x)
-    task = task._replace(state=tr.s_next)
+    ts = ts._replace(state=tr.s_next)
     done = tr.done[0]
     info = dict(success=tr.success[0], tipped=tr.tipped[0], bad=tr.bad[0],
                 truncated=done & ~tr.terminal[0] & ~tr.bad[0],
@@ -140,10 +135,10 @@ class Env:
     key, k_stair = jax.random.split(state.key)
     fresh = self._new_episode(k_stair, episodes)
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)
-    data, geom_pos, task, obs = pick(fresh, (data, state.geom_pos, task, obs))
-    return State(data, geom_pos, task, key, episodes, obs, reward, done, info)
+    data, geom_pos, ts, obs = pick(fresh, (data, state.geom_pos, ts, obs))
+    return State(data, geom_pos, ts, key, episodes, obs, reward, done, info)
 
 
-def make_env(cfg: learner.EnvConfig = learner.EnvConfig()) -> Env:
+def make_env(cfg: task.EnvConfig = task.EnvConfig()) -> Env:
   """The functional environment for `cfg` (the paper's settings by default)."""
   return Env(cfg)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+import mjx_flipper
 from mjx_flipper import metrics
 from terrains.catalog import NAMES as ENVS
 from terrains.catalog import PAPER as PAPER_ENVS
@@ -59,13 +60,27 @@ def parser():
   p.add_argument("--seeds", type=positive_int, default=1,
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
   p.add_argument("--out", type=Path, default=Path("eval_out"))
+  p.add_argument("--overwrite", action="store_true",
+                 help="replace the files of an earlier eval in --out (refused otherwise)")
   p.add_argument("--video", action="store_true",
                  help="render each run (side view, a frame per 0.1 s control tick: 10 fps) "
                  "to OUT/videos/*.mp4")
   return p
 
 
-def _check_out(out: Path) -> None:
+TABLE_FILES = tuple(f"{t}.{x}" for t in ("table2", "table3") for x in ("md", "csv", "json")) + (
+    "angular_velocity.csv", "runs.json", "fig21_angular_velocity.png", "fig22_distribution.png")
+HELDOUT_FILES = ("heldout_runs.csv", "heldout.json", "heldout.md")
+
+
+def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False) -> None:
+  """Refuses an --out it cannot write, or one holding files this eval would replace (an
+  earlier result), unless `overwrite`; creates it otherwise."""
+  taken = [f for f in writes if (out / f).exists()]
+  if taken and not overwrite:
+    raise EvalError(f"--out {out} already holds {', '.join(taken[:3])}"
+                    f"{' ...' if len(taken) > 3 else ''} of an earlier eval; pass --overwrite "
+                    "to replace them or choose another --out")
   if out.exists() and not out.is_dir():
     raise EvalError(f"--out {out} exists and is not a directory")
   try:
@@ -115,15 +130,14 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
 
   `stair` (a `terrains.stairs.Stair`) replaces the named environment's stair when given.
   """
-  from mjx_flipper import learner, policy, sim
-  cfg = learner.EnvConfig()
+  from mjx_flipper import policy, sim, task
+  cfg = task.EnvConfig()
   rng = np.random.default_rng(seed)
   dx, yaw = (rng.uniform(-0.05, 0.05), rng.uniform(-2.0, 2.0)) if seed else (0.0, 0.0)
   stair = stair if stair is not None else stair_for(env, direction, seed, cloud)
   cs = sim.CpuSim(stair, x_offset=dx, yaw=np.deg2rad(yaw))
   if policy_name == "fixed":
-    from mjx_flipper import spec
-    ctl = sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG, cfg.speed)
+    ctl = sim.fixed(mjx_flipper.FIXED_BASELINE_DEG, mjx_flipper.FIXED_BASELINE_DEG, cfg.speed)
   else:
     q, st = table
     ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
@@ -237,7 +251,13 @@ def main(argv=None) -> int:
     envs = args.envs or PAPER_ENVS
     if args.cloud is not None and "lidar" not in envs:
       raise EvalError("--cloud builds the lidar environment; add lidar to --envs")
-    _check_out(args.out)  # Before any run: a bad --out must not cost the results.
+    writes = (HELDOUT_FILES if "heldout" in envs else ()) + (
+        TABLE_FILES if set(envs) - {"heldout"} else ())
+    if args.video:
+      writes += tuple(f"videos/{e}_{d}_{p}_seed{k}.mp4" for e in envs for d in args.directions
+                      for p in args.policies for k in range(args.seeds))
+    # Before any run: a bad --out must not cost the results, nor an eval an earlier one's.
+    _check_out(args.out, writes, args.overwrite)
     if "lidar" in envs:
       lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
     table = None

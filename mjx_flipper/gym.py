@@ -7,23 +7,31 @@
   obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 Actions: `Discrete(25)`, the (front, rear) flipper pairs of `spec.FLIPPER_ANGLES`. One step
-is one decision, as in `mjx_flipper.envs` (same rules: `learner.task_tick` and
-`learner.task_decide`, run on one C MuJoCo world). Observation: a `Dict` of the raw features
+is one decision, as in `mjx_flipper.envs` (same rules: `task.tick` and
+`task.decide`, run on one C MuJoCo world). Observation: a `Dict` of the raw features
 (`ranges` (12,) m with no-hit as `MAX_RANGE`, `roll`/`pitch` (1,) deg, `moved_forward`
 (0/1), `flippers` (4,) deg) and the discrete `state` index of the state spec. `terminated`:
 goal or tip-over; `truncated`: the 40 s limit or a NaN/exploded state.
+
+A learned table runs on it as a policy of the observation (a run directory or an exported
+`policy.npz`; the env then uses the table's state spec, so `obs["state"]` indexes it):
+
+  env = gym.make("FlipperStairs-v0", policy="policy.npz")
+  obs, _ = env.reset(seed=0)
+  obs, *_ = env.step(env.unwrapped.policy(obs))
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mjx_flipper import learner, measure, sim, spec, world
+from mjx_flipper import measure, randomize, sim, spec, task, world
 from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
@@ -32,8 +40,11 @@ MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
 class FlipperStairsEnv(gymnasium.Env):
   metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-  def __init__(self, cfg: learner.EnvConfig = learner.EnvConfig(), render_mode=None,
-               terrain: str = "random"):
+  def __init__(self, cfg: task.EnvConfig = task.EnvConfig(), render_mode=None,
+               terrain: str = "random", policy: str | None = None):
+    self.policy = None if policy is None else TablePolicy(policy)
+    if self.policy is not None:
+      cfg = dataclasses.replace(cfg, state=self.policy.state_spec)
     self.cfg = cfg
     self.terrain = terrain  # "random" (the training distribution) or a stairs preset name.
     self.render_mode = render_mode
@@ -47,8 +58,6 @@ class FlipperStairsEnv(gymnasium.Env):
         "flippers": spaces.Box(-180.0, 180.0, (4,), np.float32),
         "state": spaces.Discrete(cfg.state.n_states),
     })
-    self._task_tick = jax.jit(lambda e, m, f: learner.task_tick(cfg, e, m, f))
-    self._decide = jax.jit(learner.task_decide)
     self._sim = None
     self._renderer = None
 
@@ -75,21 +84,14 @@ class FlipperStairsEnv(gymnasium.Env):
   def reset(self, *, seed=None, options=None):
     super().reset(seed=seed)
     stair = self._stair()
-    self._sim = sim.CpuSim(stair)
-    self._sim.model.geom_surfacevel[self._sim.ids.track_geoms] = world.track_surfacevel(
-        self.cfg.speed, 0.0, self.cfg.world.robot)
+    self._sim = sim.CpuSim(stair)  # The belts start at the first step's `apply`.
     meas, m = self._meas()
     index = int(self.cfg.state.index(meas.ranges, meas.roll, meas.pitch,
                                      jnp.zeros((1,), bool))[0])
-    climb = stair.direction == "climb"
-    rise = float(stair.rise)
-    stair_arr = learner.Stairs(jnp.array([int(np.sum(np.diff(stair.edges) > 0)) + 1]),
-                               jnp.array([rise], jnp.float32),
-                               jnp.array([float(stair.tread)], jnp.float32),
-                               jnp.array([learner.CLIMB if climb else learner.DESCEND]))
-    self._task = learner.init_env_state(stair_arr, meas.pos)._replace(
+    self._task = task.init_env_state(randomize.stairs_of([stair]), meas.pos)._replace(
         state=jnp.array([index], jnp.int32))
-    return self._obs(m, index, False), {"stair_rise": rise, "stair_tread": float(stair.tread),
+    return self._obs(m, index, False), {"stair_rise": float(stair.rise),
+                                        "stair_tread": float(stair.tread),
                                         "direction": stair.direction}
 
   def step(self, action):
@@ -100,31 +102,24 @@ class FlipperStairsEnv(gymnasium.Env):
       raise ValueError(f"action {action} is not in Discrete({spec.N_ACTIONS})")
     meas, _ = self._meas()
     start_x = float(meas.pos[0, 0])
-    one = jnp.ones((1,), bool)
-    zero = jnp.zeros((1,), bool)
-    start = learner.Transition(one, zero, zero, self._task.state, jnp.zeros((1,)), zero, zero,
-                               zero, zero, zero)
-    task = self._decide(self._task, start, meas, jnp.array([action], jnp.int32))
+    start = task.Transition.start(self._task.state)
+    ts = task.jit_decide(self._task, start, meas, jnp.array([action], jnp.int32))
     front, rear = (float(x) for x in spec.action_angles(jnp.asarray(action)))
     cs = self._sim
-    n_sub = self.cfg.substeps
     while True:
       cs.apply(sim.Command(front, rear, self.cfg.speed))
-      mujoco.mj_step(cs.model, cs.data, nstep=n_sub)
-      d = cs.data
-      finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.abs(d.qvel) < 1e3)
-                    and d.qpos[2] > -2.0)
+      cs.advance(self.cfg.substeps)
       meas, m = self._meas()
-      task, tr = self._task_tick(task, meas, jnp.array([finite]))
+      ts, tr = task.jit_tick(self.cfg, ts, meas, jnp.array([sim.healthy(cs.data)]))
       if bool(tr.decide[0]):
         break
-    self._task = task._replace(state=tr.s_next)
+    self._task = ts._replace(state=tr.s_next)
     obs = self._obs(m, int(tr.s_next[0]), float(m.pos[0]) > start_x)
     reward = 0.0 if bool(tr.bad[0]) else float(tr.reward[0])
     terminated = bool(tr.terminal[0])
     truncated = bool(tr.done[0]) and not terminated
     info = {"success": bool(tr.success[0]), "tipped": bool(tr.tipped[0]),
-            "bad": bool(tr.bad[0]), "episode_return": float(task.episode_return[0])}
+            "bad": bool(tr.bad[0]), "episode_return": float(ts.episode_return[0])}
     return obs, reward, terminated, truncated, info
 
   def render(self):
@@ -141,6 +136,30 @@ class FlipperStairsEnv(gymnasium.Env):
     if self._renderer is not None:
       self._renderer.close()
       self._renderer = None
+
+
+class TablePolicy:
+  """A learned table as a policy of this env's observations: `policy(obs) -> action`.
+
+  `path`: a training run directory or an exported `policy.npz` (`mjx_flipper.export`),
+  checked against this robot. Greedy (the highest Q, ties to the first, as in training's
+  greedy mode), or Boltzmann (eq. 2, the table's temperature) with `greedy=False`.
+  """
+
+  def __init__(self, path, greedy: bool = True, seed: int = 0):
+    from mjx_flipper import checkpoint
+    from mjx_flipper.agents import tabular
+    self.q, self.state_spec = checkpoint.load_table(path)
+    self.greedy, self.rng = greedy, np.random.default_rng(seed)
+    self._probs = lambda row: np.asarray(tabular.boltzmann_probs(
+        jnp.asarray(row), tabular.QConfig().temperature))
+
+  def __call__(self, obs: dict) -> int:
+    row = np.asarray(self.q[int(obs["state"])])
+    if self.greedy:
+      return int(np.argmax(row))
+    p = self._probs(row)
+    return int(self.rng.choice(len(row), p=p / p.sum()))
 
 
 gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",

@@ -42,6 +42,13 @@ def stairs(n_per_direction: int, seed: int = 0):
   return rows
 
 
+def stair_of(row):
+  """The `terrains.stairs.Stair` of a suite row (direction, rise, tread)."""
+  from terrains import stairs as stairs_lib
+  direction, rise, tread = row
+  return stairs_lib.stairs(stairs_lib.RANDOM_STEPS, rise, tread, direction)
+
+
 def slope_deg(rise: float, tread: float) -> float:
   return float(np.degrees(np.arctan2(rise, tread)))
 
@@ -60,8 +67,8 @@ def _scripted(direction: str):
 def passes(stair, controller) -> bool:
   """Whether `controller` drives the robot from the start to the goal of `stair` (C MuJoCo,
   the training episode's time limit) without tipping over."""
-  from mjx_flipper import learner, sim
-  cfg = learner.EnvConfig()
+  from mjx_flipper import sim, task
+  cfg = task.EnvConfig()
   cs = sim.CpuSim(stair)
   over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
   cs.run(controller, cfg.episode_time, cfg.control_dt, stop=over)
@@ -78,29 +85,42 @@ def _init_worker(table):
 
 def run_stair(args) -> dict:
   """Every policy on one stair: {policy: passed}."""
-  (direction, rise, tread), tries = args
+  row, tries = args
   from mjx_flipper import checkpoint, policy, sim, spec
-  from terrains import stairs as stairs_lib
-  stair = stairs_lib.stairs(stairs_lib.RANDOM_STEPS, rise, tread, direction)
+  stair, direction = stair_of(row), row[0]
   q, st = _TABLE["table"]
   # The untrained table without its 1 GiB: no stored rows, every row reads zero.
   untrained = checkpoint.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
                                      st.n_states)
-  out = {"fixed45": passes(stair, sim.fixed(spec.FIXED_BASELINE_DEG, spec.FIXED_BASELINE_DEG)),
+  out = {"fixed45": passes(stair, sim.fixed()),
          "untrained": passes(stair, policy.TableController(untrained, st)),
          "greedy": passes(stair, policy.TableController(q, st))}
   boltz = [passes(stair, policy.TableController(q, st, greedy=False, seed=k))
            for k in range(tries)]
   out["best_of_K"] = any(boltz)
   oracle = out["fixed45"] or out["untrained"] or out["greedy"] or out["best_of_K"]
-  if not oracle:
-    oracle = passes(stair, _scripted(direction))
-  for front, rear in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES):
-    if oracle:
-      break
-    oracle = passes(stair, sim.fixed(front, rear))
-  out["oracle"] = oracle
+  out["oracle"] = oracle or _passes_without_a_table(stair, direction)
   return out
+
+
+def _passes_without_a_table(stair, direction: str) -> bool:
+  """Whether the scripted controller or any of the 25 fixed poses passes `stair`."""
+  from mjx_flipper import sim, spec
+  if passes(stair, _scripted(direction)):
+    return True
+  return any(passes(stair, sim.fixed(front, rear))
+             for front, rear in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
+
+
+def _climbable_row(row) -> bool:
+  return _passes_without_a_table(stair_of(row), row[0])
+
+
+def climbable(rows, processes: int | None = None) -> np.ndarray:
+  """(n,) bool: which suite rows a fixed pose or the scripted controller passes (the oracle
+  without a table's tries; for benchmarks that score many tables on one suite)."""
+  with multiprocessing.get_context("spawn").Pool(processes) as pool:
+    return np.array(pool.map(_climbable_row, rows), bool)
 
 
 def evaluate(table, n_per_direction: int, seed: int = 0, tries: int = 3,
@@ -178,30 +198,28 @@ class Probe:
   def __init__(self, cfg, backend_name: str, n_per_direction: int, seed: int = 0,
                threads=None, impl=None):
     import dataclasses
-    import jax.numpy as jnp
-    from mjx_flipper import backends, learner
-    from terrains import stairs as stairs_lib
-    rows = stairs(n_per_direction, seed)
-    self.n = len(rows)
+
+    from mjx_flipper import backends, randomize
+    self.rows = stairs(n_per_direction, seed)
+    self.n = len(self.rows)
     self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed",
                                    terrain="random")
-    self.stairs = learner.Stairs(
-        jnp.full((self.n,), stairs_lib.RANDOM_STEPS, jnp.int32),
-        jnp.asarray([r for _, r, _ in rows], jnp.float32),
-        jnp.asarray([t for _, _, t in rows], jnp.float32),
-        jnp.asarray([learner.CLIMB if d == "climb" else learner.DESCEND for d, _, _ in rows],
-                    jnp.int32))
+    self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows])
     self.backend = backends.make_backend(self.cfg, backend_name, self.n, threads, 1, impl)
 
   def success(self, q) -> float:
     """Share of the held-out stairs whose first episode under greedy `q` succeeded."""
+    return float(np.mean(self.passed(q)))
+
+  def passed(self, q) -> np.ndarray:
+    """(n,) bool: whether each held-out stair's first episode under greedy `q` succeeded."""
     import jax
     import jax.numpy as jnp
     carry = self.backend.init(jax.random.PRNGKey(0), self.stairs)
     # A copy: the backends donate their carry, which must not take the training table.
-    q = jax.device_put(jnp.array(q, copy=True), carry.train.q.sharding) \
-        if hasattr(carry.train.q, "sharding") else jnp.array(q, copy=True)
-    carry = carry._replace(train=carry.train._replace(q=q))
+    q = jax.device_put(jnp.array(q, copy=True), carry.train.agent.q.sharding) \
+        if hasattr(carry.train.agent.q, "sharding") else jnp.array(q, copy=True)
+    carry = carry._replace(train=carry.train.with_q(q))
     first = np.full(self.n, -1)
     limit = int(self.cfg.episode_time / self.cfg.control_dt) + 2
     ticks = 0
@@ -212,4 +230,4 @@ class Probe:
       for t in range(done.shape[0]):
         new = (first < 0) & done[t]
         first[new] = succ[t][new]
-    return float(np.mean(first == 1))
+    return first == 1

@@ -40,6 +40,14 @@ class Measurement(NamedTuple):
   flippers: np.ndarray
 
 
+def healthy(qpos, qvel):
+  """Whether each world's state (..., nq) / (..., nv) is finite, calm (|qvel| < 1e3) and above
+  z = -2 m; a world that is not is reset, its transition not learned from."""
+  xp = _xp(qpos)
+  return (xp.all(xp.isfinite(qpos), -1) & xp.all(xp.abs(qvel) < 1e3, -1)
+          & (qpos[..., 2] > -2.0))
+
+
 def euler_deg(quat):
   """Roll, pitch (nose up > 0) and yaw in degrees from a unit quaternion (..., 4) [w x y z]."""
   xp = _xp(quat)

@@ -1,7 +1,7 @@
 """MJX physics: every env's world in one batched MJX model, the whole tick in one jit.
 
-Each env's stair is its own `geom_pos` rows (`randomize`), so one compiled model serves all
-stairs; a reset writes new rows and a fresh robot state for that env only.
+Each env's stair is its own `geom_pos` rows (`randomize.stair_model`), so one compiled model
+serves all stairs; a reset writes new rows and a fresh robot state for that env only.
 
 Two implementations of MJX step the worlds (`IMPLS`):
   * `warp` (MJX-Warp, MuJoCo Warp's kernels behind JAX): moves the tracks' surfaces natively,
@@ -21,10 +21,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec as P
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 from mujoco import mjx
 
-from mjx_flipper import learner, measure, surfacevel, world
+from mjx_flipper import distributed, learner, measure, randomize, surfacevel, task, world
 from terrains import stairs as stairs_lib
 
 IMPLS = ("jax", "warp")
@@ -41,23 +42,16 @@ def default_impl() -> str:
 
 def _warp_pooled(path) -> bool:
   """Whether a Data leaf (by tree path) is Warp's buffer shared by all worlds (no env axis)."""
-  from mujoco.mjx.warp import types as warp_types
   from mujoco.mjx._src.types import tree_path_to_attr_str
+  from mujoco.mjx.warp import types as warp_types
   return tree_path_to_attr_str(path) in warp_types.DATA_NON_VMAP
 
 
 class Carry(NamedTuple):
   train: learner.TrainState
-  env: learner.EnvState
+  env: task.EnvState
   geom_pos: jax.Array  # (n, ngeom, 3) per-env geometry (stair boxes differ)
   data: mjx.Data  # batched (n, ...)
-
-
-def randomize(mx: mjx.Model, geom_pos):
-  """The batched model for per-env `geom_pos` (n, ngeom, 3) and its vmap `in_axes`."""
-  in_axes = jax.tree.map(lambda _: None, mx)
-  in_axes = in_axes.tree_replace({"geom_pos": 0})
-  return mx.tree_replace({"geom_pos": geom_pos}), in_axes
 
 
 def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: bool = False,
@@ -83,7 +77,7 @@ class MjxBackend:
 
   name = "mjx"
 
-  def __init__(self, cfg: learner.EnvConfig, num_envs: int, devices: int | None = None,
+  def __init__(self, cfg: task.EnvConfig, num_envs: int, devices: int | None = None,
                impl: str | None = None):
     """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
     `impl`: `warp` or `jax` (default `default_impl()`)."""
@@ -101,7 +95,7 @@ class MjxBackend:
       raise ValueError("--physics-impl warp runs on one device; pass --devices 1 or "
                        "--physics-impl jax to shard")
     self.mesh = jax.sharding.Mesh(np.array(devs), ("envs",)) if len(devs) > 1 else None
-    self.shard = learner.Shard("envs" if self.mesh else None)
+    self.shard = distributed.Shard("envs" if self.mesh else None)
     self.model = world.build_model(cfg.world)
     self.ids = world.Ids.of(self.model)
     self.model.geom_surfacevel[self.ids.track_geoms] = world.track_surfacevel(
@@ -126,18 +120,18 @@ class MjxBackend:
     self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
 
   # -- state --------------------------------------------------------------------------------
-  def _start_qpos(self, stair: learner.Stairs):
+  def _start_qpos(self, stair: task.Stairs):
     """qpos (n, nq) that sets each robot on its start landing (see `world.start_pose`)."""
     rc = self.rcfg
-    start_h = jnp.where(stair.direction == learner.DESCEND, stair.n_steps * stair.rise, 0.0)
+    start_h = jnp.where(stair.direction == task.DESCEND, stair.n_steps * stair.rise, 0.0)
     base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), rc)  # Pose on flat ground.
     qpos = jnp.broadcast_to(jnp.asarray(self.model.qpos0, jnp.float32),
                             (stair.rise.shape[0], self.model.nq))
     qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
     return qpos.at[:, 2].add(start_h)
 
-  def _geom_pos(self, stair: learner.Stairs):
-    boxes = learner.box_centers(stair, self.cfg.world.n_boxes)
+  def _geom_pos(self, stair: task.Stairs):
+    boxes = randomize.box_centers(stair, self.cfg.world.n_boxes)
     pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
@@ -149,7 +143,7 @@ class MjxBackend:
       return data.replace(qpos=self._start_qpos(stair))
     data = self.template.replace(qpos=self._start_qpos(stair))
     # World-body geoms are static under Warp: their poses are data, written here.
-    boxes = learner.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
+    boxes = randomize.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
     return data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(boxes))
 
   def _pick(self, reset, fresh: mjx.Data, data: mjx.Data) -> mjx.Data:
@@ -160,27 +154,27 @@ class MjxBackend:
       return jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
     return jax.tree_util.tree_map_with_path(pick, fresh, data)
 
-  def init(self, key, stair: learner.Stairs | None = None) -> Carry:
+  def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
     train = learner.init_train_state(self.cfg, k_train)
     if stair is None:
-      stair = learner.sample_stairs(self.cfg, k_stair, self.n, train.episodes)
+      stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     data = self._fresh_data(stair)
-    env = learner.init_env_state(stair, data.qpos[:, :3])
+    env = task.init_env_state(stair, data.qpos[:, :3])
     return self._typed(Carry(train, env, self._geom_pos(stair), data))
 
   # -- one tick -----------------------------------------------------------------------------
-  def _ctrl(self, env: learner.EnvState):
+  def _ctrl(self, env: task.EnvState):
     ids = self.ids
-    front, rear = learner.flipper_targets(env)
+    front, rear = task.flipper_targets(env)
     ctrl = jnp.zeros((env.action.shape[0], self.model.nu), jnp.float32)
     ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
     return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
 
   def physics(self, geom_pos, data: mjx.Data, ctrl):
     """Steps every world `substeps` times with its own stair; returns the batched data."""
-    model, in_axes = randomize(self.mx, geom_pos)
+    model, in_axes = randomize.stair_model(self.mx, geom_pos)
 
     def one_world(m, d, c):
       return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, geom_surfacevel=self.surfacevel)
@@ -189,8 +183,7 @@ class MjxBackend:
 
   def _tick(self, carry: Carry, _):
     data = self.physics(carry.geom_pos, carry.data, self._ctrl(carry.env))
-    finite = (jnp.all(jnp.isfinite(data.qpos), -1) & jnp.all(jnp.abs(data.qvel) < 1e3, -1)
-              & (data.qpos[:, 2] > -2.0))
+    finite = measure.healthy(data.qpos, data.qvel)
     meas = measure.from_sensordata(data.sensordata, self.ids)
     train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite,
                                                self.shard)
@@ -231,7 +224,7 @@ class MjxBackend:
                         is_leaf=lambda x: isinstance(x, P))
 
   # -- fixed-pose rollouts (parity with C MuJoCo, baselines) ---------------------------------
-  def rollout_fixed(self, stair: learner.Stairs, front_deg, rear_deg, n_ticks: int):
+  def rollout_fixed(self, stair: task.Stairs, front_deg, rear_deg, n_ticks: int):
     """Every world (n = self.n) on its stair with flippers held at (front, rear) deg (n,).
 
     Returns sensordata (n_ticks + 1, n, nsensordata): at the start and after each tick.
@@ -245,7 +238,7 @@ class MjxBackend:
 
     @jax.jit
     def run(data):
-      model, in_axes = randomize(self.mx, geom_pos)
+      model, in_axes = randomize.stair_model(self.mx, geom_pos)
       start = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors, no motion.
 
       def tick(d, _):

@@ -1,6 +1,6 @@
 """Flipper controllers for C MuJoCo runs: the learned table, or flippers held fixed.
 
-`TableController` takes its decisions with the learner's own rule (`learner.task_tick`: every
+`TableController` takes its decisions with the learner's own rule (`task.tick`: every
 `decision_distance` m of travel, after `decision_timeout` s, at a tip-over), reads the state
 with the same `StateSpec`, and picks the action with the highest Q (or samples eq. 2 with
 `greedy=False`).
@@ -10,21 +10,22 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper import learner, measure, qlearning, sim, spec
+import mjx_flipper
+from mjx_flipper import measure, sim, spec, task
+from mjx_flipper.agents import tabular
 
 
 @dataclasses.dataclass
 class TableController:
   q: np.ndarray  # (n_states, 25), or a `checkpoint.SparseTable`
   state_spec: spec.StateSpec
-  cfg: learner.EnvConfig = learner.EnvConfig()
+  cfg: task.EnvConfig = task.EnvConfig()
   greedy: bool = True
   seed: int = 0
-  speed: float = 0.3
+  speed: float = mjx_flipper.DRIVE_SPEED
   yaw_rate: float = 0.0
 
   def __post_init__(self):
@@ -39,29 +40,27 @@ class TableController:
     row = np.asarray(self.q[s])
     if self.greedy:
       return int(np.argmax(row))
-    p = np.asarray(qlearning.boltzmann_probs(jnp.asarray(row), self.cfg.q.temperature))
+    p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), self.cfg.q.temperature))
     return int(self.rng.choice(len(row), p=p / p.sum()))
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
     batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
     if self.task is None:  # At the reset: no decision yet, flippers to 0/0 for one tick.
-      self.task = learner.init_env_state(_NO_GOAL, batched.pos)
+      self.task = task.init_env_state(_NO_GOAL, batched.pos)
     else:
-      # The learner's own decision rule (`learner.task_tick`); this controller has no stair,
-      # so only tip-over and the time limit end its episode (the simulation stops at a goal).
-      task, tr = _task_tick(self.cfg, self.task, batched, jnp.ones((1,), bool))
+      # The task's own decision rule (`task.tick`); this controller has no stair, so only
+      # tip-over and the time limit end its episode (the simulation stops at a goal).
+      ts, tr = task.jit_tick(self.cfg, self.task, batched, jnp.ones((1,), bool))
       if bool(tr.decide[0]):
         s = int(tr.s_next[0])
         a = self.pick(s)
         self.decisions.append((t, s, a))
-        task = _task_decide(task, tr, batched, jnp.array([a], jnp.int32))
+        ts = task.jit_decide(ts, tr, batched, jnp.array([a], jnp.int32))
         f, r = spec.action_angles(jnp.asarray(a))
         self.front, self.rear = float(f), float(r)
-      self.task = task
+      self.task = ts
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
 
 
-_NO_GOAL = learner.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
-                          jnp.array([learner.CLIMB]))
-_task_tick = jax.jit(learner.task_tick, static_argnums=0)
-_task_decide = jax.jit(learner.task_decide)
+_NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
+                       jnp.array([task.CLIMB]))

@@ -24,6 +24,9 @@ class RewardConfig:
   # -5 for 20-30 deg, -10 for 30 deg and more.
   pitch_change_edges: tuple[float, ...] = (10.0, 20.0, 30.0)
   pitch_change_penalties: tuple[float, ...] = (0.0, -1.0, -5.0, -10.0)
+  # Not in the paper (0 reproduces it): added to the reward of the transition that reaches the
+  # goal, so that a climb that succeeds is worth more than one that only keeps moving.
+  goal_bonus: float = 0.0
 
 
 def wrap_deg(a):

@@ -29,6 +29,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from mjx_flipper import DRIVE_SPEED
+
 # Names looked up once by `RobotIds`.
 BASE = "base"
 IMU_SITE = "imu"
@@ -154,7 +156,7 @@ def _add_track_geom(body, name: str, cfg: RobotConfig, **kw):
                 friction=[cfg.friction, 0.005, 0.0001], rgba=[0.15, 0.15, 0.15, 1], **kw)
 
 
-def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = 0.3) -> None:
+def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = DRIVE_SPEED) -> None:
   """Adds the crawler to `spec` (base at the world origin), belts running at `speed` m/s."""
   base = spec.worldbody.add_body(name=BASE, pos=[0, 0, 0])
   base.add_freejoint(name=BASE)

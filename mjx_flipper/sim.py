@@ -1,4 +1,8 @@
-"""Plain MuJoCo (C, CPU) simulation of one robot on one stair, with a controller callback."""
+"""Plain MuJoCo (C, CPU) simulation of one robot on one stair, with a controller callback.
+
+`advance` is the one way C MuJoCo is stepped here (the C training backend, this simulator,
+the Gymnasium env and drive all call it), `measure.healthy` the one sanity check.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +12,25 @@ from typing import Callable, NamedTuple
 import mujoco
 import numpy as np
 
+import mjx_flipper
 from mjx_flipper import measure, world
 from terrains import stairs as stairs_lib
+
+_NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
+
+def advance(model: mujoco.MjModel, data: mujoco.MjData, nstep: int) -> None:
+  """`nstep` physics steps; sensors are computed on the last only, as MJX reads them once per
+  tick (sensors do not act on the dynamics, so the trajectory is the same)."""
+  if nstep > 1:
+    model.opt.disableflags |= _NO_SENSORS
+    mujoco.mj_step(model, data, nstep=nstep - 1)
+    model.opt.disableflags &= ~_NO_SENSORS
+  mujoco.mj_step(model, data)
+
+
+def healthy(data: mujoco.MjData) -> bool:
+  return bool(measure.healthy(data.qpos, data.qvel))
 
 
 class Command(NamedTuple):
@@ -17,7 +38,7 @@ class Command(NamedTuple):
 
   front_deg: float
   rear_deg: float
-  speed: float = 0.3  # m/s, forward.
+  speed: float = mjx_flipper.DRIVE_SPEED  # m/s, forward.
   yaw_rate: float = 0.0  # rad/s, positive turns left.
 
 
@@ -62,6 +83,9 @@ class CpuSim:
     d.ctrl[ids.front_flipper_actuators] = np.deg2rad(cmd.front_deg)
     d.ctrl[ids.rear_flipper_actuators] = np.deg2rad(cmd.rear_deg)
 
+  def advance(self, nstep: int) -> None:
+    advance(self.model, self.data, nstep)
+
   def measurement(self) -> measure.Measurement:
     return measure.from_sensordata(self.data.sensordata.copy(), self.ids)
 
@@ -80,7 +104,7 @@ class CpuSim:
       if stop is not None and stop(meas):
         break
       self.apply(controller(self.data.time, meas))
-      mujoco.mj_step(self.model, self.data, nstep=n_sub)
+      self.advance(n_sub)
       if observer is not None:
         observer(self.data)
     t, pos, roll, pitch, yaw = (np.array(c) for c in zip(*rows))
@@ -95,6 +119,7 @@ def tipped(meas: measure.Measurement, limits) -> bool:
   return bool(abs(meas.roll) > limits.roll_limit or abs(meas.pitch) > limits.pitch_limit)
 
 
-def fixed(front_deg: float = 45.0, rear_deg: float = 45.0, speed: float = 0.3) -> Controller:
+def fixed(front_deg: float = mjx_flipper.FIXED_BASELINE_DEG, rear_deg: float = mjx_flipper.FIXED_BASELINE_DEG,
+          speed: float = mjx_flipper.DRIVE_SPEED) -> Controller:
   """The paper's baseline: flippers held at fixed angles, driving forward."""
   return lambda t, meas: Command(front_deg, rear_deg, speed)

@@ -18,7 +18,6 @@ from mjx_flipper import robot
 # Flipper angles of the method (deg, + = tip raised); an action is a (front, rear) pair.
 FLIPPER_ANGLES = (40.0, 20.0, 0.0, -20.0, -40.0)
 N_ACTIONS = len(FLIPPER_ANGLES) ** 2  # 25
-FIXED_BASELINE_DEG = 45.0  # The paper's baseline holds both pairs here.
 
 
 def action_angles(action):

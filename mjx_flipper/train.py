@@ -29,7 +29,7 @@ CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "retu
 
 
 def parser() -> argparse.ArgumentParser:
-  from mjx_flipper import learner
+  from mjx_flipper import randomize
   p = cli.Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
   p.add_argument("--num-envs", type=cli.positive_int, default=64, help="worlds stepped in parallel")
   p.add_argument("--episodes", type=cli.positive_int, default=1000,
@@ -38,9 +38,9 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--steps", type=cli.positive_int, default=None,
                  help="stop after this many control ticks (0.1 s each) instead")
   p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--schedule", choices=learner.SCHEDULES, default="paper",
+  p.add_argument("--schedule", choices=randomize.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
-  p.add_argument("--terrain", choices=learner.TERRAINS, default="random",
+  p.add_argument("--terrain", choices=randomize.TERRAINS, default="random",
                  help="random stairs (rise U(0,0.3), tread U(0.15,0.2), 5 steps), a preset, "
                  "or the LiDAR stair (default simulated scan)")
   p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
@@ -70,18 +70,50 @@ def parser() -> argparse.ArgumentParser:
                  "episodes (0: never)")
   p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
                  help="held-out stairs per direction for that log")
+  g = p.add_argument_group("agent and reward variants (default: the paper's; see "
+                           "experiments/learning_study.py)")
+  g.add_argument("--alpha", type=cli.share, default=None, help="learning rate (paper 0.1)")
+  g.add_argument("--temperature", type=cli.temperature, default=None,
+                 help="Boltzmann temperature T (paper 0.2)")
+  g.add_argument("--alpha-end", type=cli.share, default=None,
+                 help="anneal alpha linearly to this over --anneal-episodes")
+  g.add_argument("--temperature-end", type=cli.temperature, default=None,
+                 help="anneal T linearly to this over --anneal-episodes")
+  g.add_argument("--anneal-episodes", type=cli.positive_int, default=None)
+  g.add_argument("--epsilon", type=cli.share, default=None,
+                 help="share of decisions taken uniformly at random (paper 0)")
+  g.add_argument("--duplicates", choices=("mean", "sequential"), default=None,
+                 help="envs sharing (s, a) in a tick: averaged (default) or as that many "
+                 "updates in a row")
+  g.add_argument("--goal-bonus", type=cli.finite, default=None,
+                 help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
+
+
+# Variant flags -> (section of config.json's env, field).
+AGENT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
+               "alpha_end": ("q", "alpha_end"), "temperature_end": ("q", "temperature_end"),
+               "anneal_episodes": ("q", "anneal_episodes"), "epsilon": ("q", "epsilon"),
+               "duplicates": ("q", "duplicates"), "goal_bonus": ("reward", "goal_bonus")}
+
+
+def _variant_config(args, cfg):
+  """`cfg` with the agent/reward variant flags that were given."""
+  given = {f: getattr(args, f) for f in AGENT_FLAGS if getattr(args, f) is not None}
+  if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
+    raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
+  q = {AGENT_FLAGS[f][1]: v for f, v in given.items() if AGENT_FLAGS[f][0] == "q"}
+  r = {AGENT_FLAGS[f][1]: v for f, v in given.items() if AGENT_FLAGS[f][0] == "reward"}
+  return dataclasses.replace(cfg, q=dataclasses.replace(cfg.q, **q),
+                             reward=dataclasses.replace(cfg.reward, **r))
 
 
 # Flags whose value may change when a run is resumed; every other flag must match the run's.
 RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_progress",
                      "heldout_every", "heldout_stairs")
-# Flags and the config.json key each is saved under.
-_CONFIG_OF_FLAG = {"state_spec": "state_spec", "terrain": "terrain", "schedule": "schedule",
-                   "seed": "seed", "backend": "backend", "num_envs": "num_envs",
-                   "physics_impl": "physics_impl", "devices": "devices",
-                   "coordinator": None, "num_processes": "num_processes", "process_id": None}
+# Flags a resume ignores: where this process connects, not what was trained.
+_NOT_IN_CONFIG = ("coordinator", "process_id")
 
 
 def _new_run_dir(args) -> tuple[Path, bool]:
@@ -214,10 +246,7 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
   """Refuses a flag given with --resume whose value differs from the run's, naming it."""
   if "out" in explicit and args.out.resolve() != args.resume.resolve():
     raise SystemExit("error: --resume continues a run in its own dir; drop --out")
-  for flag in sorted(explicit - set(RESUME_MAY_CHANGE) - {"resume", "out"}):
-    key = _CONFIG_OF_FLAG.get(flag, flag)
-    if key is None:
-      continue
+  for flag in sorted(explicit - set(RESUME_MAY_CHANGE) - {"resume", "out", *_NOT_IN_CONFIG}):
     given = getattr(args, flag)
     if flag == "state_spec":
       same = (json.loads(json.dumps(dataclasses.asdict(spec_lib.PRESETS[given])))
@@ -229,20 +258,25 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
+    elif flag in AGENT_FLAGS:
+      section, field = AGENT_FLAGS[flag]
+      was = saved["env"][section].get(field)
+      same = given == was
     elif flag == "physics_impl":
       was, given = saved.get("physics_impl"), pick_impl(saved.get("backend"), given)
       same = given == was
     else:
-      was = saved.get(key)
+      was = saved.get(flag)
       same = given == was
     if not same:
-      raise SystemExit(f"error: --resume {args.resume}: the run has {key} {was!r}, not "
+      raise SystemExit(f"error: --resume {args.resume}: the run has {flag} {was!r}, not "
                        f"{given!r}; drop --{flag.replace('_', '-')} or start a new run")
 
 
 def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
-  from mjx_flipper import checkpoint, learner, world
+
+  from mjx_flipper import checkpoint, randomize, task, world
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
@@ -278,9 +312,9 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     if "checkpoint_every" not in explicit:
       args.checkpoint_every = saved.get("checkpoint_every") or args.checkpoint_every
   else:
-    cfg = learner.EnvConfig(state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule,
-                            terrain=args.terrain,
-                            world=world.WorldConfig(n_boxes=learner.n_boxes_for(args.terrain)))
+    cfg = _variant_config(args, task.EnvConfig(
+        state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule, terrain=args.terrain,
+        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(args.terrain))))
   backend_name = pick_backend(args.backend)
   impl = pick_impl(backend_name, args.physics_impl)
   q_source = None
@@ -329,6 +363,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
 
 def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   import jax
+
   from mjx_flipper import checkpoint
   csv_path = out / "episodes.csv"
   resume = args.resume is not None and checkpoint.latest_step(out) is not None
@@ -343,23 +378,24 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       raise SystemExit(f"error: {e}")
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
-    _truncate_csv(csv_path, int(train.episodes))
+    _truncate_csv(csv_path, int(train.counters.episodes))
   else:
     carry = backend.init(jax.random.PRNGKey(args.seed))
     if q_source is not None:
-      q = carry.train.q + args.transfer_rate * jax.numpy.asarray(q_source)  # Eq. 7.
-      carry = carry._replace(train=carry.train._replace(q=q))
+      from mjx_flipper.agents import tabular
+      q = tabular.transfer(carry.train.agent.q, jax.numpy.asarray(q_source), args.transfer_rate)
+      carry = carry._replace(train=carry.train.with_q(q))
       print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
     if primary:
       checkpoint.write_config(out, config)
       _truncate_csv(csv_path, 0)
 
   from tqdm import tqdm
-  done_eps = int(carry.train.episodes)
+  done_eps = int(carry.train.counters.episodes)
   successes = list(np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=7,
                                  ndmin=1)[-100:]) if done_eps else []
   bar = tqdm(total=args.steps or args.episodes, disable=args.no_progress,
-             initial=int(carry.train.ticks) if args.steps else done_eps,
+             initial=int(carry.train.counters.ticks) if args.steps else done_eps,
              unit="tick" if args.steps else "ep", dynamic_ncols=True)
   next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   probe = None
@@ -372,11 +408,11 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     if not resume:
       heldout_csv.write_text("episode,heldout_success,stairs,wall_s\n")
   steps_per_tick = args.num_envs * cfg.substeps
-  decisions0 = int(carry.train.decisions)
+  decisions0 = int(carry.train.counters.decisions)
   start = time.perf_counter()
   run_ticks = 0
   while True:
-    ticks = int(carry.train.ticks)
+    ticks = int(carry.train.counters.ticks)
     if (args.steps and ticks >= args.steps) or (not args.steps and done_eps >= args.episodes):
       break
     n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
@@ -398,25 +434,25 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     bar.set_postfix(success=f"{np.mean(successes) if successes else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
     if probe is not None and done_eps >= next_probe:
-      rate = probe.success(carry.train.q)
+      rate = probe.success(carry.train.agent.q)
       with heldout_csv.open("a") as f:
         f.write(f"{done_eps},{rate:.4f},{probe.n},{time.perf_counter() - start:.1f}\n")
       next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
     if done_eps >= next_ckpt:
-      checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
+      checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                       backend.physics_state(carry))
       next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   bar.close()
   wall = time.perf_counter() - start
-  if mgr.latest_step() != int(carry.train.ticks):  # The last chunk may have saved it already.
-    checkpoint.save(mgr, int(carry.train.ticks), carry.train, carry.env,
+  if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it already.
+    checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                     backend.physics_state(carry))
   mgr.close()
   if primary:
     plot_learning_curve(csv_path, out / "learning_curve.png",
                         cfg.block_episodes if cfg.schedule == "paper" else None,
                         out / "heldout.csv")
-  t = carry.train
+  t = carry.train.counters
   print(f"done: {int(t.episodes)} episodes, success rate (last 100) "
         f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "
         f"bad-state resets {int(t.bad_resets)}, "

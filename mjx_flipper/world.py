@@ -1,7 +1,7 @@
 """A robot on a stair: the one MuJoCo model that C MuJoCo and MJX both step.
 
 The terrain is a floor plane plus `n_boxes` stair boxes (`terrains.stairs`); a stair is put into
-MJX by writing the boxes' `geom_pos` per env (`learner.box_centers`), never by recompiling;
+MJX by writing the boxes' `geom_pos` per env (`randomize.box_centers`), never by recompiling;
 C MuJoCo compiles one model per stair (`compile_with_stair`).
 """
 

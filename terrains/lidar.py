@@ -143,7 +143,7 @@ def write(out: Path, points: np.ndarray, t: reconstruct.Terrain, overwrite: bool
   tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
   os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700; a normal dir instead.
   try:
-    n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
+    n = t.stair.n_steps
     (tmp / "terrain.json").write_text(json.dumps({
         "edges": t.stair.edges[:n].tolist(), "tops": t.stair.tops[:n].tolist(),
         "rises": t.rises[:n].tolist(), "treads": t.treads[: n - 1].tolist(),
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
   except OSError as e:
     print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)
     return 2
-  n = int(np.sum(np.diff(t.stair.edges) > 0)) + 1
+  n = t.stair.n_steps
   print(f"{n} steps: rises {np.round(t.rises[:n], 3).tolist()} m, treads "
         f"{np.round(t.treads[:n - 1], 3).tolist()} m -> {a.out}")
   return 0

@@ -179,7 +179,7 @@ def reconstruct(points: np.ndarray, cfg: ReconstructConfig = ReconstructConfig()
 
 def descending(stair: stairs_lib.Stair, n_boxes: int | None = None) -> stairs_lib.Stair:
   """The same stair driven down: mirrored along x, start on the top landing."""
-  n = int(np.sum(np.diff(stair.edges) > 0)) + 1
+  n = stair.n_steps
   edges, tops = stair.edges[:n], stair.tops[:n]
   new_edges = edges[-1] - edges[::-1]
   new_tops = np.concatenate([tops[::-1][1:], [0.0]])

@@ -60,6 +60,11 @@ class Stair:
     return len(self.edges)
 
   @property
+  def n_steps(self) -> int:
+    """Distinct steps (boxes past the last step repeat it)."""
+    return int(np.sum(np.diff(self.edges) > 0)) + 1
+
+  @property
   def start_height(self) -> float:
     """Height of the start landing."""
     return float(self.tops[0]) if self.direction == "descend" else 0.0

@@ -1,8 +1,9 @@
 import os
 from pathlib import Path
 
-import mjx_flipper  # noqa: F401  Sets the XLA CPU flag before JAX starts.
 import jax
+
+import mjx_flipper  # noqa: F401  Sets the XLA CPU flag before JAX starts.
 
 # MJX compiles slowly on CPU: keep compiled programs between test processes and runs.
 jax.config.update("jax_compilation_cache_dir",

@@ -11,8 +11,8 @@ def _imports() -> dict[str, set[str]]:
   """module -> the project modules it imports anywhere in its file (lazy imports too)."""
   graph = {}
   for pkg in PACKAGES:
-    for path in (ROOT / pkg).glob("*.py"):
-      mod = f"{pkg}.{path.stem}"
+    for path in (ROOT / pkg).rglob("*.py"):
+      mod = ".".join(path.relative_to(ROOT).with_suffix("").parts)
       deps = set()
       for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in PACKAGES:
@@ -22,7 +22,8 @@ def _imports() -> dict[str, set[str]]:
             deps.add(sub if (ROOT / (sub.replace(".", "/") + ".py")).exists() else base)
         elif isinstance(node, ast.Import):
           deps |= {a.name for a in node.names if a.name.split(".")[0] in PACKAGES}
-      graph[mod] = {d for d in deps if d != mod and not d.endswith("__init__")}
+      # A package's __init__ (the constants in mjx_flipper/__init__.py) imports nothing back.
+      graph[mod] = {d for d in deps if d != mod and (ROOT / (d.replace(".", "/") + ".py")).exists()}
   return graph
 
 
@@ -30,6 +31,15 @@ def test_terrains_import_nothing_from_mjx_flipper():
   bad = {m: d for m, d in _imports().items() if m.startswith("terrains.")
          and any(x.startswith("mjx_flipper") for x in d)}
   assert not bad
+
+
+def test_the_task_knows_no_backend_and_the_agent_no_task():
+  graph = _imports()
+  backends = {"mjx_flipper.learner", "mjx_flipper.mjx_backend", "mjx_flipper.cpu_backend",
+              "mjx_flipper.envs", "mjx_flipper.gym"}
+  assert graph["mjx_flipper.task"] & backends == set()
+  assert graph["mjx_flipper.randomize"] & backends == set()
+  assert graph["mjx_flipper.agents.tabular"] & (backends | {"mjx_flipper.task"}) == set()
 
 
 def test_only_the_cli_itself_imports_train():

@@ -154,12 +154,22 @@ def test_a_run_dir_in_use_is_refused(run_dir):
 
 @pytest.mark.parametrize("flag", [("--state-spec", "paper"), ("--terrain", "single-step"),
                                   ("--schedule", "mixed"), ("--seed", "5"), ("--num-envs", "4"),
-                                  ("--backend", "mjx"), ("--out", "elsewhere")])
+                                  ("--backend", "mjx"), ("--out", "elsewhere"),
+                                  ("--epsilon", "0.1"), ("--goal-bonus", "5")])
 def test_resume_refuses_a_changed_configuration_naming_it(run_dir, flag):
   before = _snapshot(run_dir)
   res = _run("mjx_flipper.train", "--resume", str(run_dir), *flag, "--no-progress")
   _refused(res, flag[0].lstrip("-").split("-")[0])
   assert _snapshot(run_dir) == before
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--epsilon", "1.5"), ("--epsilon",)), (("--temperature", "0"), ("--temperature",)),
+    (("--alpha-end", "0.01"), ("--anneal-episodes",)), (("--goal-bonus", "inf"), ("--goal",)),
+    (("--duplicates", "sum"), ("--duplicates",))])
+def test_train_refuses_bad_variant_flags_in_one_line(tmp_path, args, words):
+  _refused(_run("mjx_flipper.train", *TRAIN, "--out", str(tmp_path / "r"), *args), *words)
+  assert not (tmp_path / "r").exists()
 
 
 def test_config_holds_everything_to_rebuild_the_run(run_dir):
@@ -254,6 +264,21 @@ def test_eval_checks_its_out_before_any_run(tmp_path, run_dir):
   assert f.read_text() == "keep me"
   _refused(_run("mjx_flipper.eval", "--checkpoint", str(run_dir), "--envs", "single-step",
                 "--cloud", str(f), "--out", str(tmp_path / "e")), "lidar")
+
+
+def test_eval_never_replaces_an_earlier_result_unasked(tmp_path, run_dir):
+  out = tmp_path / "e"
+  out.mkdir()
+  (out / "table2.md").write_text("an earlier result")
+  (out / "notes.txt").write_text("mine")
+  before = _snapshot(out)
+  args = ("mjx_flipper.eval", "--checkpoint", str(run_dir), "--envs", "single-step",
+          "--directions", "climb", "--policies", "fixed", "--out", str(out))
+  _refused(_run(*args), "table2.md", "--overwrite")
+  assert _snapshot(out) == before
+  assert _run(*args, "--overwrite").returncode == 0
+  assert (out / "table2.md").read_text() != "an earlier result"
+  assert (out / "notes.txt").read_text() == "mine"  # Not its file: untouched.
 
 
 @pytest.mark.parametrize("args, words", [

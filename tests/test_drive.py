@@ -4,15 +4,15 @@ import subprocess
 import sys
 
 import pytest
-
-from mjx_flipper import checkpoint, drive, learner, policy, spec
 from test_eval import rule_table  # noqa: E402  (tests/ is on sys.path via rootdir)
+
+from mjx_flipper import checkpoint, drive, policy, spec, task
 
 
 @pytest.fixture(scope="module")
 def rule_run(tmp_path_factory):
   run = tmp_path_factory.mktemp("rule") / "run"
-  checkpoint.save_table(run, rule_table(), learner.EnvConfig(state=spec.TINY))
+  checkpoint.save_table(run, rule_table(), task.EnvConfig(state=spec.TINY))
   return run
 
 

@@ -5,17 +5,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import learner, measure, spec
+from mjx_flipper import measure, spec, task
 
-TINY = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+TINY = task.EnvConfig(state=spec.TINY, schedule="mixed")
 
 
 def _hand_built():
   """Two envs between decisions, and what their sensors read after a tick."""
   n = 2
-  stair = learner.Stairs(jnp.array([5, 5]), jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]),
-                         jnp.array([learner.CLIMB, learner.CLIMB]))
-  env = learner.init_env_state(stair, jnp.array([[0.0, 0.0, 0.13]] * n))
+  stair = task.Stairs(jnp.array([5, 5]), jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]),
+                         jnp.array([task.CLIMB, task.CLIMB]))
+  env = task.init_env_state(stair, jnp.array([[0.0, 0.0, 0.13]] * n))
   env = env._replace(action=jnp.array([spec.action_of(0.0, 0.0)] * n, jnp.int32),
                      state=jnp.array([3, 4], jnp.int32), settled=jnp.ones(n, bool),
                      since_decision=jnp.array([1.0, 1.0]), episode_time=jnp.array([5.0, 5.0]))
@@ -28,7 +28,7 @@ def _hand_built():
 
 def test_task_tick_rewards_and_ends_as_computed_by_hand():
   env, meas = _hand_built()
-  env2, tr = learner.task_tick(TINY, env, meas, jnp.array([True, True]))
+  env2, tr = task.tick(TINY, env, meas, jnp.array([True, True]))
   # Env 0 moved 0.31 m >= 0.3: decides. +0.05 distance, +0.05 heading kept (1 deg <= 2),
   # pitch change 0 during the (finished) flipper move, 12 deg during the advance: -1.
   # Env 1 pitched to 70 deg > 68: tip-over, ends and decides. +0.05 distance (0.10 m),
@@ -41,16 +41,35 @@ def test_task_tick_rewards_and_ends_as_computed_by_hand():
   np.testing.assert_allclose(env2.episode_time, [5.1, 5.1], atol=1e-6)
   np.testing.assert_allclose(env2.episode_return, tr.reward, atol=1e-6)
   # The decision writes the new action and resets the decision clock.
-  after = learner.task_decide(env2, tr, meas, jnp.array([7, 9], jnp.int32))
+  after = task.decide(env2, tr, meas, jnp.array([7, 9], jnp.int32))
   assert after.action.tolist() == [7, 9] and after.since_decision.tolist() == [0.0, 0.0]
   np.testing.assert_allclose(after.decision_pos, meas.pos)
+
+
+def test_a_goal_bonus_is_added_to_the_transition_that_reaches_the_goal_only():
+  import dataclasses
+
+  from mjx_flipper import reward
+  env, meas = _hand_built()
+  goal_x = float(task.goal_x(env.stair)[0])  # 4 treads of 0.2 m + the margin.
+  meas = meas._replace(pos=jnp.array([[goal_x + 0.01, 0.0, 0.5], [0.31, 0.0, 0.15]]),
+                       pitch=jnp.array([12.0, 12.0]))
+  bonus = dataclasses.replace(TINY, reward=reward.RewardConfig(goal_bonus=10.0))
+  moved = jnp.array([[goal_x - 0.31, 0.0, 0.5], [0.0, 0.0, 0.13]])  # Env 0 moved 0.31 m too.
+  env = env._replace(decision_pos=moved)
+  _, plain = task.tick(TINY, env, meas, jnp.array([True, True]))
+  _, tr = task.tick(bonus, env, meas, jnp.array([True, True]))
+  assert tr.success.tolist() == [True, False]
+  np.testing.assert_allclose(tr.reward - plain.reward, [10.0, 0.0], atol=1e-6)
+  # Both moved 0.31 m with a 12 deg pitch change; env 1's heading changed 5 deg.
+  np.testing.assert_allclose(plain.reward, [0.05 + 0.05 - 1.0, 0.05 - 0.05 - 1.0], atol=1e-6)
 
 
 def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
   env, meas = _hand_built()
   meas = meas._replace(pos=jnp.array([[0.1, 0.0, 0.15], [0.1, 0.0, 0.15]]),
                        pitch=jnp.array([5.0, 5.0]))
-  _, tr = learner.task_tick(TINY, env, meas, jnp.array([True, False]))
+  _, tr = task.tick(TINY, env, meas, jnp.array([True, False]))
   assert tr.decide.tolist() == [False, True]  # 0.1 m, 1.1 s: not yet; a bad state ends.
   assert tr.bad.tolist() == [False, True] and tr.learn.tolist() == [False, False]
 
@@ -112,6 +131,7 @@ def test_a_users_learner_gets_the_hand_computed_first_update(functional_run):
 def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
   import gymnasium
   from gymnasium.utils.env_checker import check_env
+
   import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
   env = gymnasium.make("FlipperStairs-v0", cfg=TINY)
   check_env(env.unwrapped, skip_render_check=True)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper import evaluation as eval_lib
-from mjx_flipper import learner, metrics, mjx_backend, policy, sim, spec
+from mjx_flipper import metrics, mjx_backend, policy, randomize, sim, spec, task
 from terrains import stairs
 
 
@@ -101,13 +101,11 @@ def test_corrupt_checkpoint_is_refused(tmp_path):
 
 
 def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
-  cfg = learner.EnvConfig(state=spec.TINY, schedule="climb", learn=False, greedy=True)
+  cfg = task.EnvConfig(state=spec.TINY, schedule="climb", learn=False, greedy=True)
   backend = mjx_backend.MjxBackend(cfg, 1)
-  n = int(np.sum(np.diff(stair.edges) > 0)) + 1
-  first = learner.Stairs(jnp.array([n]), jnp.array([stair.rise], jnp.float32),
-                         jnp.array([stair.tread], jnp.float32), jnp.array([learner.CLIMB]))
+  first = randomize.stairs_of([stair])
   carry = backend.init(jax.random.PRNGKey(0), first)
-  carry = carry._replace(train=carry.train._replace(q=jax.device_put(jnp.asarray(q),
+  carry = carry._replace(train=carry.train.with_q(jax.device_put(jnp.asarray(q),
                                                                      jax.devices()[0])))
   actions = []
   for _ in range(max_ticks):

@@ -32,3 +32,20 @@ def test_quick_reproduction_and_generalization_map(tmp_path):
   grid = list(csv.DictReader((gmap / "grid.csv").open()))
   assert len(grid) == 3 * 3 * 2 * 2
   assert (gmap / "map_success.png").is_file() and (gmap / "lidar_noise.csv").is_file()
+
+
+def test_every_learning_study_variant_is_a_valid_training_config():
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import learning_study
+
+  from mjx_flipper import task, train
+  seen = set()
+  for name, flags in learning_study.VARIANTS.items():
+    args = train.parser().parse_args(flags(400))
+    cfg = train._variant_config(args, task.EnvConfig())
+    seen.add((cfg.q, cfg.reward))
+    if name == "tuned+T-anneal":
+      assert (cfg.q.temperature, cfg.q.temperature_end, cfg.q.anneal_episodes) == (1.0, 0.05, 200)
+    if name == "tuned+goal-bonus":
+      assert cfg.reward.goal_bonus == 10 and not learning_study.PAPER_REWARD[name]
+  assert len(seen) == len(learning_study.VARIANTS) - 1  # paper and tuned differ in spec only.

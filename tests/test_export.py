@@ -5,7 +5,7 @@ import sys
 
 import numpy as np
 
-from mjx_flipper import checkpoint, evaluation, learner, spec
+from mjx_flipper import checkpoint, evaluation, spec, task
 
 
 def test_export_keeps_the_visited_rows_and_evaluates_the_same(tmp_path):
@@ -14,7 +14,7 @@ def test_export_keeps_the_visited_rows_and_evaluates_the_same(tmp_path):
   for s in visited:
     q[s, spec.action_of(20.0, 0.0)] = 1.0 + s
   run = tmp_path / "run"
-  checkpoint.save_table(run, q, learner.EnvConfig(state=spec.TINY))
+  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
   out = tmp_path / "policy.npz"
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.export", "--checkpoint", str(run),
                         "--out", str(out)], capture_output=True, text=True, timeout=300)

@@ -18,8 +18,9 @@ def test_heldout_stairs_are_reproducible_and_not_trainings():
   # Training draws from jax.random with its seed; the suite from NumPy's stream: the first
   # training stairs of seed 0 are not among the suite's.
   import jax
-  from mjx_flipper import learner
-  train = learner.sample_stairs(learner.EnvConfig(), jax.random.PRNGKey(0), 10, 0)
+
+  from mjx_flipper import randomize, task
+  train = randomize.sample_stairs(task.EnvConfig(), jax.random.PRNGKey(0), 10, 0)
   rises = set(np.round(np.asarray(train.rise), 4))
   assert not rises & {round(r, 4) for _, r, _ in a}
 
@@ -41,11 +42,11 @@ def test_summary_by_slope_with_the_climbable_subset():
 
 
 def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
-  from mjx_flipper import checkpoint, learner
+  from mjx_flipper import checkpoint, task
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(20.0, 0.0)] = 1.0  # A table that always asks for 20/0.
   run = tmp_path / "run"
-  checkpoint.save_table(run, q, learner.EnvConfig(state=spec.TINY))
+  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.eval", "--checkpoint", str(run),
                         "--envs", "heldout", "--heldout-stairs", "2", "--tries", "1",
                         "--out", str(tmp_path / "e")], capture_output=True, text=True,

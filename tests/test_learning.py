@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import qlearning, reward, spec
+from mjx_flipper import reward, spec
+from mjx_flipper.agents import tabular
 
 
 def test_q_update_matches_hand_computation_with_duplicates():
@@ -17,11 +18,11 @@ def test_q_update_matches_hand_computation_with_duplicates():
   s_next = jnp.array([1, 1, 0, 0])
   terminal = jnp.array([False, False, True, False])
   mask = jnp.array([True, True, True, False])
-  delta = qlearning.td_errors(q, s, a, r, s_next, terminal, gamma=0.9)
+  delta = tabular.td_errors(q, s, a, r, s_next, terminal, gamma=0.9)
   # env 0: 1 + 0.9 * max(Q[1]) - Q[0,1] = 1 + 1.8 - 1 = 1.8; env 1: 3 + 1.8 - 1 = 3.8
   # env 2: terminal, -1 - Q[1,0] = -3; env 3: 5 + 0.9 * 1 - 0 = 5.9 (masked out)
   np.testing.assert_allclose(delta, [1.8, 3.8, -3.0, 5.9], rtol=1e-6)
-  new = qlearning.apply_updates(q, s, a, delta, mask, alpha=0.1)
+  new = tabular.apply_updates(q, s, a, delta, mask, alpha=0.1)
   expected = np.array([[0.0, 1.0 + 0.1 * (1.8 + 3.8) / 2, 0.0], [2.0 - 0.3, 0.0, 0.0]])
   np.testing.assert_allclose(new, expected, rtol=1e-6)
 
@@ -33,18 +34,18 @@ def test_q_update_is_independent_of_env_order():
   delta = rng.normal(size=32).astype(np.float32)
   mask = rng.random(32) > 0.3
   perm = rng.permutation(32)
-  one = qlearning.apply_updates(q, s, a, delta, mask, 0.1)
-  two = qlearning.apply_updates(q, s[perm], a[perm], delta[perm], mask[perm], 0.1)
+  one = tabular.apply_updates(q, s, a, delta, mask, 0.1)
+  two = tabular.apply_updates(q, s[perm], a[perm], delta[perm], mask[perm], 0.1)
   np.testing.assert_allclose(one, two, rtol=1e-5)
 
 
 def test_boltzmann_probabilities_follow_eq_2():
   q_row = jnp.array([0.1, 0.3, -0.2])
-  p = qlearning.boltzmann_probs(q_row, 0.2)
+  p = tabular.boltzmann_probs(q_row, 0.2)
   e = np.exp(np.array([0.1, 0.3, -0.2]) / 0.2)
   np.testing.assert_allclose(p, e / e.sum(), rtol=1e-6)
   import jax
-  samples = qlearning.select_actions(jax.random.PRNGKey(0), jnp.tile(q_row, (20000, 1)), 0.2)
+  samples = tabular.select_actions(jax.random.PRNGKey(0), jnp.tile(q_row, (20000, 1)), 0.2)
   np.testing.assert_allclose(np.bincount(samples, minlength=3) / 20000, p, atol=0.015)
 
 
@@ -112,3 +113,46 @@ def test_each_reward_term_is_triggered():
   assert _terms(adv=-25.0)["pitch_change_advance"] == -5.0
   assert float(reward.total(CFG, 0.0, 50.0, 0.0, 5.0, 12.0, 31.0)) == pytest.approx(
       -10 - 10 - 0.05 - 1 - 10)
+
+
+def test_sequential_duplicates_move_q_as_that_many_updates_in_a_row():
+  q = jnp.zeros((2, 2))
+  s, a = jnp.array([0, 0, 0, 1]), jnp.array([1, 1, 1, 0])
+  delta = jnp.array([1.0, 2.0, 3.0, 4.0])
+  mask = jnp.ones(4, bool)
+  new = tabular.apply_updates(q, s, a, delta, mask, 0.1, duplicates="sequential")
+  # Three envs share (0, 1): rate 1 - 0.9^3 = 0.271 times their mean TD error 2.0.
+  np.testing.assert_allclose(new, [[0.0, 0.271 * 2.0], [0.1 * 4.0, 0.0]], rtol=1e-5)
+  # Repeating one transition thrice in a row gives the same: Q -> Q + a(r - Q), thrice.
+  x = 0.0
+  for _ in range(3):
+    x += 0.1 * (2.0 - x)
+  np.testing.assert_allclose(float(new[0, 1]), x, rtol=1e-5)
+
+
+def test_schedules_anneal_linearly_and_epsilon_floors_exploration():
+  import jax
+  cfg = tabular.QConfig(temperature=1.0, temperature_end=0.2, alpha_end=0.0,
+                        anneal_episodes=100)
+  assert float(cfg.annealed(1.0, 0.2, 50)) == pytest.approx(0.6)
+  assert float(cfg.annealed(1.0, 0.2, 500)) == pytest.approx(0.2)
+  assert tabular.QConfig().annealed(0.1, None, 500) == 0.1  # The paper: constant.
+  # alpha annealed to 0 at 100 episodes: the table no longer moves.
+  q = jnp.zeros((1, 2))
+  args = (q, jnp.array([0]), jnp.array([0]), jnp.array([1.0]), jnp.array([0]),
+          jnp.array([True]), jnp.array([True]))
+  assert float(tabular.learn(cfg, *args, episodes=100)[0, 0]) == 0.0
+  assert float(tabular.learn(cfg, *args, episodes=0)[0, 0]) == pytest.approx(0.1)
+  # A table with one dominant action: Boltzmann at T 0.2 never leaves it, epsilon 0.5 half the
+  # time (a uniform draw over 25 actions lands on it 1/25 of those).
+  rows = jnp.zeros((1, 25)).at[0, 3].set(100.0)
+  s = jnp.zeros(4000, jnp.int32)
+  greedyish = tabular.act(tabular.QConfig(), rows, s, jax.random.PRNGKey(0), 0)
+  assert np.all(np.asarray(greedyish) == 3)
+  eps = tabular.act(tabular.QConfig(epsilon=0.5), rows, s, jax.random.PRNGKey(0), 0)
+  assert np.mean(np.asarray(eps) != 3) == pytest.approx(0.5 * 24 / 25, abs=0.03)
+
+
+def test_transfer_is_eq_7():
+  q_t, q_s = jnp.array([[1.0, 2.0]]), jnp.array([[4.0, -2.0]])
+  np.testing.assert_allclose(tabular.transfer(q_t, q_s, 0.5), [[3.0, 1.0]])

@@ -93,8 +93,8 @@ def test_reconstructed_terrain_runs_in_mujoco_and_mjx(scanned):
   cs = sim.CpuSim(terrain.stair)
   tr = cs.run(sim.fixed(0, 0), 2.0)
   assert np.all(np.isfinite(cs.data.qpos)) and tr.pos[-1, 0] > tr.pos[0, 0] + 0.2
-  from mujoco import mjx
   import jax
+  from mujoco import mjx
   mx = mjx.put_model(cs.model)
   dx = jax.jit(lambda d: jax.lax.fori_loop(0, 20, lambda _, x: mjx.step(mx, x), d))(
       mjx.put_data(cs.model, cs.data))

@@ -1,14 +1,13 @@
 """MJX (both implementations) steps the same robot as C MuJoCo: poses, outcomes, sensors."""
 
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import learner, measure, mjx_backend, sim
+from mjx_flipper import measure, mjx_backend, randomize, sim, task
 from terrains import stairs
 
-CFG = learner.EnvConfig()
+CFG = task.EnvConfig()
 # (stair, pose) pairs for the outcome test: random stairs of the training distribution, both
 # directions, two fixed poses.
 N_STAIRS = 10
@@ -21,22 +20,19 @@ def _pairs():
   rows = []
   for i in range(N_STAIRS):
     rise, tread = rng.uniform(*stairs.RANDOM_RISE), rng.uniform(*stairs.RANDOM_TREAD)
-    for direction in (learner.CLIMB, learner.DESCEND):
+    for direction in (task.CLIMB, task.DESCEND):
       for front, rear in POSES:
         rows.append((rise, tread, direction, front, rear))
   return rows
 
 
 def _stairs_of(rows):
-  a = np.array(rows, dtype=np.float64)
-  return learner.Stairs(jnp.full(len(rows), stairs.RANDOM_STEPS, jnp.int32),
-                        jnp.asarray(a[:, 0], jnp.float32), jnp.asarray(a[:, 1], jnp.float32),
-                        jnp.asarray(a[:, 2], jnp.int32))
+  return randomize.stairs_of([_c_stair(*r[:3]) for r in rows])
 
 
 def _c_stair(rise, tread, direction):
   return stairs.stairs(stairs.RANDOM_STEPS, rise, tread,
-                       "climb" if direction == learner.CLIMB else "descend")
+                       "climb" if direction == task.CLIMB else "descend")
 
 
 def _outcome(goal: bool, tipped: bool) -> str:
@@ -70,8 +66,8 @@ def _c_outcome(rise, tread, direction, front, rear, seconds):
 
 @pytest.mark.parametrize("impl", mjx_backend.IMPLS)
 def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
-  rows = [(0.12, 0.18, learner.CLIMB, 45.0, 45.0), (0.2, 0.16, learner.DESCEND, 40.0, 0.0),
-          (0.25, 0.15, learner.CLIMB, 20.0, -20.0), (0.0, 0.2, learner.CLIMB, 0.0, 0.0)]
+  rows = [(0.12, 0.18, task.CLIMB, 45.0, 45.0), (0.2, 0.16, task.DESCEND, 40.0, 0.0),
+          (0.25, 0.15, task.CLIMB, 20.0, -20.0), (0.0, 0.2, task.CLIMB, 0.0, 0.0)]
   _, trace, backend = _mjx_outcomes(impl, rows, 1.0)
   ids = backend.ids
   for k, (rise, tread, direction, front, rear) in enumerate(rows):

@@ -17,20 +17,20 @@ CACHE = str(ROOT / ".jax_cache")
 SHARDED_VS_UNSHARDED = """
 import json, jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", %r)
-from mjx_flipper import learner, mjx_backend, spec
-cfg = learner.EnvConfig(state=spec.TINY, schedule="mixed")
+from mjx_flipper import mjx_backend, spec, task
+cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
 out = {}
 for k in (1, 4):
   b = mjx_backend.MjxBackend(cfg, 8, devices=k)
   c, _ = b.run(b.init(jax.random.PRNGKey(0)), 30)
   out[k] = c
-shards = [np.asarray(s.data) for s in out[4].train.q.addressable_shards]
+shards = [np.asarray(s.data) for s in out[4].train.agent.q.addressable_shards]
 print("RESULT", json.dumps(dict(
     devices=len(jax.devices()), replicas=len(shards),
     replicas_equal=all(np.array_equal(shards[0], s) for s in shards),
-    q_equal=bool(np.array_equal(np.asarray(out[1].train.q), np.asarray(out[4].train.q))),
-    decisions=[int(out[1].train.decisions), int(out[4].train.decisions)],
-    visited=int(np.count_nonzero(np.asarray(out[4].train.q))))))
+    q_equal=bool(np.array_equal(np.asarray(out[1].train.agent.q), np.asarray(out[4].train.agent.q))),
+    decisions=[int(out[1].train.counters.decisions), int(out[4].train.counters.decisions)],
+    visited=int(np.count_nonzero(np.asarray(out[4].train.agent.q))))))
 """
 
 
@@ -75,6 +75,6 @@ def test_two_processes_train_together_and_agree_with_one(tmp_path):
   _, err = single.communicate(timeout=900)
   assert single.returncode == 0, err[-2000:]
   assert len(list((multi / "checkpoints").iterdir())) == 1  # Written once, not per process.
-  q_multi = np.asarray(checkpoint.restore(multi)[0].q)
-  q_single = np.asarray(checkpoint.restore(tmp_path / "single")[0].q)
+  q_multi = np.asarray(checkpoint.restore(multi)[0].agent.q)
+  q_single = np.asarray(checkpoint.restore(tmp_path / "single")[0].agent.q)
   np.testing.assert_array_equal(q_multi, q_single)

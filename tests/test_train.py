@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, cpu_backend, learner, spec, train
+from mjx_flipper import checkpoint, cpu_backend, randomize, spec, task, train
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
 
 def test_envs_in_a_batch_have_different_stairs_and_reset_gets_a_new_one():
-  cfg = learner.EnvConfig(**TINY)
+  cfg = task.EnvConfig(**TINY)
   backend = cpu_backend.CpuBackend(cfg, 4, threads=2)
   carry = backend.init(jax.random.PRNGKey(3))
   rises = np.asarray(carry.env.stair.rise)
@@ -38,16 +38,16 @@ def test_envs_in_a_batch_have_different_stairs_and_reset_gets_a_new_one():
 
 
 def test_q_table_changes_only_at_visited_states():
-  cfg = learner.EnvConfig(**TINY)
+  cfg = task.EnvConfig(**TINY)
   backend = cpu_backend.CpuBackend(cfg, 4, threads=2)
   carry = backend.init(jax.random.PRNGKey(0))
   visited = set()
   for _ in range(60):
     visited |= {(int(s), int(a)) for s, a in zip(carry.env.state, carry.env.action)}
     carry, _ = backend.run(carry, 1)
-  changed = {tuple(ix) for ix in np.argwhere(np.asarray(carry.train.q) != 0)}
+  changed = {tuple(ix) for ix in np.argwhere(np.asarray(carry.train.agent.q) != 0)}
   assert changed and changed <= visited
-  assert int(carry.train.decisions) > 0
+  assert int(carry.train.counters.decisions) > 0
 
 
 def _run(*args):
@@ -79,9 +79,9 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
   res = _run("--steps", "120", "--resume", str(split))
   assert res.returncode == 0, res.stderr
   a, b = checkpoint.restore(straight)[0], checkpoint.restore(split)[0]
-  np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
-  np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
-  assert int(a.episodes) == int(b.episodes) and int(a.decisions) == int(b.decisions)
+  np.testing.assert_array_equal(np.asarray(a.agent.q), np.asarray(b.agent.q))
+  np.testing.assert_array_equal(np.asarray(a.agent.key), np.asarray(b.agent.key))
+  assert [int(x) for x in a.counters] == [int(x) for x in b.counters]
   assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
 
 
@@ -112,14 +112,14 @@ def test_resume_refuses_another_configuration(tmp_path):
 
 def test_both_backends_learn_tables_of_the_same_spec():
   from mjx_flipper import mjx_backend
-  cfg = learner.EnvConfig(**TINY)
+  cfg = task.EnvConfig(**TINY)
   tables = {}
   for name, backend in (("cpu", cpu_backend.CpuBackend(cfg, 4, threads=2)),
                         ("mjx", mjx_backend.MjxBackend(cfg, 4))):
     carry = backend.init(jax.random.PRNGKey(0))
     carry, _ = backend.run(carry, 60)
-    q = np.asarray(carry.train.q)
-    assert int(carry.train.decisions) >= 10, name
+    q = np.asarray(carry.train.agent.q)
+    assert int(carry.train.counters.decisions) >= 10, name
     assert np.count_nonzero(np.any(q != 0, axis=1)) >= 3, name  # Several states visited.
     tables[name] = q
   assert tables["cpu"].shape == tables["mjx"].shape == (spec.TINY.n_states, spec.N_ACTIONS)
@@ -129,7 +129,7 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
   import copy
 
   import mujoco
-  cfg = learner.EnvConfig(**TINY)
+  cfg = task.EnvConfig(**TINY)
   backend = cpu_backend.CpuBackend(cfg, 2, threads=1)
   carry = backend.init(jax.random.PRNGKey(1))
   carry, _ = backend.run(carry, 10)  # On the move, near the first step.
@@ -145,12 +145,12 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
 def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
 
   from mjx_flipper import mjx_backend
-  cfg = learner.EnvConfig(**TINY)
+  cfg = task.EnvConfig(**TINY)
   backend = mjx_backend.MjxBackend(cfg, 1)
   carry = backend.init(jax.random.PRNGKey(2))
   ctrl = backend._ctrl(carry.env)
   got = jax.jit(backend.physics)(carry.geom_pos, carry.data, ctrl)
-  model, in_axes = mjx_backend.randomize(backend.mx, carry.geom_pos)
+  model, in_axes = randomize.stair_model(backend.mx, carry.geom_pos)
   every = lambda m, d, c: mjx_backend.step_tick(m, d.replace(ctrl=c), cfg.substeps, True,
                                                 backend.surfacevel)
   want = jax.jit(jax.vmap(every, in_axes=(in_axes, 0, 0)))(model, carry.data, ctrl)

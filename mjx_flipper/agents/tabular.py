@@ -1,0 +1,136 @@
+"""The paper's agent: tabular Q-learning with Boltzmann action selection (eqs. 1-2, 7).
+
+Batched over envs: `learn` applies one tick's TD updates as a single scatter, `act` picks
+each deciding env's next action, `transfer` starts a table from another (eq. 7). The state
+index comes from a `spec.StateSpec`; the task that produces transitions is `mjx_flipper.task`.
+Defaults are the paper's; the schedule fields (`*_end`, `anneal_episodes`, `epsilon`,
+`duplicates`) are the variants `experiments/learning_study.py` compares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_flipper import distributed
+
+DUPLICATES = ("mean", "sequential")
+
+
+@dataclasses.dataclass(frozen=True)
+class QConfig:
+  alpha: float = 0.1
+  gamma: float = 0.9
+  temperature: float = 0.2
+  # Linear schedules over completed episodes, from the value above to `*_end` at
+  # `anneal_episodes` (0: constant, the paper).
+  temperature_end: float | None = None
+  alpha_end: float | None = None
+  anneal_episodes: int = 0
+  epsilon: float = 0.0  # Share of decisions taken uniformly at random (an exploration floor).
+  # Envs that share (s, a) in one tick: "mean" moves Q as one transition would; "sequential"
+  # as that many transitions applied one after another would (1 - (1 - alpha)^count).
+  duplicates: str = "mean"
+
+  def annealed(self, start: float, end: float | None, episodes):
+    if end is None or self.anneal_episodes <= 0:
+      return start
+    f = jnp.clip(episodes / self.anneal_episodes, 0.0, 1.0)
+    return start + f * (end - start)
+
+
+class AgentState(NamedTuple):
+  """What the agent carries between ticks."""
+
+  q: jax.Array  # (n_states, 25) float32
+  key: jax.Array
+
+
+def init(n_states: int, n_actions: int, key) -> AgentState:
+  return AgentState(jnp.zeros((n_states, n_actions), jnp.float32), key)
+
+
+def boltzmann_probs(q_row, temperature: float):
+  """Eq. 2: P(a|s) = exp(Q(s,a)/T) / sum_b exp(Q(s,b)/T); q_row (..., n_actions)."""
+  return jax.nn.softmax(q_row / temperature, axis=-1)
+
+
+def select_actions(key, q_rows, temperature: float):
+  """One Boltzmann sample per row of q_rows (n, n_actions) -> (n,) int32."""
+  return actions_from_noise(q_rows, temperature, jax.random.gumbel(key, q_rows.shape))
+
+
+def actions_from_noise(q_rows, temperature, gumbel):
+  """Eq. 2 by the Gumbel-max trick: argmax(Q/T + g), g ~ Gumbel(0, 1), same shape as q_rows.
+  Taking the noise as an argument lets a sharded batch slice one global draw."""
+  return jnp.argmax(q_rows / temperature + gumbel, axis=-1).astype(jnp.int32)
+
+
+def td_errors(q, s, a, r, s_next, terminal, gamma: float):
+  """delta = r + gamma * max_b Q(s', b) * (1 - terminal) - Q(s, a), all (n,)."""
+  bootstrap = jnp.where(terminal, 0.0, jnp.max(q[s_next], axis=-1))
+  return r + gamma * bootstrap - q[s, a]
+
+
+def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
+  """Q(s,a) += alpha' * mean(delta) over the masked envs that share (s, a).
+
+  With `duplicates="mean"` alpha' = alpha: a batch of n identical transitions moves Q as far
+  as one transition would (not n times as far); with "sequential" alpha' = 1 - (1 - alpha)^n,
+  as far as n of them applied one after another. Either way the result does not depend on
+  the order of envs, and unmasked envs change nothing.
+
+  Args:
+    q: table (n_states, n_actions); donate it to update in place.
+    s, a: (n,) int32 state and action of each env's transition.
+    delta: (n,) TD errors computed from the table before this update.
+    mask: (n,) bool, which envs learn from their transition this step.
+  """
+  n_states, n_actions = q.shape
+  flat = jnp.where(mask, s * n_actions + a, n_states * n_actions)  # Out of range: dropped.
+  _, inverse, counts = jnp.unique(flat, return_inverse=True, return_counts=True,
+                                  size=flat.shape[0], fill_value=n_states * n_actions)
+  count = counts[inverse.reshape(flat.shape)]
+  rate = alpha if duplicates == "mean" else 1.0 - (1.0 - alpha) ** count
+  step = jnp.where(mask, rate * delta / count, 0.0)
+  return q.reshape(-1).at[flat].add(step.astype(q.dtype), mode="drop").reshape(q.shape)
+
+
+def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
+          shard: distributed.Shard = distributed.Shard()):
+  """The table after one tick's transitions (each (n,) on this shard), eq. 1 batched.
+
+  `episodes`: completed episodes so far (drives the alpha schedule)."""
+  delta = td_errors(q, s, a, r, s_next, terminal, cfg.gamma)
+  g = shard.gather
+  alpha = cfg.annealed(cfg.alpha, cfg.alpha_end, episodes)
+  return apply_updates(q, g(s), g(a), g(delta), g(mask), alpha, cfg.duplicates)
+
+
+def act(cfg: QConfig, q, s, key, episodes, greedy: bool = False,
+        shard: distributed.Shard = distributed.Shard()):
+  """Each env's action (n,) int32 in state `s` (n,): eq. 2 (or the highest Q if `greedy`).
+
+  Noise is drawn for all envs and sliced to this block (see `distributed.Shard`)."""
+  rows = q[s]
+  if greedy:
+    return jnp.argmax(rows, axis=-1).astype(jnp.int32)
+  n, n_actions = rows.shape
+  n_all = shard.n_global(n)
+  gumbel = shard.local(jax.random.gumbel(key, (n_all, n_actions)), n)
+  temperature = cfg.annealed(cfg.temperature, cfg.temperature_end, episodes)
+  actions = actions_from_noise(rows, temperature, gumbel)
+  if cfg.epsilon > 0:
+    k_coin, k_any = jax.random.split(jax.random.fold_in(key, 1))
+    coin = shard.local(jax.random.uniform(k_coin, (n_all,)), n)
+    anything = shard.local(jax.random.randint(k_any, (n_all,), 0, n_actions), n)
+    actions = jnp.where(coin < cfg.epsilon, anything.astype(jnp.int32), actions)
+  return actions
+
+
+def transfer(q_target, q_source, tau: float):
+  """Eq. 7: Q_t + tau * Q_s, the start of training on a new terrain from a learned table."""
+  return q_target + tau * q_source

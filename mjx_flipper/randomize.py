@@ -1,0 +1,89 @@
+"""Randomized worlds: which stair each env gets, and the batched MJX model that holds them.
+
+`sample_stairs` draws the terrain's geometry and the schedule's direction (Table I blocks,
+mixed, or one direction); `box_centers` turns stairs into box positions; `stair_model` makes
+one MJX model with a per-env `geom_pos` and the vmap `in_axes` that batch it, so one compiled
+model serves every stair. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
+into the same per-env arrays.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+
+from mjx_flipper import task
+from terrains import stairs as stairs_lib
+
+SCHEDULES = ("paper", "mixed", "climb", "descend")
+TERRAINS = ("random", "single-step", "multi-step", "lidar")
+
+
+def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stairs:
+  """New stairs for n envs: the terrain's geometry and the schedule's direction."""
+  k_rise, k_tread, k_dir = jax.random.split(key, 3)
+  if cfg.terrain == "random":
+    rise = jax.random.uniform(k_rise, (n,), minval=stairs_lib.RANDOM_RISE[0],
+                              maxval=stairs_lib.RANDOM_RISE[1])
+    tread = jax.random.uniform(k_tread, (n,), minval=stairs_lib.RANDOM_TREAD[0],
+                               maxval=stairs_lib.RANDOM_TREAD[1])
+    n_steps = jnp.full((n,), stairs_lib.RANDOM_STEPS, jnp.int32)
+  else:
+    steps, r, t = terrain_steps(cfg.terrain, cfg.world.n_boxes)
+    n_steps = jnp.full((n,), steps, jnp.int32)
+    rise, tread = jnp.full((n,), r), jnp.full((n,), t)
+  if cfg.schedule == "paper":  # Table I: blocks of climbs, then descents, alternating.
+    direction = jnp.full((n,), (episodes_done // cfg.block_episodes) % 2, jnp.int32)
+  elif cfg.schedule == "mixed":
+    direction = jax.random.bernoulli(k_dir, 0.5, (n,)).astype(jnp.int32)
+  else:
+    direction = jnp.full((n,), task.CLIMB if cfg.schedule == "climb" else task.DESCEND,
+                         jnp.int32)
+  return task.Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction)
+
+
+def stairs_of(stairs: Sequence[stairs_lib.Stair]) -> task.Stairs:
+  """Per-env arrays (n,) of `Stair`s; a LiDAR stair counts as its mean rise and tread."""
+  return task.Stairs(
+      jnp.asarray([s.n_steps for s in stairs], jnp.int32),
+      jnp.asarray([float(s.rise) for s in stairs], jnp.float32),
+      jnp.asarray([float(s.tread) for s in stairs], jnp.float32),
+      jnp.asarray([task.CLIMB if s.direction == "climb" else task.DESCEND for s in stairs],
+                  jnp.int32))
+
+
+def terrain_steps(terrain: str, n_boxes: int) -> tuple[int, float, float]:
+  """(steps, rise, tread) of a fixed training terrain. The LiDAR stair is trained as the
+  regular stair of its reconstruction's mean rise and tread (its steps differ by < 1 cm)."""
+  if terrain == "lidar":
+    from terrains import lidar
+    s = lidar.cached_default_terrain().stair
+  else:
+    s = stairs_lib.preset(terrain, n_boxes=n_boxes)
+  return s.n_steps, float(s.rise), float(s.tread)
+
+
+def n_boxes_for(terrain: str) -> int:
+  """Boxes the world needs for a training terrain."""
+  if terrain in ("random", "single-step", "multi-step"):
+    return stairs_lib.RANDOM_STEPS
+  return max(stairs_lib.RANDOM_STEPS, terrain_steps(terrain, stairs_lib.RANDOM_STEPS)[0])
+
+
+def box_centers(stair: task.Stairs, n_boxes: int):
+  """Stair box centres (n, n_boxes, 3), as `terrains.stairs.Stair.box_centers` in JAX."""
+  i = jnp.minimum(jnp.arange(n_boxes)[None, :], stair.n_steps[:, None] - 1)
+  edges = i * stair.tread[:, None]
+  climb = stair.direction[:, None] == task.CLIMB
+  tops = jnp.where(climb, (i + 1), stair.n_steps[:, None] - i) * stair.rise[:, None]
+  x = edges + jnp.where(climb, 0.5, -0.5) * stairs_lib.BOX_LENGTH
+  return jnp.stack([x, jnp.zeros_like(x), tops - stairs_lib.BOX_HEIGHT / 2], axis=-1)
+
+
+def stair_model(mx, geom_pos):
+  """The batched MJX model for per-env `geom_pos` (n, ngeom, 3) and its vmap `in_axes`."""
+  in_axes = jax.tree.map(lambda _: None, mx)
+  in_axes = in_axes.tree_replace({"geom_pos": 0})
+  return mx.tree_replace({"geom_pos": geom_pos}), in_axes
