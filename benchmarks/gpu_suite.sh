@@ -14,13 +14,13 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 cd "$(dirname "$0")"
 run() { timeout "$1" "${@:2}" 2>&1 | grep -v -i warp; }
 if [ "$part" = one ]; then
-  run 400 python3 time_to_skill.py --backend mjx --num-envs 4096 --eval-envs 512 \
+  run 400 python3 time_to_skill.py --backend mjx --num-envs 4096 --heldout-stairs 32 --state-spec tuned \
     --eval-every 60 --budget-s 240 --out "$out" --results "$res"
   run 110 python3 throughput.py --backend mjx --num-envs 4096 16384 --ticks 10 --split \
     --out "$out" --results "$res"
   run 70 python3 vs_cpu.py --mjx-envs 4096 --cpu-envs 256 --ticks 20 --results "$res"
 elif [ "$part" = skill ]; then
-  run 560 python3 time_to_skill.py --backend mjx --num-envs 4096 --eval-envs 512 \
+  run 560 python3 time_to_skill.py --backend mjx --num-envs 4096 --heldout-stairs 32 --state-spec tuned \
     --eval-every 75 --budget-s 300 --out "$out" --results "$res"
 else
   run 120 python3 throughput.py --backend mjx --num-envs 4096 16384 32768 --ticks 10 --split \

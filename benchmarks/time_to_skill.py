@@ -12,14 +12,13 @@ reaches 90 % and 95 %, with and without compile time. Evaluation time is not tra
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import common
 import jax
 
-from mjx_flipper import backends, heldout, spec, task
+from mjx_flipper import backends, cli, heldout, spec, task
 
 
 def steady_s_per_1000(rows: list[dict]) -> float | str:
@@ -31,7 +30,7 @@ def steady_s_per_1000(rows: list[dict]) -> float | str:
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   p.add_argument("--num-envs", type=common.positive_int, default=4096)
   p.add_argument("--heldout-stairs", type=common.positive_int, default=64,
@@ -42,8 +41,9 @@ def main() -> None:
   p.add_argument("--physics-impl", default=None, choices=("warp", "jax"))
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
+  cli.add_variant_flags(p)
   a = p.parse_args()
-  cfg = task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed")
+  cfg = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed"))
   probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl)
   t0 = time.perf_counter()
   climbable = heldout.climbable(probe.rows)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 
 class Parser(argparse.ArgumentParser):
@@ -56,3 +57,42 @@ def temperature(text: str) -> float:
 def finite(text: str) -> float:
   """argparse type: any finite number."""
   return _number(text, -1e9, 1e9, "value")
+
+
+def add_variant_flags(parser: argparse.ArgumentParser) -> None:
+  """The agent / reward variant flags of train, the learning study and time_to_skill."""
+  g = parser.add_argument_group("agent and reward variants (default: the paper's; see "
+                                "experiments/learning_study.py)")
+  g.add_argument("--alpha", type=share, default=None, help="learning rate (paper 0.1)")
+  g.add_argument("--temperature", type=temperature, default=None,
+                 help="Boltzmann temperature T (paper 0.2)")
+  g.add_argument("--alpha-end", type=share, default=None,
+                 help="anneal alpha linearly to this over --anneal-episodes")
+  g.add_argument("--temperature-end", type=temperature, default=None,
+                 help="anneal T linearly to this over --anneal-episodes")
+  g.add_argument("--anneal-episodes", type=positive_int, default=None)
+  g.add_argument("--epsilon", type=share, default=None,
+                 help="share of decisions taken uniformly at random (paper 0)")
+  g.add_argument("--duplicates", choices=("mean", "sequential"), default=None,
+                 help="envs sharing (s, a) in a tick: averaged (default) or as that many "
+                 "updates in a row")
+  g.add_argument("--goal-bonus", type=finite, default=None,
+                 help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
+
+
+# Variant flags -> (section of config.json's env, field).
+VARIANT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
+                 "alpha_end": ("q", "alpha_end"), "temperature_end": ("q", "temperature_end"),
+                 "anneal_episodes": ("q", "anneal_episodes"), "epsilon": ("q", "epsilon"),
+                 "duplicates": ("q", "duplicates"), "goal_bonus": ("reward", "goal_bonus")}
+
+
+def variant_config(args, cfg):
+  """`cfg` with the agent/reward variant flags that were given."""
+  given = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
+  if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
+    raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
+  q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "q"}
+  r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
+  return dataclasses.replace(cfg, q=dataclasses.replace(cfg.q, **q),
+                             reward=dataclasses.replace(cfg.reward, **r))

@@ -70,43 +70,9 @@ def parser() -> argparse.ArgumentParser:
                  "episodes (0: never)")
   p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
                  help="held-out stairs per direction for that log")
-  g = p.add_argument_group("agent and reward variants (default: the paper's; see "
-                           "experiments/learning_study.py)")
-  g.add_argument("--alpha", type=cli.share, default=None, help="learning rate (paper 0.1)")
-  g.add_argument("--temperature", type=cli.temperature, default=None,
-                 help="Boltzmann temperature T (paper 0.2)")
-  g.add_argument("--alpha-end", type=cli.share, default=None,
-                 help="anneal alpha linearly to this over --anneal-episodes")
-  g.add_argument("--temperature-end", type=cli.temperature, default=None,
-                 help="anneal T linearly to this over --anneal-episodes")
-  g.add_argument("--anneal-episodes", type=cli.positive_int, default=None)
-  g.add_argument("--epsilon", type=cli.share, default=None,
-                 help="share of decisions taken uniformly at random (paper 0)")
-  g.add_argument("--duplicates", choices=("mean", "sequential"), default=None,
-                 help="envs sharing (s, a) in a tick: averaged (default) or as that many "
-                 "updates in a row")
-  g.add_argument("--goal-bonus", type=cli.finite, default=None,
-                 help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
+  cli.add_variant_flags(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
-
-
-# Variant flags -> (section of config.json's env, field).
-AGENT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
-               "alpha_end": ("q", "alpha_end"), "temperature_end": ("q", "temperature_end"),
-               "anneal_episodes": ("q", "anneal_episodes"), "epsilon": ("q", "epsilon"),
-               "duplicates": ("q", "duplicates"), "goal_bonus": ("reward", "goal_bonus")}
-
-
-def _variant_config(args, cfg):
-  """`cfg` with the agent/reward variant flags that were given."""
-  given = {f: getattr(args, f) for f in AGENT_FLAGS if getattr(args, f) is not None}
-  if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
-    raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
-  q = {AGENT_FLAGS[f][1]: v for f, v in given.items() if AGENT_FLAGS[f][0] == "q"}
-  r = {AGENT_FLAGS[f][1]: v for f, v in given.items() if AGENT_FLAGS[f][0] == "reward"}
-  return dataclasses.replace(cfg, q=dataclasses.replace(cfg.q, **q),
-                             reward=dataclasses.replace(cfg.reward, **r))
 
 
 # Flags whose value may change when a run is resumed; every other flag must match the run's.
@@ -258,8 +224,8 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
-    elif flag in AGENT_FLAGS:
-      section, field = AGENT_FLAGS[flag]
+    elif flag in cli.VARIANT_FLAGS:
+      section, field = cli.VARIANT_FLAGS[flag]
       was = saved["env"][section].get(field)
       same = given == was
     elif flag == "physics_impl":
@@ -312,7 +278,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     if "checkpoint_every" not in explicit:
       args.checkpoint_every = saved.get("checkpoint_every") or args.checkpoint_every
   else:
-    cfg = _variant_config(args, task.EnvConfig(
+    cfg = cli.variant_config(args, task.EnvConfig(
         state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule, terrain=args.terrain,
         world=world.WorldConfig(n_boxes=randomize.n_boxes_for(args.terrain))))
   backend_name = pick_backend(args.backend)

@@ -38,11 +38,11 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper import task, train
+  from mjx_flipper import cli, task, train
   seen = set()
   for name, flags in learning_study.VARIANTS.items():
     args = train.parser().parse_args(flags(400))
-    cfg = train._variant_config(args, task.EnvConfig())
+    cfg = cli.variant_config(args, task.EnvConfig())
     seen.add((cfg.q, cfg.reward))
     if name == "tuned+T-anneal":
       assert (cfg.q.temperature, cfg.q.temperature_end, cfg.q.anneal_episodes) == (1.0, 0.05, 200)
