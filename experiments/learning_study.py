@@ -28,9 +28,9 @@ import _shared
 VARIANTS = {
     "paper": lambda e: ["--state-spec", "paper"],
     "tuned": lambda e: ["--state-spec", "tuned"],
-    # Exploration: hot start cooled to near-greedy over the first half; an epsilon floor.
-    "tuned+T-anneal": lambda e: ["--state-spec", "tuned", "--temperature", "1.0",
-                                 "--temperature-end", "0.05", "--anneal-episodes", str(e // 2)],
+    # Exploration: hot start cooled to near-greedy (`--agent tuned`: T 1.0 -> 0.05 over 200
+    # episodes, the first half of a --quick run); an epsilon floor.
+    "tuned+T-anneal": lambda e: ["--state-spec", "tuned", "--agent", "tuned"],
     "tuned+epsilon": lambda e: ["--state-spec", "tuned", "--epsilon", "0.1"],
     # Learning rate: large early, small late.
     "tuned+alpha-decay": lambda e: ["--state-spec", "tuned", "--alpha", "0.3", "--alpha-end",
@@ -63,11 +63,14 @@ def main() -> None:
   rows = []
   for name in a.variants:
     t0 = time.perf_counter()
+    wall_file = a.out / name / "train_wall_s.txt"
     run = _shared.train_run(a.out / name, 0, episodes, envs,
                             ["--backend", a.backend, "--physics-impl", a.physics_impl,
                              "--schedule", "mixed", "--heldout-every", str(max(1, episodes // 4)),
                              "--heldout-stairs", "4", *VARIANTS[name](episodes)])
-    wall = time.perf_counter() - t0
+    if not wall_file.is_file():  # Trained now, not reused from an earlier invocation.
+      wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
+    wall = float(wall_file.read_text())
     runs = heldout.evaluate(checkpoint.load_table(run), n_heldout, seed=0, tries=3)
     heldout.write(runs, a.out / name / "heldout_suite")
     climbable = [r for r in runs if r["oracle"]]

@@ -63,6 +63,9 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   """The agent / reward variant flags of train, the learning study and time_to_skill."""
   g = parser.add_argument_group("agent and reward variants (default: the paper's; see "
                                 "experiments/learning_study.py)")
+  g.add_argument("--agent", choices=("paper", "tuned"), default="paper",
+                 help="paper: alpha 0.1, T 0.2 throughout; tuned: T 1.0 cooled to 0.05 over the "
+                 "first 200 episodes (the learning study's best); the flags below override it")
   g.add_argument("--alpha", type=share, default=None, help="learning rate (paper 0.1)")
   g.add_argument("--temperature", type=temperature, default=None,
                  help="Boltzmann temperature T (paper 0.2)")
@@ -88,11 +91,13 @@ VARIANT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
 
 
 def variant_config(args, cfg):
-  """`cfg` with the agent/reward variant flags that were given."""
+  """`cfg` with the `--agent` preset and the agent/reward variant flags that were given."""
   given = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
   if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
     raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
+  from mjx_flipper.agents import tabular
   q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "q"}
   r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
-  return dataclasses.replace(cfg, q=dataclasses.replace(cfg.q, **q),
+  agent = tabular.PRESETS[getattr(args, "agent", "paper")]
+  return dataclasses.replace(cfg, q=dataclasses.replace(agent, **q),
                              reward=dataclasses.replace(cfg.reward, **r))

@@ -224,6 +224,9 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
+    elif flag == "agent":
+      was = saved.get("agent", "another agent")
+      same = given == was
     elif flag in cli.VARIANT_FLAGS:
       section, field = cli.VARIANT_FLAGS[flag]
       was = saved["env"][section].get(field)
@@ -272,6 +275,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     args.physics_impl = saved.get("physics_impl") or "auto"
     args.devices = saved.get("devices", args.devices)
     args.state_spec = saved.get("state_spec", "(from checkpoint)")
+    args.agent = saved.get("agent", "paper")
     if not {"episodes", "steps"} & explicit:  # Where the run was going, unless told anew.
       args.episodes = saved.get("episodes") or args.episodes
       args.steps = saved.get("steps")
@@ -294,6 +298,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   config = saved or checkpoint.config_dict(
       cfg, backend=backend_name, num_envs=args.num_envs, seed=args.seed, physics_impl=impl,
       devices=args.devices, num_processes=args.num_processes, state_spec=args.state_spec,
+      agent=args.agent,
       episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
       threads=args.threads,
       init_from=str(args.init_from.resolve()) if args.init_from else None,
@@ -301,6 +306,14 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
+  q = cfg.q
+  print(f"agent {args.agent}: alpha {q.alpha}" + (f" -> {q.alpha_end}" if q.alpha_end else "")
+        + f", T {q.temperature}" + (f" -> {q.temperature_end}" if q.temperature_end else "")
+        + (f" over {q.anneal_episodes} episodes" if q.anneal_episodes else "")
+        + (f", epsilon {q.epsilon}" if q.epsilon else "")
+        + (f", {q.duplicates} duplicates" if q.duplicates != "mean" else "")
+        + (f"; goal bonus {cfg.reward.goal_bonus} (not the paper's reward)"
+           if cfg.reward.goal_bonus else ""))
   if jax.process_count() > 1 and backend_name != "mjx":
     raise SystemExit("error: multi-host training needs --backend mjx")
   backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl)

@@ -155,7 +155,8 @@ def test_a_run_dir_in_use_is_refused(run_dir):
 @pytest.mark.parametrize("flag", [("--state-spec", "paper"), ("--terrain", "single-step"),
                                   ("--schedule", "mixed"), ("--seed", "5"), ("--num-envs", "4"),
                                   ("--backend", "mjx"), ("--out", "elsewhere"),
-                                  ("--epsilon", "0.1"), ("--goal-bonus", "5")])
+                                  ("--epsilon", "0.1"), ("--goal-bonus", "5"),
+                                  ("--agent", "tuned")])
 def test_resume_refuses_a_changed_configuration_naming_it(run_dir, flag):
   before = _snapshot(run_dir)
   res = _run("mjx_flipper.train", "--resume", str(run_dir), *flag, "--no-progress")

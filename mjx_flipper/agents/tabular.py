@@ -42,6 +42,15 @@ class QConfig:
     return start + f * (end - start)
 
 
+# Named agents (`train --agent`). `tuned`: what experiments/learning_study.py ranked best with
+# the `tuned` state spec: a hot start (T 1.0) cooled to near-greedy (T 0.05) over the first
+# 200 episodes, so the greedy table is as good as sampling it (see experiments/RESULTS.md).
+PRESETS = {
+    "paper": QConfig(),
+    "tuned": QConfig(temperature=1.0, temperature_end=0.05, anneal_episodes=200),
+}
+
+
 class AgentState(NamedTuple):
   """What the agent carries between ticks."""
 
