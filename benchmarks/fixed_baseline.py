@@ -2,6 +2,7 @@
 
   python benchmarks/fixed_baseline.py --stairs 40              # the fixed 45 deg baseline
   python benchmarks/fixed_baseline.py --stairs 20 --any-pose   # ceiling: best of the 25 poses
+  python benchmarks/fixed_baseline.py --stairs 30 --every-pose # each pose on the held-out suite
 
 Same stairs as training (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps), same success and
 tip-over rules as `learner.tick` (goal 0.7 m past the last edge, |roll| > 45, |pitch| > 68 deg,
@@ -51,6 +52,20 @@ def run(n: int, seed: int, front: float, rear: float, any_of_poses: bool) -> dic
           for d in stairs.DIRECTIONS}
 
 
+def _pose_on_row(front: float, rear: float, row) -> bool:
+  return passes(heldout.stair_of(row), front, rear)
+
+
+def every_pose(n: int, seed: int) -> dict:
+  """Success of each of the 25 poses on the held-out suite's stairs (`heldout.stairs`), the
+  same stairs `eval --envs heldout` and the learning study score tables on."""
+  rows = heldout.stairs(n, seed)
+  with multiprocessing.Pool() as pool:
+    ok = pool.starmap(_pose_on_row, [(f, r, row) for f, r in POSES for row in rows])
+  return {f"{f:g}/{r:g}": round(float(np.mean(ok[i * len(rows):(i + 1) * len(rows)])), 3)
+          for i, (f, r) in enumerate(POSES)}
+
+
 if __name__ == "__main__":
   p = argparse.ArgumentParser()
   p.add_argument("--stairs", type=common.positive_int, default=40, help="stairs per direction")
@@ -59,7 +74,15 @@ if __name__ == "__main__":
   p.add_argument("--rear", type=float, default=45.0)
   p.add_argument("--any-pose", action="store_true",
                  help="a stair passes when any of the 25 fixed poses passes it")
+  p.add_argument("--every-pose", action="store_true",
+                 help="each of the 25 poses on the held-out suite (--stairs per direction)")
   a = p.parse_args()
+  if a.every_pose:
+    per_pose = every_pose(a.stairs, a.seed)
+    best = max(per_pose.values())
+    print({"held_out_stairs": 2 * a.stairs, "best": best,
+           "best_poses": [k for k, v in per_pose.items() if v == best], "per_pose": per_pose})
+    sys.exit(0)
   pose = "any of the 25" if a.any_pose else {"front": a.front, "rear": a.rear}
   print({"pose": pose, "stairs_per_direction": a.stairs,
          **run(a.stairs, a.seed, a.front, a.rear, a.any_pose)})

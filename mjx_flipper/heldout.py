@@ -79,8 +79,25 @@ def passes(stair, controller) -> bool:
 _TABLE = {}
 
 
-def _init_worker(table):
+def _init_worker(table=None):
   _TABLE["table"] = table
+
+
+def _pool(processes, initargs=()):
+  """A spawned pool (a fork can deadlock the parent's JAX threads) whose workers keep JAX on
+  the CPU: they run C MuJoCo and a few small decisions, and 16 of them must not each claim a
+  GPU's memory. The variable is set only while the workers start (they read it at import)."""
+  import os
+  old = os.environ.get("JAX_PLATFORMS")
+  os.environ["JAX_PLATFORMS"] = "cpu"
+  try:
+    pool = multiprocessing.get_context("spawn").Pool(processes, _init_worker, initargs)
+  finally:
+    if old is None:
+      os.environ.pop("JAX_PLATFORMS")
+    else:
+      os.environ["JAX_PLATFORMS"] = old
+  return pool
 
 
 def run_stair(args) -> dict:
@@ -119,7 +136,7 @@ def _climbable_row(row) -> bool:
 def climbable(rows, processes: int | None = None) -> np.ndarray:
   """(n,) bool: which suite rows a fixed pose or the scripted controller passes (the oracle
   without a table's tries; for benchmarks that score many tables on one suite)."""
-  with multiprocessing.get_context("spawn").Pool(processes) as pool:
+  with _pool(processes) as pool:
     return np.array(pool.map(_climbable_row, rows), bool)
 
 
@@ -133,8 +150,7 @@ def evaluate(table, n_per_direction: int, seed: int = 0, tries: int = 3,
     visited = np.flatnonzero(np.any(q != 0, axis=1))
     q = checkpoint.SparseTable(visited, q[visited], st.n_states)
   rows = stairs(n_per_direction, seed)
-  # Spawned, not forked: the parent runs JAX threads, which a fork can deadlock.
-  with multiprocessing.get_context("spawn").Pool(processes, _init_worker, ((q, st),)) as pool:
+  with _pool(processes, ((q, st),)) as pool:
     results = pool.map(run_stair, [(r, tries) for r in rows])
   return [dict(direction=d, rise=round(r, 4), tread=round(t, 4), slope=round(slope_deg(r, t), 1),
                **res) for (d, r, t), res in zip(rows, results)]
