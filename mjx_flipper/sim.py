@@ -119,7 +119,8 @@ def tipped(meas: measure.Measurement, limits) -> bool:
   return bool(abs(meas.roll) > limits.roll_limit or abs(meas.pitch) > limits.pitch_limit)
 
 
-def fixed(front_deg: float = mjx_flipper.FIXED_BASELINE_DEG, rear_deg: float = mjx_flipper.FIXED_BASELINE_DEG,
+def fixed(front_deg: float = mjx_flipper.FIXED_BASELINE_DEG,
+          rear_deg: float = mjx_flipper.FIXED_BASELINE_DEG,
           speed: float = mjx_flipper.DRIVE_SPEED) -> Controller:
   """The paper's baseline: flippers held at fixed angles, driving forward."""
   return lambda t, meas: Command(front_deg, rear_deg, speed)

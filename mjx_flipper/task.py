@@ -109,7 +109,7 @@ class Transition(NamedTuple):
   bad: jax.Array  # bool: NaN/inf or exploded physics state
 
   @staticmethod
-  def start(state) -> "Transition":
+  def start(state) -> Transition:
     """A decision taken now in state `state` (n,) int32, closing nothing (the envs' step)."""
     no = jnp.zeros(state.shape, bool)
     return Transition(~no, no, no, state, jnp.zeros(state.shape), no, no, no, no, no)

@@ -74,3 +74,16 @@ def test_train_logs_a_heldout_learning_curve(tmp_path):
   eps = [int(x.split(",")[0]) for x in lines[1:]]
   assert eps == sorted(eps) and eps[0] >= 20
   assert all(0.0 <= float(x.split(",")[1]) <= 1.0 and x.split(",")[2] == "4" for x in lines[1:])
+
+
+def _jax_platforms(_):
+  import os
+  return os.environ.get("JAX_PLATFORMS")
+
+
+def test_suite_workers_keep_jax_on_the_cpu_and_the_parent_is_untouched():
+  import os
+  before = os.environ.get("JAX_PLATFORMS")
+  with heldout._pool(2) as pool:
+    assert pool.map(_jax_platforms, range(2)) == ["cpu", "cpu"]
+  assert os.environ.get("JAX_PLATFORMS") == before
