@@ -56,14 +56,33 @@ def _pose_on_row(front: float, rear: float, row) -> bool:
   return passes(heldout.stair_of(row), front, rear)
 
 
-def every_pose(n: int, seed: int) -> dict:
-  """Success of each of the 25 poses on the held-out suite's stairs (`heldout.stairs`), the
-  same stairs `eval --envs heldout` and the learning study score tables on."""
+def every_pose(n: int, seed: int) -> tuple[list, np.ndarray]:
+  """(suite rows, passed (25, 2n) bool): each of the 25 poses on the held-out suite's stairs
+  (`heldout.stairs`), the same stairs `eval --envs heldout` and the learning study score."""
   rows = heldout.stairs(n, seed)
   with multiprocessing.Pool() as pool:
     ok = pool.starmap(_pose_on_row, [(f, r, row) for f, r in POSES for row in rows])
-  return {f"{f:g}/{r:g}": round(float(np.mean(ok[i * len(rows):(i + 1) * len(rows)])), 3)
-          for i, (f, r) in enumerate(POSES)}
+  return rows, np.array(ok, bool).reshape(len(POSES), len(rows))
+
+
+def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
+  """Per slope bin: the best pose for that bin beside a table's greedy passes, from the
+  `heldout_runs.csv` of `eval --envs heldout` on the same suite."""
+  import csv
+  runs = list(csv.DictReader(table_runs.open()))
+  if len(runs) != len(rows):
+    raise SystemExit(f"error: {table_runs} has {len(runs)} stairs, the suite {len(rows)}")
+  slope = np.array([heldout.slope_deg(r, t) for _, r, t in rows])
+  greedy = np.array([r["greedy"] == "True" for r in runs])
+  out = []
+  for lo, hi in [*zip(heldout.SLOPE_BINS[:-1], heldout.SLOPE_BINS[1:]), (0.0, 90.0)]:
+    sub = (slope >= lo) & (slope < hi)
+    per_pose = passed[:, sub].sum(1)
+    out.append({"slope": f"{lo:g}-{hi:g}", "stairs": int(sub.sum()),
+                "table_greedy": int(greedy[sub].sum()), "best_pose": int(per_pose.max()),
+                "best_poses": [f"{f:g}/{r:g}" for (f, r), k in zip(POSES, per_pose)
+                               if k == per_pose.max()][:4]})
+  return out
 
 
 if __name__ == "__main__":
@@ -76,12 +95,18 @@ if __name__ == "__main__":
                  help="a stair passes when any of the 25 fixed poses passes it")
   p.add_argument("--every-pose", action="store_true",
                  help="each of the 25 poses on the held-out suite (--stairs per direction)")
+  p.add_argument("--table-runs", type=Path, default=None, metavar="heldout_runs.csv",
+                 help="with --every-pose: per slope bin, the best pose beside this table")
   a = p.parse_args()
   if a.every_pose:
-    per_pose = every_pose(a.stairs, a.seed)
+    rows, passed = every_pose(a.stairs, a.seed)
+    per_pose = {f"{f:g}/{r:g}": round(float(k), 3) for (f, r), k in zip(POSES, passed.mean(1))}
     best = max(per_pose.values())
     print({"held_out_stairs": 2 * a.stairs, "best": best,
            "best_poses": [k for k, v in per_pose.items() if v == best], "per_pose": per_pose})
+    if a.table_runs:
+      for row in by_slope(rows, passed, a.table_runs):
+        print(row)
     sys.exit(0)
   pose = "any of the 25" if a.any_pose else {"front": a.front, "rear": a.rear}
   print({"pose": pose, "stairs_per_direction": a.stairs,
