@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-import mjx_flipper
 from mjx_flipper import metrics
 from terrains.catalog import NAMES as ENVS
 from terrains.catalog import PAPER as PAPER_ENVS
@@ -71,6 +70,10 @@ def parser():
 TABLE_FILES = tuple(f"{t}.{x}" for t in ("table2", "table3") for x in ("md", "csv", "json")) + (
     "angular_velocity.csv", "runs.json", "fig21_angular_velocity.png", "fig22_distribution.png")
 HELDOUT_FILES = ("heldout_runs.csv", "heldout.json", "heldout.md")
+
+
+def video_name(env: str, direction: str, policy_name: str, seed: int) -> str:
+  return f"{env}_{direction}_{policy_name}_seed{seed}.mp4"
 
 
 def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False) -> None:
@@ -137,7 +140,7 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
   stair = stair if stair is not None else stair_for(env, direction, seed, cloud)
   cs = sim.CpuSim(stair, x_offset=dx, yaw=np.deg2rad(yaw))
   if policy_name == "fixed":
-    ctl = sim.fixed(mjx_flipper.FIXED_BASELINE_DEG, mjx_flipper.FIXED_BASELINE_DEG, cfg.speed)
+    ctl = sim.fixed(speed=cfg.speed)  # The paper's 45 deg baseline.
   else:
     q, st = table
     ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
@@ -146,8 +149,9 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
   recorder = None
   if video_dir is not None:
     from mjx_flipper import video
-    recorder = video.Recorder(cs.model, Path(video_dir) / f"{env}_{direction}_{policy_name}"
-                              f"_seed{seed}.mp4", fps=round(1 / cfg.control_dt))
+    recorder = video.Recorder(cs.model, Path(video_dir) / video_name(env, direction, policy_name,
+                                                                      seed),
+                              fps=round(1 / cfg.control_dt))
   try:
     tr = cs.run(ctl, cfg.episode_time, cfg.control_dt,
                 stop=lambda m: cs.reached_goal(m) or tipped(m),
@@ -254,7 +258,7 @@ def main(argv=None) -> int:
     writes = (HELDOUT_FILES if "heldout" in envs else ()) + (
         TABLE_FILES if set(envs) - {"heldout"} else ())
     if args.video:
-      writes += tuple(f"videos/{e}_{d}_{p}_seed{k}.mp4" for e in envs for d in args.directions
+      writes += tuple(f"videos/{video_name(e, d, p, k)}" for e in envs for d in args.directions
                       for p in args.policies for k in range(args.seeds))
     # Before any run: a bad --out must not cost the results, nor an eval an earlier one's.
     _check_out(args.out, writes, args.overwrite)

@@ -148,18 +148,14 @@ class TablePolicy:
 
   def __init__(self, path, greedy: bool = True, seed: int = 0):
     from mjx_flipper import checkpoint
-    from mjx_flipper.agents import tabular
     self.q, self.state_spec = checkpoint.load_table(path)
     self.greedy, self.rng = greedy, np.random.default_rng(seed)
-    self._probs = lambda row: np.asarray(tabular.boltzmann_probs(
-        jnp.asarray(row), tabular.QConfig().temperature))
 
   def __call__(self, obs: dict) -> int:
-    row = np.asarray(self.q[int(obs["state"])])
-    if self.greedy:
-      return int(np.argmax(row))
-    p = self._probs(row)
-    return int(self.rng.choice(len(row), p=p / p.sum()))
+    from mjx_flipper import policy
+    from mjx_flipper.agents import tabular
+    return policy.pick_action(self.q[int(obs["state"])], self.greedy, self.rng,
+                              tabular.QConfig().temperature)
 
 
 gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",

@@ -36,12 +36,7 @@ class TableController:
     self.decisions: list[tuple[float, int, int]] = []  # (t, state, action)
 
   def pick(self, s: int) -> int:
-    """The action for state `s`: highest Q (ties: the first, as `learner.tick`) or eq. 2."""
-    row = np.asarray(self.q[s])
-    if self.greedy:
-      return int(np.argmax(row))
-    p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), self.cfg.q.temperature))
-    return int(self.rng.choice(len(row), p=p / p.sum()))
+    return pick_action(self.q[s], self.greedy, self.rng, self.cfg.q.temperature)
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
     batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
@@ -60,6 +55,16 @@ class TableController:
         self.front, self.rear = float(f), float(r)
       self.task = ts
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
+
+
+def pick_action(row, greedy: bool, rng: np.random.Generator, temperature: float) -> int:
+  """The action for one Q row (25,): highest Q (ties: the first, as training's greedy mode)
+  or a sample of eq. 2 at `temperature`."""
+  row = np.asarray(row)
+  if greedy:
+    return int(np.argmax(row))
+  p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), temperature))
+  return int(rng.choice(len(row), p=p / p.sum()))
 
 
 _NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.

@@ -224,9 +224,6 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
-    elif flag == "agent":
-      was = saved.get("agent", "another agent")
-      same = given == was
     elif flag in cli.VARIANT_FLAGS:
       section, field = cli.VARIANT_FLAGS[flag]
       was = saved["env"][section].get(field)
@@ -306,12 +303,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
-  q = cfg.q
-  print(f"agent {args.agent}: alpha {q.alpha}" + (f" -> {q.alpha_end}" if q.alpha_end else "")
-        + f", T {q.temperature}" + (f" -> {q.temperature_end}" if q.temperature_end else "")
-        + (f" over {q.anneal_episodes} episodes" if q.anneal_episodes else "")
-        + (f", epsilon {q.epsilon}" if q.epsilon else "")
-        + (f", {q.duplicates} duplicates" if q.duplicates != "mean" else "")
+  print(f"agent {args.agent}: {cfg.q.describe()}"
         + (f"; goal bonus {cfg.reward.goal_bonus} (not the paper's reward)"
            if cfg.reward.goal_bonus else ""))
   if jax.process_count() > 1 and backend_name != "mjx":

@@ -35,6 +35,15 @@ class QConfig:
   # as that many transitions applied one after another would (1 - (1 - alpha)^count).
   duplicates: str = "mean"
 
+  def describe(self) -> str:
+    """One line for logs, e.g. "alpha 0.1, T 1.0 -> 0.05 over 200 episodes"."""
+    return (f"alpha {self.alpha}" + (f" -> {self.alpha_end}" if self.alpha_end else "")
+            + f", T {self.temperature}"
+            + (f" -> {self.temperature_end}" if self.temperature_end else "")
+            + (f" over {self.anneal_episodes} episodes" if self.anneal_episodes else "")
+            + (f", epsilon {self.epsilon}" if self.epsilon else "")
+            + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else ""))
+
   def annealed(self, start: float, end: float | None, episodes):
     if end is None or self.anneal_episodes <= 0:
       return start
