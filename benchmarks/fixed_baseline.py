@@ -68,12 +68,11 @@ def every_pose(n: int, seed: int) -> tuple[list, np.ndarray]:
 def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
   """Per slope bin: the best pose for that bin beside a table's greedy passes, from the
   `heldout_runs.csv` of `eval --envs heldout` on the same suite."""
-  import csv
-  runs = list(csv.DictReader(table_runs.open()))
+  runs = heldout.read_runs(table_runs)
   if len(runs) != len(rows):
     raise SystemExit(f"error: {table_runs} has {len(runs)} stairs, the suite {len(rows)}")
   slope = np.array([heldout.slope_deg(r, t) for _, r, t in rows])
-  greedy = np.array([r["greedy"] == "True" for r in runs])
+  greedy = np.array([r["greedy"] for r in runs])
   out = []
   for lo, hi in [*zip(heldout.SLOPE_BINS[:-1], heldout.SLOPE_BINS[1:]), (0.0, 90.0)]:
     sub = (slope >= lo) & (slope < hi)

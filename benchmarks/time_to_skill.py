@@ -29,6 +29,20 @@ def steady_s_per_1000(rows: list[dict]) -> float | str:
   return round(1000 * dt / (rows[-1]["episodes"] - rows[0]["episodes"]), 1)
 
 
+def _climbable(rows, cache: Path):
+  """`heldout.climbable(rows)`, kept in `cache` for the next variant on the same suite (it
+  depends on the stairs only: fixed poses and the scripted controller)."""
+  import numpy as np
+  if cache.is_file():
+    saved = np.load(cache)
+    if saved.shape == (len(rows),):
+      return saved
+  ok = heldout.climbable(rows)
+  cache.parent.mkdir(parents=True, exist_ok=True)
+  np.save(cache, ok)
+  return ok
+
+
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
@@ -46,7 +60,7 @@ def main() -> None:
   cfg = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed"))
   probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl)
   t0 = time.perf_counter()
-  climbable = heldout.climbable(probe.rows)
+  climbable = _climbable(probe.rows, a.out / f"climbable_{a.heldout_stairs}.npy")
   print(f"held-out suite: {probe.n} stairs, {int(climbable.sum())} climbable "
         f"({time.perf_counter() - t0:.0f} s, C MuJoCo)", flush=True)
   trainer = backends.make_backend(cfg, a.backend, a.num_envs, impl=a.physics_impl)

@@ -12,6 +12,8 @@ never draws, both directions) and the variants are ranked by greedy success on t
 climbable subset (stairs the oracle passes). Writes to --out: study.md / study.csv (one row
 per variant, with the fixed 45 deg and untrained baselines beside it), success_vs_time.png
 (held-out greedy success against training wall-clock, per variant) and each variant's run.
+A variant already trained and scored in --out is reused, so the study can be extended or
+rerun after an interruption.
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ VARIANTS = {
     "tuned+sequential": lambda e: ["--state-spec", "tuned", "--duplicates", "sequential"],
     # Not paper-faithful: a reward for reaching the goal.
     "tuned+goal-bonus": lambda e: ["--state-spec", "tuned", "--goal-bonus", "10"],
+    # State features beyond the paper's: the pitch change over the last decision interval,
+    # the flipper pose held since the last decision.
+    "tuned+pitch-rate": lambda e: ["--state-spec", "tuned-pitch-rate"],
+    "tuned+last-action": lambda e: ["--state-spec", "tuned-last-action"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 
@@ -71,8 +77,12 @@ def main() -> None:
     if not wall_file.is_file():  # Trained now, not reused from an earlier invocation.
       wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
     wall = float(wall_file.read_text())
-    runs = heldout.evaluate(checkpoint.load_table(run), n_heldout, seed=0, tries=3)
-    heldout.write(runs, a.out / name / "heldout_suite")
+    suite = a.out / name / "heldout_suite"
+    runs = heldout.read_runs(suite / "heldout_runs.csv") \
+        if (suite / "heldout_runs.csv").is_file() else []
+    if len(runs) != 2 * n_heldout:  # Not this suite's size yet: score the table now.
+      runs = heldout.evaluate(checkpoint.load_table(run), n_heldout, seed=0, tries=3)
+      heldout.write(runs, suite)
     climbable = [r for r in runs if r["oracle"]]
     share = lambda key, sub: sum(r[key] for r in sub) / max(1, len(sub))
     rows.append(dict(variant=name, paper_reward="yes" if PAPER_REWARD[name] else "no",

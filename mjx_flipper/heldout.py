@@ -187,6 +187,19 @@ def summary(runs: list[dict]) -> list[dict]:
   return out
 
 
+def read_runs(path: Path) -> list[dict]:
+  """The rows `write` stored in `path` (a heldout_runs.csv), typed as `evaluate` returns them."""
+  import csv
+  floats, bools = ("rise", "tread", "slope"), POLICIES
+  try:
+    with Path(path).open(newline="") as f:
+      rows = list(csv.DictReader(f))
+    return [{k: float(v) if k in floats else (v == "True") if k in bools else v
+             for k, v in r.items()} for r in rows]
+  except (OSError, ValueError, csv.Error) as e:
+    raise SystemExit(f"error: cannot read held-out runs {path}: {e}") from None
+
+
 def write(runs: list[dict], out: Path) -> str:
   """heldout.{csv,json,md} into `out`; returns the Markdown table."""
   import csv

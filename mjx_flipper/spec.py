@@ -3,6 +3,9 @@
 State: each chosen rangefinder is binned (horizontal ones into 4 distance levels, tilted ones
 into 2), roll and pitch into 9 bins over +-90 deg, plus one bit "the GPS moved forward since
 the last decision". The digits are combined by mixed radix into one integer state index.
+Two optional features go beyond the paper (off in its spec): the pitch change since the last
+decision (a pitch rate over one decision interval: is the nose rising, level or falling), and
+the flipper pose held since the last decision (the last action; 0/0 before the first).
 """
 
 from __future__ import annotations
@@ -44,6 +47,10 @@ class StateSpec:
     attitude_edges: bin edges (deg) for roll and pitch: 9 bins of 20 deg over +-90.
     gps: whether the "moved forward since last decision" bit is part of the state.
     roll_edges: bin edges (deg) for roll alone; None: `attitude_edges` (the paper).
+    pitch_change_edges: bin edges (deg) of the pitch change since the last decision; ()
+      leaves it out (the paper).
+    last_action: whether the flipper pose held since the last decision (25 values) is part
+      of the state.
   """
 
   rangefinders: tuple[int, ...] = tuple(range(len(robot.RANGEFINDERS)))
@@ -52,6 +59,8 @@ class StateSpec:
   attitude_edges: tuple[float, ...] = (-70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0)
   gps: bool = True
   roll_edges: tuple[float, ...] | None = None
+  pitch_change_edges: tuple[float, ...] = ()
+  last_action: bool = False
 
   @property
   def _roll_edges(self) -> tuple[float, ...]:
@@ -64,7 +73,9 @@ class StateSpec:
   def radices(self) -> tuple[int, ...]:
     r = [len(self._range_edges(i)) + 1 for i in self.rangefinders]
     r += [len(self._roll_edges) + 1, len(self.attitude_edges) + 1]
-    return tuple(r + ([2] if self.gps else []))
+    r += [2] if self.gps else []
+    r += [len(self.pitch_change_edges) + 1] if self.pitch_change_edges else []
+    return tuple(r + ([N_ACTIONS] if self.last_action else []))
 
   @property
   def n_states(self) -> int:
@@ -77,8 +88,15 @@ class StateSpec:
     return (f"Q-table {self.n_states:,} states x {N_ACTIONS} actions = "
             f"{self.table_bytes() / 2**20:,.1f} MiB (float32)")
 
-  def digits(self, ranges, roll, pitch, moved_forward):
-    """Per-feature bins (..., n_features) of a measurement; see class docstring."""
+  def digits(self, ranges, roll, pitch, moved_forward, pitch_change=None, last_action=None):
+    """Per-feature bins (..., n_features) of a measurement; see class docstring.
+
+    Args:
+      ranges: (..., 12) m. roll, pitch: (...,) deg. moved_forward: (...,) bool.
+      pitch_change: (...,) deg since the last decision; None: 0 (no decision yet).
+      last_action: (...,) int32 action held since the last decision; None: the 0/0 pose
+        the flippers hold before the first decision.
+    """
     cols = [jnp.searchsorted(jnp.asarray(self._range_edges(i)), ranges[..., i], side="right")
             for i in self.rangefinders]
     att = jnp.asarray(self.attitude_edges)
@@ -86,11 +104,18 @@ class StateSpec:
              jnp.searchsorted(att, pitch, side="right")]
     if self.gps:
       cols.append(moved_forward.astype(jnp.int32))
+    if self.pitch_change_edges:
+      change = jnp.zeros_like(pitch) if pitch_change is None else pitch_change
+      cols.append(jnp.searchsorted(jnp.asarray(self.pitch_change_edges), change, side="right"))
+    if self.last_action:
+      held = jnp.full(jnp.shape(pitch), action_of(0.0, 0.0)) if last_action is None \
+          else last_action
+      cols.append(held)
     return jnp.stack([jnp.asarray(c, jnp.int32) for c in cols], axis=-1)
 
-  def index(self, ranges, roll, pitch, moved_forward):
+  def index(self, ranges, roll, pitch, moved_forward, pitch_change=None, last_action=None):
     """State index (...,) int32: mixed radix of `digits`, first feature most significant."""
-    d = self.digits(ranges, roll, pitch, moved_forward)
+    d = self.digits(ranges, roll, pitch, moved_forward, pitch_change, last_action)
     weights = np.cumprod((self.radices[1:] + (1,))[::-1])[::-1]
     return jnp.sum(d * jnp.asarray(weights, jnp.int32), axis=-1).astype(jnp.int32)
 
@@ -112,4 +137,10 @@ TINY = StateSpec(rangefinders=(0, 2))
 # inside the 95 % interval: a larger study (GPU) may rank them otherwise. Small tables learn
 # from few episodes; the side and right rays add states the stairs never tell apart.
 TUNED = StateSpec(rangefinders=(0, 2))
-PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED}
+# Candidates of the learning study beyond the paper's features, on the tuned layout: the
+# pitch change over the last decision interval in 5 bins (falling fast / falling / level /
+# rising / rising fast; 6,480 states), and the held flipper pose (32,400 states).
+PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED,
+           "tuned-pitch-rate": dataclasses.replace(TUNED,
+                                                   pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
+           "tuned-last-action": dataclasses.replace(TUNED, last_action=True)}

@@ -171,7 +171,9 @@ def tick(cfg: EnvConfig, env: EnvState, meas: measure.Measurement, finite
   moved_forward = (progress > 0) & ~first  # No previous decision to have moved from.
   safe = lambda x: jnp.where(finite, x, 0.0)  # Keep NaNs out of the table's arithmetic.
   s_next = cfg.state.index(jnp.where(finite[:, None], meas.ranges, jnp.inf), safe(meas.roll),
-                           safe(meas.pitch), moved_forward)
+                           safe(meas.pitch), moved_forward,
+                           jnp.where(first, 0.0, safe(meas.pitch) - env.decision_pitch),
+                           jnp.where(first, spec.action_of(0.0, 0.0), env.action))
   r = reward.total(rcfg, safe(progress), safe(meas.roll), safe(meas.pitch),
                    safe(meas.yaw - env.decision_yaw),
                    jnp.where(settled, settle_pitch, safe(meas.pitch)) - env.decision_pitch,

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import datetime
-import json
 import os
 import shutil
 import sys
@@ -215,8 +213,7 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
   for flag in sorted(explicit - set(RESUME_MAY_CHANGE) - {"resume", "out", *_NOT_IN_CONFIG}):
     given = getattr(args, flag)
     if flag == "state_spec":
-      same = (json.loads(json.dumps(dataclasses.asdict(spec_lib.PRESETS[given])))
-              == saved["env"]["state"])
+      same = spec_lib.PRESETS[given] == spec_lib.StateSpec.from_dict(saved["env"]["state"])
       was = saved.get("state_spec", "another spec")
     elif flag in ("terrain", "schedule"):
       was = saved["env"][flag]

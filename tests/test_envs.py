@@ -65,6 +65,24 @@ def test_a_goal_bonus_is_added_to_the_transition_that_reaches_the_goal_only():
   np.testing.assert_allclose(plain.reward, [0.05 + 0.05 - 1.0, 0.05 - 0.05 - 1.0], atol=1e-6)
 
 
+def test_pitch_rate_and_last_action_features_enter_the_state_index():
+  import dataclasses
+  env, meas = _hand_built()
+  # Env 0 decided at pitch 9 deg holding action 7 and reads 12 now: +3 deg, the "rising"
+  # bin 3 of (-8, -2, 2, 8). Env 1 has not decided yet: change 0 (bin 2), pose 0/0 (12).
+  env = env._replace(decision_pitch=jnp.array([9.0, 0.0]), action=jnp.array([7, -1]))
+  meas = meas._replace(pitch=jnp.array([12.0, 12.0]))
+  plain = TINY.state.index(meas.ranges, meas.roll, meas.pitch, jnp.array([True, False]))
+  for name, digit in (("tuned-pitch-rate", [3, 2]), ("tuned-last-action", [7, 12])):
+    cfg = dataclasses.replace(TINY, state=spec.PRESETS[name])
+    radix = cfg.state.radices[-1]
+    _, tr = task.tick(cfg, env, meas, jnp.array([True, True]))
+    # The extra feature is the least significant digit after the paper's (here: tiny) ones.
+    np.testing.assert_array_equal(tr.s_next, np.asarray(plain) * radix + np.array(digit))
+  assert spec.PRESETS["tuned-pitch-rate"].n_states == 1296 * 5
+  assert spec.PRESETS["tuned-last-action"].n_states == 1296 * 25
+
+
 def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
   env, meas = _hand_built()
   meas = meas._replace(pos=jnp.array([[0.1, 0.0, 0.15], [0.1, 0.0, 0.15]]),

@@ -43,9 +43,9 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   for name, flags in learning_study.VARIANTS.items():
     args = train.parser().parse_args(flags(400))
     cfg = cli.variant_config(args, task.EnvConfig())
-    seen.add((cfg.q, cfg.reward))
+    seen.add((args.state_spec, cfg.q, cfg.reward))
     if name == "tuned+T-anneal":
       assert (cfg.q.temperature, cfg.q.temperature_end, cfg.q.anneal_episodes) == (1.0, 0.05, 200)
     if name == "tuned+goal-bonus":
       assert cfg.reward.goal_bonus == 10 and not learning_study.PAPER_REWARD[name]
-  assert len(seen) == len(learning_study.VARIANTS) - 1  # paper and tuned differ in spec only.
+  assert len(seen) == len(learning_study.VARIANTS)  # No two variants train alike.

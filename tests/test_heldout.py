@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from mjx_flipper import heldout, spec
 
@@ -54,12 +55,23 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   assert res.returncode == 0, res.stderr[-1500:]
   rows = json.loads((tmp_path / "e" / "heldout.json").read_text())
   assert rows[-1]["slope"] == "all" and rows[-1]["stairs"] == 4
-  runs = (tmp_path / "e" / "heldout_runs.csv").read_text().splitlines()
-  assert len(runs) == 5
-  import csv
-  for r in csv.DictReader(runs):
-    passed = {p: r[p] == "True" for p in heldout.POLICIES}
-    assert passed["oracle"] >= max(passed[p] for p in heldout.POLICIES[:-1])
+  runs = heldout.read_runs(tmp_path / "e" / "heldout_runs.csv")
+  assert len(runs) == 4
+  for r in runs:
+    assert r["oracle"] >= max(r[p] for p in heldout.POLICIES[:-1])
+  assert [(r["direction"], r["rise"], r["tread"]) for r in runs] == [
+      (d, round(rise, 4), round(tread, 4)) for d, rise, tread in heldout.stairs(2)]
+  # The table always holds 20/0: its greedy runs are the fixed 20/0 pose's.
+  from mjx_flipper import sim
+  for r, row in zip(runs, heldout.stairs(2)):
+    assert r["greedy"] == heldout.passes(heldout.stair_of(row), sim.fixed(20.0, 0.0))
+
+
+def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
+  bad = tmp_path / "heldout_runs.csv"
+  bad.write_text("direction,rise,tread,slope,greedy\nclimb,high,0.2,40,True\n")
+  with pytest.raises(SystemExit, match="cannot read held-out runs"):
+    heldout.read_runs(bad)
 
 
 def test_train_logs_a_heldout_learning_curve(tmp_path):
