@@ -3,6 +3,7 @@
   python benchmarks/fixed_baseline.py --stairs 40              # the fixed 45 deg baseline
   python benchmarks/fixed_baseline.py --stairs 20 --any-pose   # ceiling: best of the 25 poses
   python benchmarks/fixed_baseline.py --stairs 30 --every-pose # each pose on the held-out suite
+  python benchmarks/fixed_baseline.py --every-pose --terrains single-step multi-step lidar
 
 Same stairs as training (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps), same success and
 tip-over rules as `learner.tick` (goal 0.7 m past the last edge, |roll| > 45, |pitch| > 68 deg,
@@ -27,7 +28,7 @@ import common  # noqa: E402
 import numpy as np
 
 from mjx_flipper import heldout, sim, spec, task
-from terrains import stairs
+from terrains import catalog, stairs
 
 POSES = list(itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
 
@@ -65,6 +66,21 @@ def every_pose(n: int, seed: int) -> tuple[list, np.ndarray]:
   return rows, np.array(ok, bool).reshape(len(POSES), len(rows))
 
 
+def _pose_on_terrain(front: float, rear: float, name: str, direction: str) -> bool:
+  return passes(catalog.stair(name, direction), front, rear)
+
+
+def poses_on_terrains(names) -> dict:
+  """{"<terrain> <direction>": [poses that pass]} for each named terrain, both directions:
+  which fixed poses solve the paper's evaluation stairs without learning."""
+  cells = [(n, d) for n in names for d in stairs.DIRECTIONS]
+  jobs = [(f, r, n, d) for n, d in cells for f, r in POSES]
+  with multiprocessing.Pool() as pool:
+    ok = pool.starmap(_pose_on_terrain, jobs)
+  return {f"{n} {d}": [f"{f:g}/{r:g}" for (f, r, nn, dd), o in zip(jobs, ok)
+                       if o and (nn, dd) == (n, d)] for n, d in cells}
+
+
 def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
   """Per slope bin: the best pose for that bin beside a table's greedy passes, from the
   `heldout_runs.csv` of `eval --envs heldout` on the same suite."""
@@ -96,7 +112,13 @@ if __name__ == "__main__":
                  help="each of the 25 poses on the held-out suite (--stairs per direction)")
   p.add_argument("--table-runs", type=Path, default=None, metavar="heldout_runs.csv",
                  help="with --every-pose: per slope bin, the best pose beside this table")
+  p.add_argument("--terrains", nargs="+", choices=catalog.NAMES, default=None,
+                 help="with --every-pose: each pose on these named terrains, both directions")
   a = p.parse_args()
+  if a.every_pose and a.terrains:
+    for cell, ok in poses_on_terrains(a.terrains).items():
+      print(f"{cell}: {len(ok)} of {len(POSES)} poses pass: {' '.join(ok)}")
+    sys.exit(0)
   if a.every_pose:
     rows, passed = every_pose(a.stairs, a.seed)
     per_pose = {f"{f:g}/{r:g}": round(float(k), 3) for (f, r), k in zip(POSES, passed.mean(1))}

@@ -29,6 +29,12 @@ class RewardConfig:
   goal_bonus: float = 0.0
 
 
+def tipped(cfg: RewardConfig, roll, pitch):
+  """Whether roll or pitch (deg, NumPy or JAX) is past the limits: the episode's tip-over, the
+  one rule for the batched task and the C runs."""
+  return (abs(roll) > cfg.roll_limit) | (abs(pitch) > cfg.pitch_limit)
+
+
 def wrap_deg(a):
   return (a + 180.0) % 360.0 - 180.0
 

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import measure, world
+from mjx_flipper import measure, reward, world
 from terrains import stairs as stairs_lib
 
 _NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
@@ -111,12 +111,12 @@ class CpuSim:
     return Trace(t, pos, roll, pitch, yaw)
 
   def reached_goal(self, meas: measure.Measurement) -> bool:
-    return bool(meas.pos[0] > self.stair.last_edge + world.GOAL_MARGIN)
+    return bool(meas.pos[0] > world.goal_x(self.stair.last_edge))
 
 
 def tipped(meas: measure.Measurement, limits) -> bool:
   """Whether roll or pitch is past `limits` (a `reward.RewardConfig`): the episode's tip-over."""
-  return bool(abs(meas.roll) > limits.roll_limit or abs(meas.pitch) > limits.pitch_limit)
+  return bool(reward.tipped(limits, meas.roll, meas.pitch))
 
 
 def fixed(front_deg: float = mjx_flipper.FIXED_BASELINE_DEG,

@@ -116,7 +116,7 @@ class Transition(NamedTuple):
 
 
 def goal_x(stair: Stairs):
-  return (stair.n_steps - 1) * stair.tread + world.GOAL_MARGIN
+  return world.goal_x((stair.n_steps - 1) * stair.tread)
 
 
 def init_env_state(stair: Stairs, pos) -> EnvState:
@@ -161,8 +161,7 @@ def tick(cfg: EnvConfig, env: EnvState, meas: measure.Measurement, finite
   progress = meas.pos[:, 0] - env.decision_pos[:, 0]
   moved = jnp.linalg.norm(meas.pos[:, :2] - env.decision_pos[:, :2], axis=-1)
   success = finite & (meas.pos[:, 0] > goal_x(env.stair))
-  tipped = finite & ((jnp.abs(meas.roll) > rcfg.roll_limit)
-                     | (jnp.abs(meas.pitch) > rcfg.pitch_limit))
+  tipped = finite & reward.tipped(rcfg, meas.roll, meas.pitch)
   timeout = ep_time >= cfg.episode_time
   done = success | tipped | timeout | ~finite
   first = env.action < 0

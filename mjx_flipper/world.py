@@ -21,6 +21,12 @@ START_GAP = 0.5  # m (+ a track radius) from the chassis front to the first step
 GOAL_MARGIN = 0.7  # m the base must pass the last step edge: the whole robot is then past it.
 
 
+def goal_x(last_edge):
+  """The base x (m) past which an episode has reached its goal, for a stair whose last step
+  edge is at `last_edge` (NumPy or JAX)."""
+  return last_edge + GOAL_MARGIN
+
+
 def box_name(i: int) -> str:
   return f"stair_box{i}"
 

@@ -74,3 +74,11 @@ def test_best_pose_per_slope_bin_is_counted_beside_the_table(tmp_path):
   assert out["55-64"] == {"slope": "55-64", "stairs": 2, "table_greedy": 2, "best_pose": 1,
                           "best_poses": ["0/0"]}
   assert out["0-90"]["best_pose"] == 2 and out["0-90"]["table_greedy"] == 3
+
+
+def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
+  # Two poses of the 25: flat flippers climb the paper's single step, both reaching down
+  # (-40/-40) do not; both descend it.
+  monkeypatch.setattr(fixed_baseline, "POSES", [(0.0, 0.0), (-40.0, -40.0)])
+  out = fixed_baseline.poses_on_terrains(["single-step"])
+  assert out == {"single-step climb": ["0/0"], "single-step descend": ["0/0", "-40/-40"]}
