@@ -31,7 +31,7 @@ def steady_s_per_1000(rows: list[dict]) -> float | str:
 
 def _climbable(rows, cache: Path):
   """`heldout.climbable(rows)`, kept in `cache` for the next variant on the same suite (it
-  depends on the stairs only: fixed poses and the scripted controller)."""
+  depends on the stairs and the robot only: fixed poses and the scripted controller)."""
   import numpy as np
   if cache.is_file():
     saved = np.load(cache)
@@ -55,12 +55,16 @@ def main() -> None:
   p.add_argument("--physics-impl", default=None, choices=("warp", "jax"))
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
+  p.add_argument("--climbable-cache", type=Path, default=None, metavar="FILE.npy",
+                 help="keep the climbable subset here for the next run on the same suite "
+                      "and robot (gpu_variants.sh: one per call)")
   cli.add_variant_flags(p)
   a = p.parse_args()
   cfg = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed"))
   probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl)
   t0 = time.perf_counter()
-  climbable = _climbable(probe.rows, a.out / f"climbable_{a.heldout_stairs}.npy")
+  climbable = (_climbable(probe.rows, a.climbable_cache) if a.climbable_cache
+               else heldout.climbable(probe.rows))
   print(f"held-out suite: {probe.n} stairs, {int(climbable.sum())} climbable "
         f"({time.perf_counter() - t0:.0f} s, C MuJoCo)", flush=True)
   trainer = backends.make_backend(cfg, a.backend, a.num_envs, impl=a.physics_impl)

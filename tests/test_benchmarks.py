@@ -82,3 +82,16 @@ def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
   monkeypatch.setattr(fixed_baseline, "POSES", [(0.0, 0.0), (-40.0, -40.0)])
   out = fixed_baseline.poses_on_terrains(["single-step"])
   assert out == {"single-step climb": ["0/0"], "single-step descend": ["0/0", "-40/-40"]}
+
+
+def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, monkeypatch):
+  import numpy as np
+  calls = []
+  monkeypatch.setattr(time_to_skill.heldout, "climbable",
+                      lambda rows: calls.append(len(rows)) or np.arange(len(rows)) % 2 == 0)
+  cache = tmp_path / "climbable.npy"
+  first = time_to_skill._climbable([0, 1, 2], cache)
+  again = time_to_skill._climbable([0, 1, 2], cache)  # A second variant on the same suite.
+  assert calls == [3] and first.tolist() == again.tolist() == [True, False, True]
+  time_to_skill._climbable([0, 1, 2, 3, 4], cache)  # Another suite size: computed anew.
+  assert calls == [3, 5] and np.load(cache).shape == (5,)
