@@ -6,7 +6,7 @@
   python benchmarks/fixed_baseline.py --every-pose --terrains single-step multi-step lidar
 
 Same stairs as training (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps), same success and
-tip-over rules as `learner.tick` (goal 0.7 m past the last edge, |roll| > 45, |pitch| > 68 deg,
+tip-over rules as `task.tick` (goal 0.7 m past the last edge, |roll| > 45, |pitch| > 68 deg,
 40 s limit). The 45 deg baseline is the yardstick a learned table must beat. `--any-pose`
 counts a stair as passable when at least one of the 25 fixed (front, rear) poses of the action
 set passes it: an estimate of the share of held-out stairs a table can reach (a table switches
@@ -53,32 +53,31 @@ def run(n: int, seed: int, front: float, rear: float, any_of_poses: bool) -> dic
           for d in stairs.DIRECTIONS}
 
 
-def _pose_on_row(front: float, rear: float, row) -> bool:
-  return passes(heldout.stair_of(row), front, rear)
+def _pose_on(front: float, rear: float, stair: stairs.Stair) -> bool:
+  return passes(stair, front, rear)
+
+
+def pose_matrix(stair_list) -> np.ndarray:
+  """(25, n) bool: whether each of the 25 poses passes each stair (all cores)."""
+  with multiprocessing.Pool() as pool:
+    ok = pool.starmap(_pose_on, [(f, r, s) for f, r in POSES for s in stair_list])
+  return np.array(ok, bool).reshape(len(POSES), len(stair_list))
 
 
 def every_pose(n: int, seed: int) -> tuple[list, np.ndarray]:
   """(suite rows, passed (25, 2n) bool): each of the 25 poses on the held-out suite's stairs
   (`heldout.stairs`), the same stairs `eval --envs heldout` and the learning study score."""
   rows = heldout.stairs(n, seed)
-  with multiprocessing.Pool() as pool:
-    ok = pool.starmap(_pose_on_row, [(f, r, row) for f, r in POSES for row in rows])
-  return rows, np.array(ok, bool).reshape(len(POSES), len(rows))
-
-
-def _pose_on_terrain(front: float, rear: float, name: str, direction: str) -> bool:
-  return passes(catalog.stair(name, direction), front, rear)
+  return rows, pose_matrix([heldout.stair_of(row) for row in rows])
 
 
 def poses_on_terrains(names) -> dict:
   """{"<terrain> <direction>": [poses that pass]} for each named terrain, both directions:
   which fixed poses solve the paper's evaluation stairs without learning."""
   cells = [(n, d) for n in names for d in stairs.DIRECTIONS]
-  jobs = [(f, r, n, d) for n, d in cells for f, r in POSES]
-  with multiprocessing.Pool() as pool:
-    ok = pool.starmap(_pose_on_terrain, jobs)
-  return {f"{n} {d}": [f"{f:g}/{r:g}" for (f, r, nn, dd), o in zip(jobs, ok)
-                       if o and (nn, dd) == (n, d)] for n, d in cells}
+  passed = pose_matrix([catalog.stair(n, d) for n, d in cells])
+  return {f"{n} {d}": [f"{f:g}/{r:g}" for (f, r), ok in zip(POSES, passed[:, i]) if ok]
+          for i, (n, d) in enumerate(cells)}
 
 
 def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
