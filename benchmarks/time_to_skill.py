@@ -33,10 +33,15 @@ def _climbable(rows, cache: Path):
   """`heldout.climbable(rows)`, kept in `cache` for the next variant on the same suite (it
   depends on the stairs and the robot only: fixed poses and the scripted controller)."""
   import numpy as np
-  if cache.is_file():
-    saved = np.load(cache)
-    if saved.shape == (len(rows),):
-      return saved
+  if cache.exists():  # Never overwritten: a file of another suite (or not ours) is an error.
+    try:
+      saved = np.load(cache)
+    except (OSError, ValueError) as e:
+      raise SystemExit(f"error: --climbable-cache {cache} is not a climbable cache: {e}")
+    if saved.shape != (len(rows),):
+      raise SystemExit(f"error: --climbable-cache {cache} holds {saved.size} stairs, this "
+                       f"suite {len(rows)}; give another file")
+    return saved
   ok = heldout.climbable(rows)
   cache.parent.mkdir(parents=True, exist_ok=True)
   np.save(cache, ok)

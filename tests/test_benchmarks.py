@@ -93,5 +93,11 @@ def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, mo
   first = time_to_skill._climbable([0, 1, 2], cache)
   again = time_to_skill._climbable([0, 1, 2], cache)  # A second variant on the same suite.
   assert calls == [3] and first.tolist() == again.tolist() == [True, False, True]
-  time_to_skill._climbable([0, 1, 2, 3, 4], cache)  # Another suite size: computed anew.
-  assert calls == [3, 5] and np.load(cache).shape == (5,)
+  with pytest.raises(SystemExit, match="holds 3 stairs, this suite 5"):  # Not overwritten.
+    time_to_skill._climbable([0, 1, 2, 3, 4], cache)
+  assert calls == [3] and np.load(cache).shape == (3,)
+  notes = tmp_path / "notes.txt"
+  notes.write_text("mine")
+  with pytest.raises(SystemExit, match="not a climbable cache"):
+    time_to_skill._climbable([0, 1, 2], notes)
+  assert notes.read_text() == "mine"
