@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import common
+from mjx_flipper import outdir  # noqa: E402
 
 from mjx_flipper import spec
 
@@ -42,6 +43,8 @@ def main() -> None:
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
+  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.check_appendable_or_exit(a.results)
   rows = []
   for st in a.specs:
     for n in a.num_envs:

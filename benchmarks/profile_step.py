@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import common
+from mjx_flipper import outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
@@ -77,6 +78,7 @@ def main() -> None:
   p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)
   cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
   # The JAX impl, whose options (solver, iterations, flags) the variants change; its belts
   # move through the surfacevel shim, as in training.

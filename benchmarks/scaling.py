@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import common
+from mjx_flipper import outdir  # noqa: E402
 import jax
 import numpy as np
 
@@ -27,6 +28,7 @@ def main() -> None:
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)
   if max(a.devices) > len(jax.devices()):
     p.error(f"--devices {max(a.devices)}: JAX sees only {len(jax.devices())} devices")
   rows, base = [], None

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import common  # Also puts the project on sys.path.
+from mjx_flipper import outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
@@ -101,6 +102,8 @@ def main() -> None:
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
+  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.check_appendable_or_exit(a.results)
   rows = []
   impls = a.physics_impl if a.backend == "mjx" else [None]
   for impl, n in [(i, n) for i in impls for n in a.num_envs]:

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import common
+from mjx_flipper import outdir  # noqa: E402
 import jax
 
 from mjx_flipper import backends, cli, heldout, spec, task
@@ -65,6 +66,9 @@ def main() -> None:
                       "and robot (gpu_variants.sh: one per call)")
   cli.add_variant_flags(p)
   a = p.parse_args()
+  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
   cfg = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed"))
   probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl)
   t0 = time.perf_counter()

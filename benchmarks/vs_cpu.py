@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 import common
+from mjx_flipper import outdir  # noqa: E402
 import throughput
 
 from mjx_flipper import spec
@@ -24,6 +25,7 @@ def main() -> None:
   p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto")
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)
   mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec, impl=a.physics_impl)
   cpu = throughput.full_tick("cpu", a.cpu_envs, max(5, a.ticks // 5), a.state_spec,
                              os.cpu_count())

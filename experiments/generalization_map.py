@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import _shared
+from mjx_flipper import outdir  # noqa: E402
 import numpy as np
 
 
@@ -75,8 +76,8 @@ def main(argv=None) -> int:
                  help="table to map (default: train a short one into --out)")
   p.add_argument("--out", type=Path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
+  outdir.claim_or_exit(a.out, "experiments/generalization_map")
   from mjx_flipper import evaluation as eval_lib
-  a.out.mkdir(parents=True, exist_ok=True)
   ckpt = a.checkpoint or _shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
                                            8 if a.quick else 64, ["--schedule", "mixed"])
   table = eval_lib.load_table(ckpt)

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import _shared
+from mjx_flipper import outdir  # noqa: E402
 
 # name -> extra train flags for a run of `episodes` episodes. All but the goal-bonus variant
 # keep the paper's reward (eqs. 3-5); all train on the mixed schedule.
@@ -52,7 +53,7 @@ PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--quick", action="store_true")
-  p.add_argument("--backend", default="cpu")
+  p.add_argument("--backend", default="cpu", choices=("mjx", "cpu"))
   p.add_argument("--physics-impl", default="auto", choices=("auto", "warp", "jax"))
   p.add_argument("--num-envs", type=_shared.positive_int, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
@@ -61,6 +62,7 @@ def main() -> None:
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
+  outdir.claim_or_exit(a.out, "experiments/learning_study")  # Before any work; never a user's dir.
   q = a.quick
   envs = a.num_envs or (16 if q else 4096)
   episodes = a.episodes or (400 if q else 20000)
@@ -97,7 +99,6 @@ def main() -> None:
                                                          len(runs)), 3)))
     print(rows[-1], flush=True)
   rows.sort(key=lambda r: -r["greedy_on_climbable"])
-  a.out.mkdir(parents=True, exist_ok=True)
   with (a.out / "study.csv").open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()

@@ -18,6 +18,7 @@ import csv
 from pathlib import Path
 
 import _shared
+from mjx_flipper import outdir  # noqa: E402
 import numpy as np
 
 ENVS = ("single-step", "multi-step", "lidar")
@@ -64,14 +65,14 @@ def main(argv=None) -> int:
   p.add_argument("--seeds", type=_shared.positive_int, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--num-envs", type=_shared.positive_int, default=None)
-  p.add_argument("--backend", default="auto")
+  p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
   p.add_argument("--out", type=Path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)
+  outdir.claim_or_exit(a.out, "experiments/reproduce_paper")  # Before any work; never a user's dir.
   seeds = a.seeds or (2 if a.quick else 5)
   episodes = a.episodes or (60 if a.quick else 1000)
   num_envs = a.num_envs or (8 if a.quick else 64)
   from mjx_flipper import evaluation as eval_lib
-  a.out.mkdir(parents=True, exist_ok=True)
   run_dirs, runs = [], []
   for s in range(seeds):
     d = _shared.train_run(a.out / f"seed{s}", s, episodes, num_envs,

@@ -16,6 +16,7 @@ import argparse
 from pathlib import Path
 
 import _shared
+from mjx_flipper import outdir  # noqa: E402
 
 
 def summarize(label, runs):
@@ -29,11 +30,12 @@ def summarize(label, runs):
 def main(argv=None) -> int:
   p = argparse.ArgumentParser()
   p.add_argument("--quick", action="store_true")
-  p.add_argument("--backend", default="auto")
+  p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
   p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))
   p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
+  outdir.claim_or_exit(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
   from mjx_flipper import evaluation as eval_lib
   q = a.quick
   base = ["--backend", a.backend, "--schedule", "mixed"]

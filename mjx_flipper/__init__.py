@@ -9,6 +9,12 @@ _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
   _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 
+# mujoco reads MUJOCO_GL once, at its import: choose the headless GL backend before any module
+# of ours imports it (EGL on a GPU, else OSMesa; a user's own MUJOCO_GL is kept).
+from mjx_flipper import gl as _gl  # noqa: E402
+
+_gl.choose()
+
 __version__ = "0.1.0"
 
 # Named here, where every module (and the import-light CLIs) can read them without MuJoCo.

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import logging
 import os
+import sys
 from pathlib import Path
 
 import jax
@@ -138,23 +139,28 @@ def restore(run_dir: Path, step: int | None = None):
 def _restore(run_dir: Path, step: int | None):
   mgr = manager(run_dir)
   try:
-    step = mgr.latest_step() if step is None else step
-    if step is None:
+    # Orbax keeps the newest two: a damaged newest one falls back to the intact older one.
+    steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
+    if not steps:
       raise CheckpointError(f"{run_dir}: no checkpoint found")
-    try:
-      tree = mgr.restore(step, args=ocp.args.StandardRestore())
-    except Exception as e:  # Orbax raises many types for a damaged directory.
-      raise CheckpointError(
-          f"{run_dir}: checkpoint {step} is unreadable ({type(e).__name__})") from None
+    errors = []
+    for k in steps:
+      try:
+        tree = mgr.restore(k, args=ocp.args.StandardRestore())
+        train, env, physics = _from_tree(tree)
+      except (KeyError, TypeError) as e:
+        errors.append(f"checkpoint {k} has another layout ({e})")
+      except Exception as e:  # noqa: BLE001  Orbax raises many types for a damaged directory.
+        errors.append(f"checkpoint {k} is unreadable ({type(e).__name__})")
+      else:
+        if errors:
+          print(f"warning: {run_dir}: {errors[0]}; using checkpoint {k}", file=sys.stderr)
+        return train, env, physics, k
+    raise CheckpointError(f"{run_dir}: {errors[0]}")
   finally:
     # Orbax's async machinery outlives a failed restore and prints "Event loop is closed" at
     # exit unless the manager is closed here.
     mgr.close()
-  try:
-    train, env, physics = _from_tree(tree)
-  except (KeyError, TypeError) as e:
-    raise CheckpointError(f"{run_dir}: checkpoint {step} has another layout ({e})") from None
-  return train, env, physics, step
 
 
 def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:

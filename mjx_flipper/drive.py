@@ -103,9 +103,12 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
         cs.advance(sub)
         if recorder:
           recorder.add(cs.data)
-  finally:
+  except BaseException:
     if recorder:
-      recorder.close()
+      recorder.abort()  # The partial video goes; an earlier file of that name stays.
+    raise
+  if recorder:
+    recorder.close()
   return cs, (recorder.frames if recorder else 0)
 
 
@@ -165,6 +168,8 @@ def main(argv=None) -> int:
   p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
                  help="render the run offscreen to this MP4 (needs --script)")
   p.add_argument("--fps", type=positive_int, default=20)
+  p.add_argument("--overwrite", action="store_true",
+                 help="replace an existing --record file (only once the new video is complete)")
   a = p.parse_args(argv)
   try:
     text = a.script_file.read_text() if a.script_file else a.script
@@ -175,6 +180,8 @@ def main(argv=None) -> int:
       raise ScriptError(f"--record {a.record}: the video is written as MP4; name it *.mp4")
     if a.record and a.record.is_dir():
       raise ScriptError(f"--record {a.record} is a directory")
+    if a.record and (a.record.exists() or a.record.is_symlink()) and not a.overwrite:
+      raise ScriptError(f"--record {a.record} exists; pass --overwrite to replace it")
     if segments is None and not _has_display():
       raise ScriptError("no display for the viewer; run headless with --script (and "
                         "--record FILE.mp4 for a video)")

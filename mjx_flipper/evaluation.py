@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import metrics
+from mjx_flipper import metrics, outdir
 from terrains.catalog import NAMES as ENVS
 from terrains.catalog import PAPER as PAPER_ENVS
 
@@ -79,6 +79,9 @@ def video_name(env: str, direction: str, policy_name: str, seed: int) -> str:
 def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False) -> None:
   """Refuses an --out it cannot write, or one holding files this eval would replace (an
   earlier result), unless `overwrite`; creates it otherwise."""
+  not_files = [f for f in writes if (out / f).exists() and not (out / f).is_file()]
+  if not_files:
+    raise EvalError(f"--out {out}: {not_files[0]} is not a regular file; this eval writes it")
   taken = [f for f in writes if (out / f).exists()]
   if taken and not overwrite:
     raise EvalError(f"--out {out} already holds {', '.join(taken[:3])}"
@@ -156,9 +159,12 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
     tr = cs.run(ctl, cfg.episode_time, cfg.control_dt,
                 stop=lambda m: cs.reached_goal(m) or tipped(m),
                 observer=recorder.add if recorder else None)
-  finally:
+  except BaseException:
     if recorder:
-      recorder.close()
+      recorder.abort()  # The partial video goes; an earlier file of that name stays.
+    raise
+  if recorder:
+    recorder.close()
   last = cs.measurement()
   omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
   return dict(env=env, direction=direction, policy=policy_name, seed=seed,
@@ -262,6 +268,10 @@ def main(argv=None) -> int:
                       for p in args.policies for k in range(args.seeds))
     # Before any run: a bad --out must not cost the results, nor an eval an earlier one's.
     _check_out(args.out, writes, args.overwrite)
+    try:  # Two evals into one --out would lose one's results.
+      outdir.lock(args.out, "eval")
+    except SystemExit as e:
+      raise EvalError(str(e.code).removeprefix("error: ")) from None
     if "lidar" in envs:
       lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
     table = None

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mjx_flipper import measure, randomize, sim, spec, task, world
+from mjx_flipper import gl, measure, randomize, sim, spec, task, world
 from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
@@ -48,6 +48,8 @@ class FlipperStairsEnv(gymnasium.Env):
     self.cfg = cfg
     self.terrain = terrain  # "random" (the training distribution) or a stairs preset name.
     self.render_mode = render_mode
+    if render_mode == "rgb_array":
+      gl.require_offscreen()  # Fail at make(), with what to install, not at the first frame.
     self.action_space = spaces.Discrete(spec.N_ACTIONS)
     n_rf = len(world.robot.RANGEFINDERS)
     self.observation_space = spaces.Dict({
@@ -126,9 +128,12 @@ class FlipperStairsEnv(gymnasium.Env):
     if self.render_mode != "rgb_array" or self._sim is None:
       return None
     if self._renderer is None:
-      from mjx_flipper import video
-      video.ensure_backend()
-      self._renderer = mujoco.Renderer(self._sim.model, 240, 320)
+      gl.require_offscreen()
+      try:
+        self._renderer = mujoco.Renderer(self._sim.model, 240, 320)
+      except Exception as e:  # GL load errors come in many types.
+        raise gl.RenderError(f"cannot render offscreen ({type(e).__name__}: {e}); "
+                             f"{gl.HINT}") from None
     self._renderer.update_scene(self._sim.data, camera="side")
     return self._renderer.render()
 

@@ -103,6 +103,9 @@ class MjxBackend:
     local = jax.local_devices()[0]  # With several hosts, devices()[0] may be another's.
     if self.impl == "warp":
       import warp
+
+      from mjx_flipper import cache
+      cache.enable_warp_cache()  # Kernels built once per user and GPU, not once per run.
       warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
       self.mx = mjx.put_model(self.model, device=local, impl="warp")
       # Overflow warnings are a printf per world and step: slow on a GPU.

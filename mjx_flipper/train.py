@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import cli, distributed
+from mjx_flipper import cli, distributed, outdir
 from mjx_flipper import spec as spec_lib
 from mjx_flipper.backends import make_backend, pick_backend, pick_impl
 
@@ -109,21 +109,6 @@ def _new_run_dir(args) -> tuple[Path, bool]:
     except OSError as e:
       raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
   raise SystemExit("error: could not find a free runs/<timestamp> dir")
-
-
-def _lock(out: Path):
-  """Holds OUT/.lock for this process's lifetime: one train process per run dir."""
-  import fcntl
-  try:
-    fd = os.open(out / ".lock", os.O_CREAT | os.O_RDWR, 0o644)
-  except OSError as e:
-    raise SystemExit(f"error: output dir {out} is not writable ({e.strerror})") from None
-  try:
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-  except OSError:
-    os.close(fd)
-    raise SystemExit(f"error: another train process is using {out}") from None
-  return fd
 
 
 def _explicit_flags(argv) -> set[str]:
@@ -239,7 +224,7 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
 def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
 
-  from mjx_flipper import checkpoint, randomize, task, world
+  from mjx_flipper import cache, checkpoint, randomize, task, world
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
@@ -251,7 +236,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
   primary = jax.process_index() == 0  # Only one process writes the CSV, plots and config.
-  jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "mjx_flipper_jax"))
+  cache.enable_jax_cache()
 
   # Everything is checked before any directory is made or touched.
   saved = None
@@ -315,7 +300,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   else:
     out = args.out or Path("runs") / "multi-host"
     out.mkdir(parents=True, exist_ok=True)
-  lock = _lock(out) if primary else None
+  lock = outdir.lock(out, "train") if primary else None
   try:
     if primary and not args.resume and any(p.name != ".lock" for p in out.iterdir()):
       raise SystemExit(f"error: another run started in {out} at the same time")
@@ -329,6 +314,18 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
       os.close(lock)
 
 
+def _history(out: Path) -> str:
+  """What a run dir records of training done ("12 episodes in episodes.csv"), or ""."""
+  for name in ("episodes.csv", "heldout.csv"):
+    try:
+      rows = (out / name).read_bytes().count(b"\n") - 1
+    except OSError:
+      continue
+    if rows > 0:
+      return f"{rows} rows of {name}"
+  return ""
+
+
 def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   import jax
 
@@ -336,6 +333,12 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   csv_path = out / "episodes.csv"
   resume = args.resume is not None and checkpoint.latest_step(out) is not None
   if args.resume and not resume:
+    # A run killed before its first checkpoint has an empty checkpoints/ and starts over
+    # (bit-identically); one whose checkpoints/ is gone would lose its history: refuse.
+    done = "" if (out / "checkpoints").is_dir() else _history(out)
+    if done:
+      raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
+                       "by starting over; restore checkpoints/ or train into a new --out")
     print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
   mgr = checkpoint.manager(out)
 

@@ -1,7 +1,7 @@
 """Offscreen MP4 recording of a C MuJoCo run (mujoco.Renderer + imageio's ffmpeg writer).
 
-Headless machines need an OpenGL backend: `MUJOCO_GL=osmesa` (Debian: libosmesa6) or `egl`.
-`ensure_backend` picks osmesa when nothing is set and no display exists.
+Headless machines need an OpenGL backend: `MUJOCO_GL=osmesa` (Debian: libosmesa6) or `egl`,
+picked by `mjx_flipper.gl` when the user has set none.
 """
 
 from __future__ import annotations
@@ -9,27 +9,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-
-class VideoError(RuntimeError):
-  """No OpenGL backend or no MP4 writer: one line for the user."""
+from mjx_flipper import gl
 
 
-HINT = "install libosmesa6 (apt-get install libosmesa6) and set MUJOCO_GL=osmesa, or use MUJOCO_GL=egl"
+# No OpenGL backend or no MP4 writer: one line for the user.
+VideoError = gl.RenderError
 
 
 def ensure_backend() -> None:
-  """Picks osmesa on a machine without a display; call before mujoco is imported.
-
-  Raises VideoError when osmesa is picked but its library is missing: `import mujoco` would
-  otherwise fail inside PyOpenGL with an AttributeError before any hint could be given.
-  """
-  if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "osmesa"
-  if os.environ.get("MUJOCO_GL") == "osmesa":
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    import ctypes.util
-    if ctypes.util.find_library("OSMesa") is None:
-      raise VideoError(f"no OSMesa library for headless video: {HINT}")
+  """Raises VideoError (one line, what to install) unless offscreen rendering can work; the
+  backend itself was picked at `import mjx_flipper`, before mujoco (`mjx_flipper.gl`)."""
+  gl.require_offscreen()
 
 
 def backend_ready(argv, flag: str) -> bool:
@@ -55,14 +45,17 @@ class Recorder:
       import mujoco
       self.renderer = mujoco.Renderer(model, *size)
     except Exception as e:  # GL load errors come in many types.
-      raise VideoError(f"cannot render offscreen ({type(e).__name__}: {e}); {HINT}") from None
+      raise VideoError(f"cannot render offscreen ({type(e).__name__}: {e}); {gl.HINT}") from None
     try:
       import imageio.v2 as imageio
     except ImportError:
       raise VideoError("video needs imageio: pip install 'mjx_flipper[video]'") from None
     self.path = Path(path)
     self.path.parent.mkdir(parents=True, exist_ok=True)
-    self.writer = imageio.get_writer(str(self.path), fps=fps, codec="libx264",
+    # Written beside the target and renamed over it only when complete: an earlier video of
+    # that name survives a run that fails or is stopped.
+    self.partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+    self.writer = imageio.get_writer(str(self.partial), fps=fps, codec="libx264",
                                      macro_block_size=16, quality=6)
     self.frames = 0
 
@@ -74,6 +67,15 @@ class Recorder:
   def close(self) -> None:
     self.writer.close()
     self.renderer.close()
+    os.replace(self.partial, self.path)
+
+  def abort(self) -> None:
+    """Drops the unfinished video (the run failed or was stopped)."""
+    try:
+      self.writer.close()
+    finally:
+      self.renderer.close()
+      self.partial.unlink(missing_ok=True)
 
 
 def count_frames(path: Path) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 from terrains import stairs
 
 # `lidar` and `reconstruct` are imported where used: they import mujoco, which must not be
-# loaded before a CLI picks its OpenGL backend (video.ensure_backend).
+# loaded before mjx_flipper picks the OpenGL backend (mjx_flipper.gl, at its import).
 
 NAMES = ("single-step", "multi-step", "lidar", "random")
 PAPER = ("single-step", "multi-step", "lidar")  # The paper's evaluation terrains.

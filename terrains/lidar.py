@@ -115,8 +115,9 @@ class OutputError(ValueError):
 
 def check_out(out: Path, overwrite: bool) -> None:
   """Refuses an output that exists, unless it is a previous output of this command (only its
-  files) and `overwrite` is set. Called before any work; `write` checks again."""
-  out = Path(out)
+  files) and `overwrite` is set. Called before any work; `write` checks again. A symlink is
+  followed: the terrain goes where it points, and the link stays."""
+  out = Path(out).resolve()
   if not out.exists():
     return
   if not out.is_dir():
@@ -137,7 +138,7 @@ def write(out: Path, points: np.ndarray, t: reconstruct.Terrain, overwrite: bool
   terrain with `overwrite`); it is moved aside first and removed only once the new one is in
   place, so a failure leaves the old one as it was.
   """
-  out = Path(out).absolute()
+  out = Path(out).resolve()  # Through a symlink: the link itself is never replaced.
   check_out(out, overwrite)
   out.parent.mkdir(parents=True, exist_ok=True)
   tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

@@ -1,11 +1,47 @@
+"""The suite touches only its tmp_path, the clone and a temporary HOME (issue 24).
+
+HOME points at a fresh temporary dir for this process and every CLI it starts, so nothing a
+user or an earlier run left in `~` can make a test pass. Compiled programs (JAX's persistent
+cache, Warp's kernels) are kept in the clone's `.cache/` (git-ignored) through
+`MJX_FLIPPER_CACHE`: MJX compiles slowly on CPU, and a cache changes time, never results.
+"""
+
+import atexit
 import os
+import shutil
+import sys
+import tempfile
 from pathlib import Path
 
-import jax
+import pytest
 
-import mjx_flipper  # noqa: F401  Sets the XLA CPU flag before JAX starts.
+ROOT = Path(__file__).resolve().parents[1]
+_HOME = tempfile.mkdtemp(prefix="mjx_flipper_test_home_")
+os.environ["HOME"] = _HOME
+atexit.register(shutil.rmtree, _HOME, ignore_errors=True)
+os.environ.pop("XDG_CACHE_HOME", None)
+os.environ["MPLCONFIGDIR"] = os.path.join(_HOME, ".config", "matplotlib")
+os.environ.setdefault("MJX_FLIPPER_CACHE", str(ROOT / ".cache"))
 
-# MJX compiles slowly on CPU: keep compiled programs between test processes and runs.
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("JAX_CACHE_DIR", str(Path(__file__).parents[1] / ".jax_cache")))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+import mjx_flipper  # noqa: E402,F401  Sets the XLA CPU flag and the GL backend before JAX/mujoco.
+from mjx_flipper import cache  # noqa: E402
+
+cache.enable_jax_cache()
+
+
+@pytest.fixture
+def run_main(capsys):
+  """Calls a CLI's `main(argv)` in this process: (exit code, stdout, stderr). Cheaper than an
+  interpreter per case; argparse's SystemExit is an exit code as the shell would see it."""
+  def run(main, *argv):
+    try:
+      rc = main([str(a) for a in argv])
+    except SystemExit as e:
+      if isinstance(e.code, str):
+        print(e.code, file=sys.stderr)
+        rc = 1
+      else:
+        rc = e.code or 0
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+  return run

@@ -15,6 +15,8 @@ import pytest
 
 from terrains import cloud_io, scan
 
+pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
+
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ("--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
          "--no-progress")
@@ -142,8 +144,8 @@ def test_two_runs_in_the_same_second_get_their_own_dirs(tmp_path, monkeypatch):
 
 
 def test_a_run_dir_in_use_is_refused(run_dir):
-  from mjx_flipper import train
-  lock = train._lock(run_dir)  # Another process holding it, as far as flock is concerned.
+  from mjx_flipper import outdir
+  lock = outdir.lock(run_dir, "train")  # Another process holding it, as flock sees it.
   try:
     before = _snapshot(run_dir)
     _refused(_run("mjx_flipper.train", "--resume", str(run_dir), "--no-progress"), "another")
@@ -325,3 +327,97 @@ def test_scripts_refuse_bad_counts(tmp_path, script, args):
   assert res.returncode == 2, res.stderr[-1500:]
   assert "error" in res.stderr.strip().splitlines()[-1]
   assert list(tmp_path.iterdir()) == []
+
+
+# -- issue 25: no user file lost ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def checkpointed_run(tmp_path_factory):
+  """A finished run of 200 ticks with a checkpoint after every episode (orbax keeps two)."""
+  out = tmp_path_factory.mktemp("ckpt") / "run"
+  res = _run("mjx_flipper.train", "--backend", "cpu", "--num-envs", "2", "--state-spec", "tiny",
+             "--no-progress", "--steps", "200",
+             "--checkpoint-every", "1", "--out", str(out))
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert len([p for p in (out / "checkpoints").iterdir() if p.name.isdigit()]) == 2
+  return out
+
+
+def test_resume_without_checkpoints_refuses_and_keeps_the_history(tmp_path, checkpointed_run):
+  import shutil
+  run = tmp_path / "run"
+  shutil.copytree(checkpointed_run, run)
+  shutil.rmtree(run / "checkpoints")
+  before = _snapshot(run)
+  _refused(_run("mjx_flipper.train", "--resume", str(run), "--no-progress"),
+           "no checkpoint left", "episodes.csv")
+  assert _snapshot(run) == before
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_older_one(tmp_path, checkpointed_run):
+  import shutil
+  run = tmp_path / "run"
+  shutil.copytree(checkpointed_run, run)
+  steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+  newest = run / "checkpoints" / str(steps[-1])
+  biggest = max((p for p in newest.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+  biggest.unlink()  # One data file of the newest checkpoint lost.
+  res = _run("mjx_flipper.train", "--resume", str(run), "--no-progress")
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert f"using checkpoint {steps[0]}" in res.stderr
+  assert "Traceback" not in res.stderr and "Event loop is closed" not in res.stderr
+  # Resumed from the older one, it redid the last ticks exactly: the same history.
+  assert (run / "episodes.csv").read_bytes() == (checkpointed_run / "episodes.csv").read_bytes()
+
+
+@pytest.mark.parametrize("script", ["experiments/reproduce_paper.py",
+                                    "experiments/learning_study.py",
+                                    "experiments/generalization_map.py",
+                                    "experiments/scale_up.py", "benchmarks/throughput.py",
+                                    "benchmarks/time_to_skill.py", "benchmarks/memory.py"])
+def test_scripts_refuse_an_out_dir_of_a_users_files(notes, script):
+  (notes / "table2.md").write_text("my own table\n")
+  before = _snapshot(notes.parent)
+  _refused(_run(script, "--out", str(notes)), "did not write")
+  assert _snapshot(notes.parent) == before
+
+
+def test_scripts_check_results_paths_before_measuring(tmp_path):
+  (tmp_path / "dir.md").mkdir()
+  for script in ("benchmarks/throughput.py", "benchmarks/vs_cpu.py", "benchmarks/scaling.py"):
+    _refused(_run(script, "--results", str(tmp_path / "dir.md"), cwd=tmp_path),
+             "not a regular file")
+  _refused(_run("benchmarks/time_to_skill.py", "--climbable-cache", str(tmp_path / "dir.md"),
+                "--out", str(tmp_path / "o"), cwd=tmp_path), "not a regular file")
+
+
+def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):
+  from mjx_flipper import outdir
+  out = tmp_path / "study"
+  outdir.claim_or_exit(out, "experiments/learning_study")
+  (out / "study.md").write_text("a result")
+  assert outdir.claim_or_exit(out, "experiments/learning_study") == out  # Ours: extend it.
+  with pytest.raises(SystemExit):
+    outdir.claim_or_exit(out, "experiments/reproduce_paper")  # Another command's.
+  assert (out / "study.md").read_text() == "a result"
+
+
+def test_drive_record_never_replaces_a_users_video(tmp_path):
+  video = tmp_path / "holiday.mp4"
+  video.write_bytes(b"two weeks in the alps")
+  res = _run("mjx_flipper.drive", "--fixed", "--script", "forward 1s", "--record", str(video))
+  _refused(res, "--overwrite")
+  assert video.read_bytes() == b"two weeks in the alps"
+
+
+def test_lidar_out_through_a_symlink_writes_where_it_points(tmp_path):
+  target = tmp_path / "real"
+  target.mkdir()
+  link = tmp_path / "link"
+  link.symlink_to(target)
+  assert _run("terrains.lidar", "--out", str(link)).returncode == 0
+  assert link.is_symlink() and (target / "terrain.json").is_file()
+  first = (target / "terrain.json").read_text()
+  res = _run("terrains.lidar", "--out", str(link), "--overwrite")
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert link.is_symlink() and (target / "terrain.json").read_text() == first
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]  # Nothing left over.

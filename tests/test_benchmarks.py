@@ -23,6 +23,7 @@ def _bench(script: str, *args: str) -> subprocess.CompletedProcess:
                         check=False, text=True, env=env, timeout=600)
 
 
+@pytest.mark.slow
 def test_throughput_writes_csv_png_and_a_dated_results_table(tmp_path):
   res = _bench("throughput.py", "--backend", "cpu", "--num-envs", "2", "4", "--ticks", "2",
                "--state-spec", "tiny", "--out", str(tmp_path), "--results",
@@ -38,6 +39,7 @@ def test_throughput_writes_csv_png_and_a_dated_results_table(tmp_path):
   assert "| cpu | c | 4 |" in table
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [("--num-envs", "0"), ("--state-spec", "huge")])
 def test_throughput_refuses_bad_flags_in_one_line(args, tmp_path):
   res = _bench("throughput.py", "--backend", "cpu", *args, "--out", str(tmp_path))

@@ -47,6 +47,7 @@ def _gl_available() -> bool:
   return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _gl_available(), reason="no OpenGL backend (install libosmesa6)")
 def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
   from mjx_flipper import video
@@ -59,10 +60,15 @@ def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--script", "jump 3s"], "bad script step"),
-    (["--checkpoint", "/nonexistent", "--script", "forward 1s"], "no such checkpoint"),
-    (["--terrain", "mars", "--script", "forward 1s", "--fixed"], "no such file"),
+    (["--checkpoint", "{tmp}/no-such-run", "--script", "forward 1s"], "no such checkpoint"),
+    (["--terrain", "{tmp}/mars.ply", "--script", "forward 1s", "--fixed"], "no such file"),
+    (["--fixed", "--script", "forward 1s", "--record", "{tmp}/holiday.mp4"], "--overwrite"),
 ])
-def test_bad_input_gives_one_line_and_exit_2(args, message):
-  res = _drive(*args)
-  lines = [ln for ln in res.stderr.splitlines() if ln.strip() and "warp" not in ln]
-  assert res.returncode == 2 and len(lines) == 1 and message in lines[0], res.stderr
+def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
+  from mjx_flipper import drive
+  (tmp_path / "holiday.mp4").write_bytes(b"a user's own video")
+  rc, _, err = run_main(drive.main, *(a.format(tmp=tmp_path) for a in args))
+  lines = [ln for ln in err.splitlines() if ln.strip() and "warp" not in ln]
+  assert rc == 2 and len(lines) == 1 and message in lines[0], err
+  assert (tmp_path / "holiday.mp4").read_bytes() == b"a user's own video"
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["holiday.mp4"]

@@ -121,6 +121,7 @@ def functional_run():
   return run(jax.random.PRNGKey(0)), (n, steps, alpha)
 
 
+@pytest.mark.slow
 def test_functional_env_runs_jitted_and_vmapped(functional_run):
   (state, q, (s, a, r, s_next, done, ticks, ranges)), (n, steps, _) = functional_run
   assert s.shape == (steps, n) and ranges.shape == (steps, n, 12)
@@ -132,18 +133,21 @@ def test_functional_env_runs_jitted_and_vmapped(functional_run):
   assert np.all(x > -0.885 + 0.3)  # The tracks drove every robot forward from its start.
 
 
+@pytest.mark.slow
 def test_a_users_learner_gets_the_hand_computed_first_update(functional_run):
   (_, q, (s, a, r, s_next, done, _, _)), (n, steps, alpha) = functional_run
   s, a, r = (np.asarray(x) for x in (s, a, r))
   # The first time a (state, action) pair is met, its row is still zero everywhere it
   # bootstraps from only if no other pair updated it earlier; check the first step's pairs
   # that no other env shares: Q = alpha * (r + gamma * max Q(s')) with Q(s') = 0 at step 0.
-  pairs = list(zip(s[0], a[0]))
+  pairs = list(zip(s[0].tolist(), a[0].tolist()))
+  later = {(int(st), int(ac)) for t in range(1, steps) for st, ac in zip(s[t], a[t])}
+  checked = 0
   for k in range(n):
-    if pairs.count(pairs[k]) == 1 and not any((s[t] == s[0, k]).any() and (a[t] == a[0, k]).any()
-                                              for t in range(1, steps)):
+    if pairs.count(pairs[k]) == 1 and pairs[k] not in later:  # Updated once, at step 0 only.
       assert float(q[s[0, k], a[0, k]]) == pytest.approx(alpha * r[0, k], abs=1e-5)
-  assert np.count_nonzero(np.asarray(q)) > 0
+      checked += 1
+  assert checked >= 1, "no (state, action) pair was met only once: the check checked nothing"
 
 
 def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
@@ -166,10 +170,14 @@ def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
 def test_gymnasium_env_climbs_a_low_step_and_ends_with_success():
   from mjx_flipper.gym import FlipperStairsEnv
   env = FlipperStairsEnv(TINY, terrain="multi-step")
-  env.reset(seed=1)
-  for _ in range(40):
+  seed = next(k for k in range(20)  # The env draws the direction: take a climb.
+              if env.reset(seed=k) and env._sim.stair.direction == "climb")
+  env.reset(seed=seed)
+  z0 = float(env._sim.data.qpos[2])
+  for _ in range(60):
     _, _, terminated, truncated, info = env.step(spec.action_of(20.0, 0.0))
     if terminated or truncated:
       break
-  assert info["success"] or info["tipped"] or truncated  # The episode ended ...
-  assert terminated or truncated
+  assert terminated and info["success"] and not info["tipped"], info
+  rise = env._sim.stair.goal_height - env._sim.stair.start_height
+  assert rise > 0.5 and float(env._sim.data.qpos[2]) - z0 > rise - 0.02  # It rose by the stair.

@@ -2,6 +2,7 @@
 
 import itertools
 import json
+import os
 import subprocess
 import sys
 
@@ -62,6 +63,7 @@ def _eval(*args):
                         capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 def test_cli_writes_every_output_and_reproduces(trained_run, tmp_path):
   outs = []
   for k in range(2):
@@ -82,22 +84,47 @@ def test_cli_writes_every_output_and_reproduces(trained_run, tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--checkpoint", "/nonexistent", "--envs", "single-step"], "no such checkpoint"),
+    (["--checkpoint", "{tmp}/no-such-run", "--envs", "single-step"], "no such checkpoint"),
     (["--envs", "moon"], "unknown"),
-    (["--envs", "lidar", "--policies", "fixed", "--cloud", "/nonexistent.ply"], "no such file"),
+    (["--envs", "lidar", "--policies", "fixed", "--cloud", "{tmp}/no-such.ply"], "no such file"),
 ])
-def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path):
-  res = _eval(*args, "--out", str(tmp_path / "e"))
-  lines = [line for line in res.stderr.splitlines() if line.strip() and "warp" not in line]
-  assert res.returncode == 2 and len(lines) == 1 and message in lines[0], res.stderr
+def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
+  rc, _, err = run_main(eval_lib.main, *(a.format(tmp=tmp_path) for a in args),
+                        "--out", tmp_path / "e")
+  lines = [line for line in err.splitlines() if line.strip() and "warp" not in line]
+  assert rc == 2 and len(lines) == 1 and message in lines[0], err
 
 
-def test_corrupt_checkpoint_is_refused(tmp_path):
+def test_corrupt_checkpoint_is_refused(tmp_path, run_main):
   run = tmp_path / "run"
   run.mkdir()
   (run / "config.json").write_text("{not json")
-  res = _eval("--checkpoint", str(run), "--envs", "single-step", "--out", str(tmp_path / "e"))
-  assert res.returncode == 2 and "corrupt config" in res.stderr
+  rc, _, err = run_main(eval_lib.main, "--checkpoint", run, "--envs", "single-step",
+                        "--out", tmp_path / "e")
+  assert rc == 2 and "corrupt config" in err, err
+  assert (run / "config.json").read_text() == "{not json"
+
+
+def test_two_evals_into_one_out_dir_are_refused(tmp_path, run_main):
+  from mjx_flipper import outdir
+  out = tmp_path / "e"
+  out.mkdir()
+  fd = outdir.lock(out, "eval")  # Another eval process holds it.
+  try:
+    rc, _, err = run_main(eval_lib.main, "--policies", "fixed", "--envs", "single-step",
+                          "--directions", "climb", "--out", out)
+  finally:
+    os.close(fd)
+  assert rc == 2 and "another eval process" in err, err
+  assert sorted(p.name for p in out.iterdir()) == [".lock"]
+
+
+def test_a_directory_where_a_result_goes_is_refused_before_the_runs(tmp_path, run_main):
+  (tmp_path / "e" / "table2.md").mkdir(parents=True)
+  rc, out, err = run_main(eval_lib.main, "--policies", "fixed", "--envs", "single-step",
+                          "--directions", "climb", "--overwrite", "--out", tmp_path / "e")
+  assert rc == 2 and "table2.md is not a regular file" in err, err
+  assert "Table II" not in out  # Refused up front, not after the evaluation.
 
 
 def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
@@ -117,15 +144,20 @@ def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
   return actions, False
 
 
-def test_mjx_and_c_mujoco_take_the_same_decisions_on_an_easy_stair():
+@pytest.mark.slow
+def test_mjx_and_c_mujoco_take_the_same_decisions_on_a_step_that_changes_them():
   q = rule_table()
-  stair = stairs.stairs(1, 0.05, 0.3)
+  # A 0.22 m step: the table's action changes on it (20/0 level, 0/-40 nose up and back),
+  # and the pitch at each decision (C: about 0, 6, 16, 0, 0 deg) is 4 deg or more from the
+  # rule's 10 deg bin edge, so both simulators must see the same states to agree.
+  stair = stairs.stairs(1, 0.22, 0.5)
   mjx_actions, mjx_success = _mjx_decisions(q, stair)
   cs = sim.CpuSim(stair)
   ctl = policy.TableController(q, spec.TINY)
   cs.run(ctl, 40.0, stop=cs.reached_goal)
   c_actions = [a for _, _, a in ctl.decisions]
   assert mjx_success and cs.reached_goal(cs.measurement())
+  assert len(set(c_actions)) >= 2, c_actions  # The table's choice changed along the way.
   # The final decision of the learner closes the episode; compare the decisions before it.
   assert mjx_actions[: len(c_actions)] == c_actions[: len(mjx_actions)]
   assert abs(len(mjx_actions) - len(c_actions)) <= 1

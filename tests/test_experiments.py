@@ -5,6 +5,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -4,8 +4,12 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from mjx_flipper import checkpoint, evaluation, spec, task
+
+pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
+
 
 
 def test_export_keeps_the_visited_rows_and_evaluates_the_same(tmp_path):

@@ -42,6 +42,7 @@ def test_summary_by_slope_with_the_climbable_subset():
   assert rows["55-64 deg"]["greedy_on_climbable"] == "-"
 
 
+@pytest.mark.slow
 def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   from mjx_flipper import checkpoint, task
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
@@ -74,6 +75,7 @@ def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
     heldout.read_runs(bad)
 
 
+@pytest.mark.slow
 def test_train_logs_a_heldout_learning_curve(tmp_path):
   out = tmp_path / "run"
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
@@ -93,6 +95,7 @@ def _jax_platforms(_):
   return os.environ.get("JAX_PLATFORMS")
 
 
+@pytest.mark.slow
 def test_suite_workers_keep_jax_on_the_cpu_and_the_parent_is_untouched():
   import os
   before = os.environ.get("JAX_PLATFORMS")

@@ -1,5 +1,6 @@
 """LiDAR terrain: simulated scan -> reconstruction, cloud formats, bad input, simulation use."""
 
+import json
 import subprocess
 import sys
 
@@ -41,6 +42,7 @@ def _lidar(*args):
                         text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_cli_writes_the_terrain(tmp_path, scanned):
   _, points, _ = scanned
   cloud_io.write(tmp_path / "scan.ply", points)
@@ -55,13 +57,25 @@ def test_cli_writes_the_terrain(tmp_path, scanned):
   assert hfield.nhfield == 1
 
 
+@pytest.mark.slow
 def test_axes_flip_puts_a_cloud_in_the_stair_frame(tmp_path, scanned):
-  _, points, terrain = scanned
+  truth, points, terrain = scanned
+  truth_tops = lambda n: truth.tops[:n]
   y_up = np.stack([points[:, 0], points[:, 2], -points[:, 1]], axis=1)  # A y-up scanner.
   cloud_io.write(tmp_path / "yup.npy", y_up)
   res = _lidar("--cloud", str(tmp_path / "yup.npy"), "--flip-axes", "x,-z,y",
                "--out", str(tmp_path / "t"))
   assert res.returncode == 0, res.stderr
+  # Flipped back, the y-up cloud is the z-up scan: the same stair as the scan's own terrain.
+  got = json.loads((tmp_path / "t" / "terrain.json").read_text())
+  n = scan.LIDAR_STAIR["n_steps"]
+  assert len(got["rises"]) == n
+  np.testing.assert_allclose(got["rises"], terrain.rises[:n], atol=0.01)
+  np.testing.assert_allclose(got["edges"], terrain.stair.edges[:n], atol=0.01)
+  np.testing.assert_allclose(got["tops"], truth_tops(n), atol=0.02)
+  # Unflipped, the y-up cloud is no stair along +x with z up.
+  res = _lidar("--cloud", str(tmp_path / "yup.npy"), "--out", str(tmp_path / "u"))
+  assert res.returncode == 2 or json.loads((tmp_path / "u" / "terrain.json").read_text()) != got
 
 
 def _bad_files(tmp_path):
@@ -78,6 +92,7 @@ def _bad_files(tmp_path):
           "flat.npy": "no stair-like structure", "trunc.ply": "PLY", "text.pcd": "PCD"}
 
 
+@pytest.mark.slow
 def test_bad_clouds_give_one_line_exit_2_and_no_output(tmp_path):
   for name, message in _bad_files(tmp_path).items():
     out = tmp_path / f"out_{name}"
@@ -88,6 +103,7 @@ def test_bad_clouds_give_one_line_exit_2_and_no_output(tmp_path):
     assert not list(tmp_path.glob(f".out_{name}.*"))  # No half-written temporary either.
 
 
+@pytest.mark.slow
 def test_reconstructed_terrain_runs_in_mujoco_and_mjx(scanned):
   _, _, terrain = scanned
   cs = sim.CpuSim(terrain.stair)

@@ -4,8 +4,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import measure, mjx_backend, randomize, sim, task
+from mjx_flipper import measure, mjx_backend, randomize, reward, sim, task, world
 from terrains import stairs
+
+pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
 CFG = task.EnvConfig()
 # (stair, pose) pairs for the outcome test: random stairs of the training distribution, both
@@ -48,10 +50,9 @@ def _mjx_outcomes(impl, rows, seconds):
   out = []
   for k, (rise, tread, direction, _, _) in enumerate(rows):
     edge = _c_stair(rise, tread, direction).last_edge
-    reached = np.flatnonzero(meas.pos[:, k, 0] > edge + 0.7)
+    reached = np.flatnonzero(meas.pos[:, k, 0] > world.goal_x(edge))
     end = reached[0] + 1 if reached.size else trace.shape[0]  # C stops at the goal too.
-    tipped = (np.abs(meas.roll[:end, k]) > CFG.reward.roll_limit).any() or (
-        np.abs(meas.pitch[:end, k]) > CFG.reward.pitch_limit).any()
+    tipped = bool(np.any(reward.tipped(CFG.reward, meas.roll[:end, k], meas.pitch[:end, k])))
     out.append(_outcome(reached.size > 0, tipped))
   return out, trace, backend
 
@@ -59,8 +60,7 @@ def _mjx_outcomes(impl, rows, seconds):
 def _c_outcome(rise, tread, direction, front, rear, seconds):
   cs = sim.CpuSim(_c_stair(rise, tread, direction))
   tr = cs.run(sim.fixed(front, rear, CFG.speed), seconds, CFG.control_dt, stop=cs.reached_goal)
-  tipped = (np.abs(tr.roll) > CFG.reward.roll_limit).any() or (
-      np.abs(tr.pitch) > CFG.reward.pitch_limit).any()
+  tipped = bool(np.any(reward.tipped(CFG.reward, tr.roll, tr.pitch)))
   return _outcome(cs.reached_goal(cs.measurement()), tipped)
 
 

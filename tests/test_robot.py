@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
-from mjx_flipper import robot, sim, world
+from mjx_flipper import reward, robot, sim, world
 from terrains import stairs
 
 
 def _tipped(trace):
-  return np.abs(trace.roll).max() > 45 or np.abs(trace.pitch).max() > 68
+  """The task's own tip-over rule (reward.tipped) at any tick of a C trace."""
+  return bool(np.any(reward.tipped(reward.RewardConfig(), trace.roll, trace.pitch)))
 
 
 def test_continuous_tracks_add_no_dofs():

@@ -8,16 +8,20 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from mjx_flipper import checkpoint
+from mjx_flipper import cache, checkpoint
+
+pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
 ROOT = Path(__file__).resolve().parents[1]
-CACHE = str(ROOT / ".jax_cache")
+CACHE = str(cache.cache_dir() / "jax")
 
 SHARDED_VS_UNSHARDED = """
 import json, jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", %r)
 from mjx_flipper import mjx_backend, spec, task
+
 cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
 out = {}
 for k in (1, 4):

@@ -72,6 +72,7 @@ def test_short_training_run_writes_every_output(tmp_path):
   assert st == spec.TINY and q.shape == (1296, 25) and np.any(q != 0)
 
 
+@pytest.mark.slow
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
   straight, split = tmp_path / "straight", tmp_path / "split"
   assert _run("--steps", "120", "--seed", "7", "--out", str(straight)).returncode == 0
@@ -88,17 +89,23 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--num-envs", "0"], "positive integer"),
     (["--schedule", "weekly"], "invalid choice"),
-    (["--out", "/proc/forbidden/run"], "cannot create output dir"),
-    (["--resume", "/nonexistent-run-dir"], "no config.json"),
+    (["--out", "{tmp}/a-file/run"], "cannot create output dir"),
+    (["--resume", "{tmp}/no-such-run"], "no such run directory"),
+    (["--resume", "{tmp}/empty-dir"], "no config.json"),
 ])
-def test_bad_flags_give_one_line_and_exit_2(args, message):
-  res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", *args],
-                       capture_output=True, text=True, timeout=120)
-  assert res.returncode == 2
-  lines = [line for line in res.stderr.splitlines() if line.strip()]
-  assert len(lines) == 1 and message in lines[0]
+def test_bad_flags_give_one_line_and_exit_2(args, message, tmp_path, run_main):
+  from mjx_flipper import train
+  (tmp_path / "a-file").write_text("not a dir")
+  (tmp_path / "empty-dir").mkdir()
+  rc, _, err = run_main(train.main, *(a.format(tmp=tmp_path) for a in args))
+  assert rc == 2, err
+  lines = [line for line in err.splitlines() if line.strip()]
+  assert len(lines) == 1 and message in lines[0], err
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "empty-dir"]  # Nothing made.
+  assert list((tmp_path / "empty-dir").iterdir()) == []
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_configuration(tmp_path):
   out = tmp_path / "run"
   assert _run("--steps", "5", "--out", str(out)).returncode == 0
@@ -110,6 +117,7 @@ def test_resume_refuses_another_configuration(tmp_path):
   assert sorted(p.name for p in (out / "checkpoints").iterdir()) == before  # Nothing lost.
 
 
+@pytest.mark.slow
 def test_both_backends_learn_tables_of_the_same_spec():
   from mjx_flipper import mjx_backend
   cfg = task.EnvConfig(**TINY)
@@ -123,6 +131,12 @@ def test_both_backends_learn_tables_of_the_same_spec():
     assert np.count_nonzero(np.any(q != 0, axis=1)) >= 3, name  # Several states visited.
     tables[name] = q
   assert tables["cpu"].shape == tables["mjx"].shape == (spec.TINY.n_states, spec.N_ACTIONS)
+  # One spec, one robot: the states each backend met overlap (the flat approach to the first
+  # riser reads alike in both), and no value leaves the reward's range, |Q| <= max|r| / (1 - g).
+  visited = {k: set(np.flatnonzero(np.any(q != 0, axis=1)).tolist()) for k, q in tables.items()}
+  assert visited["cpu"] & visited["mjx"], visited
+  for q in tables.values():
+    assert np.all(np.isfinite(q)) and np.abs(q).max() <= 50.05 / (1 - cfg.q.gamma)
 
 
 def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_reads():
@@ -142,6 +156,7 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
   assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR
 
 
+@pytest.mark.slow
 def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
 
   from mjx_flipper import mjx_backend

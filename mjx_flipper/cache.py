@@ -1,0 +1,38 @@
+"""One per-user cache of compiled programs: JAX's persistent compilation cache and Warp's
+CUDA kernel cache, so that a second run skips what the first one built.
+
+`~/.cache/mjx_flipper/` (`$XDG_CACHE_HOME/mjx_flipper/` where set), or `$MJX_FLIPPER_CACHE`.
+Only compiled code lives here, keyed by its inputs: deleting it costs time, never results.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ENV = "MJX_FLIPPER_CACHE"
+
+
+def cache_dir() -> Path:
+  if os.environ.get(ENV):
+    return Path(os.environ[ENV]).expanduser()
+  base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+  return Path(base) / "mjx_flipper"
+
+
+def enable_jax_cache() -> Path:
+  """Points JAX's persistent compilation cache at `cache_dir()/jax` (call before compiling)."""
+  import jax
+  d = cache_dir() / "jax"
+  jax.config.update("jax_compilation_cache_dir", str(d))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  return d
+
+
+def enable_warp_cache() -> Path:
+  """Points Warp's kernel cache at `cache_dir()/warp`; Warp reads it when it initialises, so
+  call this before the first Warp kernel runs (a later call changes nothing)."""
+  import warp
+  d = cache_dir() / "warp"
+  warp.config.kernel_cache_dir = str(d)
+  return d

@@ -1,0 +1,76 @@
+"""Output directories a command owns: one process at a time (an advisory lock file)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+LOCK = ".lock"
+
+
+def lock(out: Path, command: str) -> int:
+  """Holds OUT/.lock for this process's lifetime (the lock goes with the process, however it
+  ends); SystemExit with one line if `out` is not writable or another process holds it."""
+  import fcntl
+  try:
+    fd = os.open(Path(out) / LOCK, os.O_CREAT | os.O_RDWR, 0o644)
+  except OSError as e:
+    raise SystemExit(f"error: output dir {out} is not writable ({e.strerror})") from None
+  try:
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+  except OSError:
+    os.close(fd)
+    raise SystemExit(f"error: another {command} process is using {out}") from None
+  return fd
+
+
+MARKER = ".mjx_flipper_out"  # Names the command that made an output dir: it may write there again.
+
+
+def _refuse(message: str):
+  import sys
+  print(f"error: {message}", file=sys.stderr)
+  raise SystemExit(2)
+
+
+def claim_or_exit(out: Path, command: str) -> Path:
+  """Makes `out` this command's output dir, or exits 2 with one line before any work.
+
+  A new or empty dir becomes ours (marked with MARKER); one we made before (its MARKER names
+  this command) is ours again, so a script can resume or extend its results; anything else,
+  a user's files or another command's, is refused and left as it is. A symlink is followed.
+  """
+  out = Path(out)
+  target = out.resolve()
+  if target.exists() and not target.is_dir():
+    _refuse(f"--out {out} exists and is not a directory")
+  if target.is_dir():
+    names = {p.name for p in target.iterdir()}
+    if names:
+      owner = (target / MARKER).read_text().strip() if MARKER in names else None
+      if owner != command:
+        what = f"{owner}'s output" if owner else "files this command did not write"
+        _refuse(f"--out {out} holds {what}; choose a new or empty directory")
+  try:
+    target.mkdir(parents=True, exist_ok=True)
+    (target / MARKER).write_text(command + "\n")
+  except OSError as e:
+    _refuse(f"--out {out}: cannot write there ({e.strerror})")
+  return out
+
+
+def check_appendable_or_exit(path: Path | None, flag: str = "--results") -> None:
+  """Exits 2 with one line unless `path` (a file a script appends to at the end) can be
+  written: checked before the measurement, so a bad path does not cost it."""
+  if path is None:
+    return
+  path = Path(path)
+  if path.exists() and not path.is_file():
+    _refuse(f"{flag} {path} is not a regular file")
+  parent = path.resolve().parent
+  while not parent.exists():
+    parent = parent.parent
+  if not parent.is_dir():
+    _refuse(f"{flag} {path}: {parent} is not a directory")
+  if not os.access(path if path.exists() else parent, os.W_OK):
+    _refuse(f"{flag} {path} is not writable")
