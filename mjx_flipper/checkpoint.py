@@ -21,7 +21,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import distributed, learner, spec, task
+from mjx_flipper import distributed, learner, schema, spec, task
 from mjx_flipper.agents import tabular
 
 
@@ -34,16 +34,63 @@ def config_dict(cfg: task.EnvConfig, **extra) -> dict:
 
 
 def env_config_from(d: dict) -> task.EnvConfig:
-  from mjx_flipper import reward, robot, task, world
-  e = dict(d["env"])
-  w = dict(e.pop("world"))
-  w["robot"] = robot.RobotConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                   for k, v in w["robot"].items()})
-  return task.EnvConfig(
-      state=spec.StateSpec.from_dict(e.pop("state")),
-      reward=reward.RewardConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                    for k, v in e.pop("reward").items()}),
-      q=tabular.QConfig(**e.pop("q")), world=world.WorldConfig(**w), **e)
+  """The run's EnvConfig from its config dict, checked field by field as strictly as the
+  flags (`schema`); SchemaError names the bad field."""
+  _register_checks()
+  if not isinstance(d, dict) or "env" not in d:
+    raise schema.SchemaError("env: missing")
+  return schema.decode(task.EnvConfig, d["env"], "env")
+
+
+def _register_checks() -> None:
+  """Field checks of config.json's env section: the variant flags' own argparse types and
+  choices, and the ranges the code relies on."""
+  if schema.FIELD_CHECKS:
+    return
+  import argparse
+
+  from mjx_flipper import cli, randomize, robot
+  flags = argparse.ArgumentParser(add_help=False)
+  cli.add_variant_flags(flags)
+  owner = {"q": "QConfig", "reward": "RewardConfig"}
+  for action in flags._actions:
+    if action.dest in cli.VARIANT_FLAGS and action.dest != "anneal_episodes":  # 0 = constant.
+      section, field = cli.VARIANT_FLAGS[action.dest]
+      schema.register(owner[section], field, schema.one_of(action.choices) if action.choices
+                      else schema.by_flag_type(action.type))
+
+  def at_least_zero(v):
+    if v < 0:
+      raise ValueError(f"must be 0 or more, got {v}")
+
+  def unit_interval_open(v):
+    if not 0.0 <= v < 1.0:
+      raise ValueError(f"must be in [0, 1), got {v}")
+
+  def increasing(v):
+    if any(b <= a for a, b in zip(v, v[1:])):
+      raise ValueError(f"bin edges must increase, got {list(v)}")
+
+  def rangefinders(v):
+    bad = [i for i in v if not 0 <= i < len(robot.RANGEFINDERS)]
+    if bad or len(set(v)) != len(v):
+      raise ValueError(f"indices must be distinct, in [0, {len(robot.RANGEFINDERS)}), got "
+                       f"{list(v)}")
+
+  def angle_range(v):
+    if len(v) != 2 or not v[0] < v[1]:
+      raise ValueError(f"expected [low, high] with low < high, got {list(v)}")
+
+  schema.register("QConfig", "anneal_episodes", at_least_zero)
+  schema.register("QConfig", "gamma", unit_interval_open)
+  schema.register("EnvConfig", "schedule", schema.one_of(randomize.SCHEDULES))
+  schema.register("EnvConfig", "terrain", schema.one_of(randomize.TERRAINS))
+  schema.register("StateSpec", "rangefinders", rangefinders)
+  for field in ("horizontal_edges", "tilted_edges", "attitude_edges", "roll_edges",
+                "pitch_change_edges"):
+    schema.register("StateSpec", field, increasing)
+  schema.register("RewardConfig", "pitch_change_edges", increasing)
+  schema.register("RobotConfig", "flipper_range_deg", angle_range)
 
 
 def _as_tree(train, env, physics) -> dict:
@@ -102,8 +149,8 @@ def read_config(run_dir: Path) -> dict:
     raise CheckpointError(f"{path}: corrupt config (no 'env' section)")
   try:
     env_config_from(config)
-  except (KeyError, TypeError, ValueError, AttributeError) as e:
-    raise CheckpointError(f"{path}: corrupt config ({type(e).__name__}: {e})") from None
+  except schema.SchemaError as e:
+    raise CheckpointError(f"{path}: bad field {e}") from None
   return config
 
 

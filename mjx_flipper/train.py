@@ -191,6 +191,33 @@ def main(argv=None) -> int:
     raise
 
 
+# config.json's run fields that must be there (the rest may be null or absent: older runs).
+_REQUIRED_RUN_FIELDS = ("num_envs", "backend")
+
+
+def _check_saved_run(saved: dict, path: Path) -> None:
+  """Refuses a config.json whose run fields the flags would refuse (the flags' own types and
+  choices: one schema), naming the field."""
+  from mjx_flipper import schema
+  for field in _REQUIRED_RUN_FIELDS:
+    if saved.get(field) is None:
+      raise SystemExit(f"error: {path}: bad field {field}: missing")
+  for action in parser()._actions:
+    v = saved.get(action.dest)
+    if v is None or action.dest in ("resume", "out", "init_from", "help"):
+      continue
+    try:
+      if action.choices is not None:
+        schema.one_of(action.choices)(v)
+      elif action.type is not None:
+        if action.type in (int, cli.positive_int) and (isinstance(v, bool) or
+                                                       not isinstance(v, int)):
+          raise ValueError(f"expected an integer, got {v!r}")
+        schema.by_flag_type(action.type)(v)
+    except ValueError as e:
+      raise SystemExit(f"error: {path}: bad field {action.dest}: {e}") from None
+
+
 def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
   """Refuses a flag given with --resume whose value differs from the run's, naming it."""
   if "out" in explicit and args.out.resolve() != args.resume.resolve():
@@ -247,6 +274,8 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
       saved = checkpoint.read_config(args.resume)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}") from None
+    _check_saved_run(saved, args.resume / "config.json")
+    _check_run_files(args.resume)
     _check_resume_flags(args, explicit, saved)
     cfg = checkpoint.env_config_from(saved)
     args.backend, args.num_envs = saved.get("backend", args.backend), saved["num_envs"]
@@ -314,6 +343,43 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
       os.close(lock)
 
 
+HELDOUT_HEADER = "episode,heldout_success,stairs,wall_s"
+
+
+def _check_run_files(run: Path) -> None:
+  """Refuses a resume whose run files are not what train writes (checked before any work:
+  a damaged heldout.csv must not surface after all the training is done)."""
+  ckpts = run / "checkpoints"
+  if ckpts.exists() and not ckpts.is_dir():
+    raise SystemExit(f"error: --resume {run}: checkpoints is not a directory")
+  for name, header in (("episodes.csv", ",".join(CSV_FIELDS)), ("heldout.csv", HELDOUT_HEADER)):
+    path = run / name
+    if not path.exists():
+      continue
+    if not path.is_file():
+      raise SystemExit(f"error: --resume {run}: {name} is not a regular file")
+    try:
+      with path.open("rb") as f:
+        first = f.readline().decode("utf-8").rstrip("\r\n")
+    except (OSError, UnicodeDecodeError):
+      first = None
+    if first not in (header, ""):
+      raise SystemExit(f"error: --resume {run}: {name} is not this run's log (its first line "
+                       f"is not {header!r}); move it away to resume")
+
+
+def _check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg) -> None:
+  """Refuses a checkpoint that config.json does not describe (edited, or another run's)."""
+  held = int(np.shape(env.action)[0])
+  if held != num_envs:
+    raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "
+                     f"{tick} holds {held} envs; not this run's checkpoint")
+  want = (cfg.state.n_states, spec_lib.N_ACTIONS)
+  if tuple(np.shape(train.agent.q)) != want:
+    raise SystemExit(f"error: {out / 'config.json'}: its state spec needs a {want[0]:,} x "
+                     f"{want[1]} table, checkpoint {tick} holds {np.shape(train.agent.q)}")
+
+
 def _history(out: Path) -> str:
   """What a run dir records of training done ("12 episodes in episodes.csv"), or ""."""
   for name in ("episodes.csv", "heldout.csv"):
@@ -347,6 +413,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       train, env, physics, tick = checkpoint.restore(out)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}")
+    _check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg)
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
     _truncate_csv(csv_path, int(train.counters.episodes))
@@ -377,7 +444,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
     heldout_csv = out / "heldout.csv"
     if not resume:
-      heldout_csv.write_text("episode,heldout_success,stairs,wall_s\n")
+      heldout_csv.write_text(HELDOUT_HEADER + "\n")
   steps_per_tick = args.num_envs * cfg.substeps
   decisions0 = int(carry.train.counters.decisions)
   start = time.perf_counter()

@@ -1,0 +1,107 @@
+"""A run's saved files, edited or foreign, are refused as strictly as flags (issue 25).
+
+Each case edits a copy of one short run and resumes it in-process: one line naming the file
+and the field, exit 2, and every file of the run exactly as it was.
+"""
+
+import hashlib
+import json
+import shutil
+
+import pytest
+
+from mjx_flipper import train
+
+TRAIN = ("--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
+         "--no-progress")
+
+
+def _snapshot(root):
+  return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file()
+          else "dir" for p in sorted(root.rglob("*"))}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+  out = tmp_path_factory.mktemp("saved") / "run"
+  assert train.main([*TRAIN, "--out", str(out)]) == 0
+  return out
+
+
+@pytest.fixture
+def copy(tmp_path, run_dir):
+  dst = tmp_path / "run"
+  shutil.copytree(run_dir, dst)
+  return dst
+
+
+def _edit(run, path, value):
+  cfg = json.loads((run / "config.json").read_text())
+  node = cfg
+  for k in path[:-1]:
+    node = node[k]
+  if value is KeyError:
+    del node[path[-1]]
+  else:
+    node[path[-1]] = value
+  (run / "config.json").write_text(json.dumps(cfg))
+
+
+def _refused(run_main, run, *words):
+  before = _snapshot(run)
+  rc, _, err = run_main(train.main, "--resume", run, "--no-progress")
+  lines = [ln for ln in err.splitlines() if ln.strip()]
+  assert rc == 2 and len(lines) == 1, err
+  for w in words:
+    assert w in lines[0], lines[0]
+  assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("path, value, field", [
+    (("num_envs",), KeyError, "num_envs"), (("num_envs",), "abc", "num_envs"),
+    (("num_envs",), -5, "num_envs"), (("num_envs",), 0, "num_envs"),
+    (("num_envs",), 3, "num_envs"),  # Not the checkpoint's 2 envs.
+    (("backend",), "quantum", "backend"), (("seed",), "x", "seed"), (("steps",), -3, "steps"),
+    (("env", "terrain"), "mars", "env.terrain"),
+    (("env", "schedule"), "sideways", "env.schedule"),
+    (("env", "world", "robot", "friction"), "slippery", "env.world.robot.friction"),
+    (("env", "world", "robot", "timestep"), 0, "env.world.robot.timestep"),
+    (("env", "q", "alpha"), 5, "env.q.alpha"), (("env", "q", "temperature"), 0, "temperature"),
+    (("env", "episode_time"), -1, "env.episode_time"),
+    (("env", "state", "rangefinders"), [0, 99], "env.state.rangefinders"),
+    (("env", "state", "rangefinders"), [0, 2, 1], "state spec"),  # Larger than the table.
+    (("env", "learn"), "yes", "env.learn"), (("env", "q", "wobble"), 1, "env.q.wobble"),
+])
+def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
+  _edit(copy, path, value)
+  _refused(run_main, copy, "config.json", field)
+
+
+def test_another_runs_checkpoints_are_refused(copy, tmp_path, run_main):
+  other = tmp_path / "other"
+  assert train.main([*TRAIN, "--num-envs", "3", "--out", str(other)]) == 0
+  shutil.rmtree(copy / "checkpoints")
+  shutil.copytree(other / "checkpoints", copy / "checkpoints")
+  _refused(run_main, copy, "config.json", "num_envs 2", "3 envs")
+
+
+@pytest.mark.parametrize("name", ["episodes.csv", "heldout.csv"])
+@pytest.mark.parametrize("damage", ["garbage", "directory"])
+def test_damaged_logs_are_refused_before_any_training(copy, run_main, name, damage):
+  (copy / name).unlink(missing_ok=True)
+  if damage == "garbage":
+    (copy / name).write_bytes(b"\x89\xff not a csv\n1,2\n")
+  else:
+    (copy / name).mkdir()
+  _refused(run_main, copy, name)
+
+
+def test_checkpoints_that_is_a_file_is_refused(copy, run_main):
+  shutil.rmtree(copy / "checkpoints")
+  (copy / "checkpoints").write_text("not a dir")
+  _refused(run_main, copy, "checkpoints is not a directory")
+
+
+def test_the_untouched_run_still_resumes(copy, run_main):
+  rc, _, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
+  assert rc == 0, err
