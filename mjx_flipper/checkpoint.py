@@ -280,16 +280,28 @@ class SparseTable:
 
 def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
   """(table, state spec, robot config) of an exported policy file (`mjx_flipper.export`)."""
+  import zipfile
+  _register_checks()
   try:
     with np.load(path, allow_pickle=False) as z:
-      st = spec.StateSpec.from_dict(json.loads(str(z["spec"])))
+      st = schema.decode(spec.StateSpec, json.loads(str(z["spec"])), "spec")
       robot_cfg = json.loads(str(z["robot"]))
       states, rows = np.asarray(z["states"]), np.asarray(z["rows"], np.float32)
-  except (OSError, ValueError, KeyError, TypeError) as e:
+  except schema.SchemaError as e:
+    raise CheckpointError(f"{path}: bad field {e}") from None
+  except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError,
+          zipfile.BadZipFile) as e:
     raise CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
+  if not isinstance(robot_cfg, dict):
+    raise CheckpointError(f"{path}: bad field robot: expected an object, got {robot_cfg!r}")
+  if states.ndim != 1 or not np.issubdtype(states.dtype, np.integer):
+    raise CheckpointError(f"{path}: its states are not a list of state indices")
   if rows.shape != (len(states), spec.N_ACTIONS) or np.any(states < 0) or np.any(
       states >= st.n_states):
     raise CheckpointError(f"{path}: its rows do not match its state spec")
+  if not np.all(np.isfinite(rows)):
+    raise CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
+                          "or inf; not a usable table")
   return SparseTable(states, rows, st.n_states), st, robot_cfg
 
 

@@ -17,7 +17,17 @@ class CloudError(ValueError):
   """A file that is not a usable point cloud."""
 
 
+# Coordinates beyond this (m) are not a scan in metres; they would also overflow the float32
+# the terrain's points.npy is written in.
+MAX_COORD = 1e30
+
+
 def _check(points, path) -> np.ndarray:
+  if not isinstance(points, np.ndarray):  # e.g. an .npz archive named .npy.
+    raise CloudError(f"{path}: not a point array ({type(points).__name__})")
+  if points.dtype.fields is not None or not (np.issubdtype(points.dtype, np.integer) or
+                                              np.issubdtype(points.dtype, np.floating)):
+    raise CloudError(f"{path}: points must be real numbers, got dtype {points.dtype}")
   points = np.asarray(points, dtype=np.float64)
   if points.size == 0:
     raise CloudError(f"{path}: the cloud is empty")
@@ -27,6 +37,9 @@ def _check(points, path) -> np.ndarray:
     raise CloudError(f"{path}: the cloud is empty")
   if not np.all(np.isfinite(points)):
     raise CloudError(f"{path}: {int(np.sum(~np.isfinite(points).all(1)))} points are NaN/inf")
+  if np.abs(points).max() > MAX_COORD:
+    raise CloudError(f"{path}: {int(np.sum((np.abs(points) > MAX_COORD).any(1)))} points lie "
+                     f"beyond {MAX_COORD:g} m; is the cloud in metres?")
   return points
 
 
@@ -56,6 +69,16 @@ def _read_pcd(path: Path) -> np.ndarray:
     raise CloudError(f"{path}: not a PCD file (missing FIELDS/SIZE/TYPE/POINTS)") from None
   if not {"x", "y", "z"} <= set(fields):
     raise CloudError(f"{path}: PCD has no x y z fields ({' '.join(fields)})")
+  if not len(fields) == len(size) == len(types) == len(count):
+    raise CloudError(f"{path}: PCD FIELDS, SIZE, TYPE and COUNT differ in length")
+  valid = {"F": (4, 8), "I": (1, 2, 4, 8), "U": (1, 2, 4, 8)}
+  for f, sz, t in zip(fields, size, types):
+    if sz not in valid.get(t.upper(), ()):
+      raise CloudError(f"{path}: PCD field {f} has TYPE {t} SIZE {sz}; expected F 4/8, "
+                       "I or U 1/2/4/8")
+  types = [t.upper() for t in types]
+  if n < 0:
+    raise CloudError(f"{path}: PCD POINTS is {n}")
   kind = header["DATA"][0].lower()
   names = [f if c == 1 else f"{f}_{i}" for f, c in zip(fields, count) for i in range(c)]
   if kind == "ascii":

@@ -118,3 +118,29 @@ def test_reconstructed_terrain_runs_in_mujoco_and_mjx(scanned):
   descend = sim.CpuSim(reconstruct.descending(terrain.stair))
   assert descend.measurement().pos[2] > terrain.stair.tops.max()  # Starts on the top landing.
   assert world.Ids.of(descend.model).box_geoms.size == terrain.stair.n_boxes
+
+
+def _pcd(tmp_path, fields="x y z", size="4 4 4", types="F F F", points="2"):
+  header = (f"VERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {types}\nCOUNT 1 1 1\nWIDTH 2\n"
+            f"HEIGHT 1\nPOINTS {points}\nDATA binary\n").encode()
+  (tmp_path / "c.pcd").write_bytes(header + np.zeros(6, "<f4").tobytes())
+  return tmp_path / "c.pcd"
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: np.save(d / "c.npy", np.array([["a", "b", "c"]] * 4)), "real numbers"),
+    (lambda d: np.save(d / "c.npy", np.zeros(4, [("x", "f4"), ("y", "f4"), ("z", "f4")])),
+     "real numbers"),
+    (lambda d: np.save(d / "c.npy", np.zeros((4, 3), complex)), "real numbers"),
+    (lambda d: (np.savez(d / "c.npz", a=np.zeros((4, 3))), (d / "c.npz").rename(d / "c.npy")),
+     "not a point array"),
+    (lambda d: np.save(d / "c.npy", np.full((4, 3), 1e300)), "metres"),
+    (lambda d: _pcd(d, types="X X X"), "TYPE X"),
+    (lambda d: _pcd(d, size="3 3 3"), "SIZE 3"),
+    (lambda d: _pcd(d, points="-5"), "POINTS is -5"),
+])
+def test_malformed_clouds_are_one_clear_error(tmp_path, make, message):
+  make(tmp_path)
+  path = next(tmp_path.glob("c.*"))
+  with pytest.raises(cloud_io.CloudError, match=message):
+    cloud_io.read(path)

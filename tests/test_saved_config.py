@@ -105,3 +105,47 @@ def test_checkpoints_that_is_a_file_is_refused(copy, run_main):
 def test_the_untouched_run_still_resumes(copy, run_main):
   rc, _, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
   assert rc == 0, err
+
+
+@pytest.fixture(scope="module")
+def policy(run_dir, tmp_path_factory):
+  from mjx_flipper import export
+  out = tmp_path_factory.mktemp("policy") / "policy.npz"
+  assert export.main(["--checkpoint", str(run_dir), "--out", str(out)]) == 0
+  import numpy as np
+  with np.load(out) as z:
+    return out, {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"robot": "[]"}, "bad field robot"), ({"robot": "null"}, "bad field robot"),
+    ({"spec": "[1, 2]"}, "bad field spec"), ({"spec": '{"rangefinders": [0, 99]}'}, "spec"),
+    ("nan", "NaN"), ("truncated", "not a policy file"),
+])
+def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, policy, run_main,
+                                                               change, message):
+  import gymnasium
+  import numpy as np
+
+  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
+  from mjx_flipper import checkpoint, drive, evaluation
+  good, fields = policy
+  bad = tmp_path / "bad.npz"
+  if change == "truncated":
+    data = good.read_bytes()
+    bad.write_bytes(data[: len(data) // 2])
+  else:
+    fields = dict(fields)
+    if change == "nan":
+      fields["states"] = np.array([0, 1])
+      fields["rows"] = np.full((2, 25), np.nan, np.float32)
+    else:
+      fields.update({k: np.array(v) for k, v in change.items()})
+    np.savez(bad, **fields)
+  rc, _, err = run_main(evaluation.main, "--checkpoint", bad, "--envs", "single-step",
+                        "--out", tmp_path / "e")
+  assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
+  rc, _, err = run_main(drive.main, "--checkpoint", bad, "--script", "forward 1s")
+  assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
+  with pytest.raises(checkpoint.CheckpointError, match=message):
+    gymnasium.make("FlipperStairs-v0", policy=str(bad))
