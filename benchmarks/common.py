@@ -11,7 +11,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count type.
+from mjx_flipper.cli import num_envs, positive_int, seed  # noqa: E402,F401  The scripts' count types.
 
 
 def versions() -> dict:

@@ -15,7 +15,6 @@ poses on the way, so it is an estimate, not a bound).
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import multiprocessing
 import sys
@@ -25,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
+from mjx_flipper import cli  # noqa: E402
 import numpy as np
 
 from mjx_flipper import heldout, sim, spec, task
@@ -100,11 +100,11 @@ def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
 
 
 if __name__ == "__main__":
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--stairs", type=common.positive_int, default=40, help="stairs per direction")
-  p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--front", type=float, default=45.0)
-  p.add_argument("--rear", type=float, default=45.0)
+  p.add_argument("--seed", type=common.seed, default=0)
+  p.add_argument("--front", type=cli.flipper_angle, default=45.0)
+  p.add_argument("--rear", type=cli.flipper_angle, default=45.0)
   p.add_argument("--any-pose", action="store_true",
                  help="a stair passes when any of the 25 fixed poses passes it")
   p.add_argument("--every-pose", action="store_true",

@@ -6,14 +6,13 @@ cumulative within a process).
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import common
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 
 from mjx_flipper import spec
 
@@ -37,8 +36,8 @@ print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
-  p.add_argument("--num-envs", type=common.positive_int, nargs="+", default=[4096, 16384])
+  p = cli.Parser()
+  p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[4096, 16384])
   p.add_argument("--specs", nargs="+", default=["tiny", "paper"], choices=tuple(spec.PRESETS))
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)

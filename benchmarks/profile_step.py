@@ -14,12 +14,11 @@ must also pass tests/test_robot.py.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import common
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
@@ -73,8 +72,8 @@ def data_for(mx: mjx.Model, data: mjx.Data) -> mjx.Data:
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
-  p.add_argument("--num-envs", type=common.positive_int, default=4096)
+  p = cli.Parser()
+  p.add_argument("--num-envs", type=common.num_envs, default=4096)
   p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()

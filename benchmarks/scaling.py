@@ -8,12 +8,11 @@ scaling efficiency against k = 1, and whether the Q-table replicas are bit-ident
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import common
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import numpy as np
 
@@ -21,7 +20,7 @@ from mjx_flipper import mjx_backend, spec, task
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--per-device", type=common.positive_int, default=8192)
   p.add_argument("--devices", type=common.positive_int, nargs="+", default=[1, len(jax.devices())])
   p.add_argument("--ticks", type=common.positive_int, default=20)

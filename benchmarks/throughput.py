@@ -10,12 +10,11 @@ DIR/throughput.png (log-x) and the --results table come at the end.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import common  # Also puts the project on sys.path.
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
@@ -89,9 +88,9 @@ def qupdate_only(cfg_spec, n, ticks) -> float:
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
-  p.add_argument("--num-envs", type=common.positive_int, nargs="+", default=[64])
+  p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[64])
   p.add_argument("--ticks", type=common.positive_int, default=50,
                  help="control ticks (20 steps each) timed")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))

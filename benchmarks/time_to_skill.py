@@ -52,7 +52,7 @@ def _climbable(rows, cache: Path):
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
-  p.add_argument("--num-envs", type=common.positive_int, default=4096)
+  p.add_argument("--num-envs", type=common.num_envs, default=4096)
   p.add_argument("--heldout-stairs", type=common.positive_int, default=64,
                  help="held-out stairs per direction")
   p.add_argument("--eval-every", type=common.positive_float, default=30.0, help="s of training between evals")

@@ -5,19 +5,18 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
 import common
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import throughput
 
 from mjx_flipper import spec
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--mjx-envs", type=common.positive_int, default=4096)
   p.add_argument("--cpu-envs", type=common.positive_int, default=256)
   p.add_argument("--ticks", type=common.positive_int, default=50)

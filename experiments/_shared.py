@@ -11,6 +11,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count type.
+from mjx_flipper.cli import num_envs as env_count  # noqa: E402,F401  Worlds at once.
 
 
 def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:

@@ -9,14 +9,13 @@ Each cell is one C MuJoCo run; the cells are independent and run on a thread poo
 
 from __future__ import annotations
 
-import argparse
 import csv
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import _shared
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import numpy as np
 
 
@@ -70,7 +69,7 @@ def heatmaps(rows, rises, treads, out: Path) -> None:
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--checkpoint", type=Path, default=None,
                  help="table to map (default: train a short one into --out)")

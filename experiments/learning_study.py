@@ -18,13 +18,12 @@ rerun after an interruption.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import time
 from pathlib import Path
 
 import _shared
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 
 # name -> extra train flags for a run of `episodes` episodes. All but the goal-bonus variant
 # keep the paper's reward (eqs. 3-5); all train on the mixed schedule.
@@ -51,11 +50,11 @@ PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 
 
 def main() -> None:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="cpu", choices=("mjx", "cpu"))
   p.add_argument("--physics-impl", default="auto", choices=("auto", "warp", "jax"))
-  p.add_argument("--num-envs", type=_shared.positive_int, default=None)
+  p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
                  help="held-out stairs per direction for the final ranking")

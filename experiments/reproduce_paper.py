@@ -13,12 +13,11 @@ stairs, climb and descend, fixed 45 deg vs auto, and writes to --out:
 
 from __future__ import annotations
 
-import argparse
 import csv
 from pathlib import Path
 
 import _shared
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 import numpy as np
 
 ENVS = ("single-step", "multi-step", "lidar")
@@ -60,11 +59,11 @@ def fig8(run_dirs, path: Path, block: int = 100) -> None:
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--seeds", type=_shared.positive_int, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
-  p.add_argument("--num-envs", type=_shared.positive_int, default=None)
+  p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
   p.add_argument("--out", type=Path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)

@@ -12,11 +12,10 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import _shared
-from mjx_flipper import outdir  # noqa: E402
+from mjx_flipper import cli, outdir  # noqa: E402
 
 
 def summarize(label, runs):
@@ -28,7 +27,7 @@ def summarize(label, runs):
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser()
+  p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
   p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))

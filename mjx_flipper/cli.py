@@ -22,6 +22,37 @@ def positive_int(text: str) -> int:
   return v
 
 
+MAX_SEED = 2**31 - 1  # JAX's PRNGKey takes a 32-bit seed without x64.
+MAX_ENVS = 2**20  # A million worlds: beyond one GPU's memory (65,536 measured), a typo.
+
+
+def seed(text: str) -> int:
+  """argparse type: a random seed in [0, 2**31)."""
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
+  if not 0 <= v <= MAX_SEED:
+    raise argparse.ArgumentTypeError(f"seed must be in [0, {MAX_SEED}], got {v}")
+  return v
+
+
+def num_envs(text: str) -> int:
+  """argparse type: worlds stepped at once, 1 .. MAX_ENVS."""
+  v = positive_int(text)
+  if v > MAX_ENVS:
+    raise argparse.ArgumentTypeError(f"at most {MAX_ENVS:,} worlds, got {v:,}")
+  return v
+
+
+def host_port(text: str) -> str:
+  """argparse type: HOST:PORT of a coordinator."""
+  host, sep, port = text.rpartition(":")
+  if not sep or not host or " " in host or not port.isdigit() or not 0 < int(port) < 65536:
+    raise argparse.ArgumentTypeError(f"expected HOST:PORT (port 1-65535), got {text!r}")
+  return text
+
+
 def rate(text: str) -> float:
   """argparse type: a transfer rate tau in [0, 1]."""
   try:
@@ -42,6 +73,13 @@ def _number(text: str, lo: float, hi: float, what: str, open_lo: bool = False) -
     raise argparse.ArgumentTypeError(f"{what} must be in {'(' if open_lo else '['}{lo}, {hi}], "
                                      f"got {v}")
   return v
+
+
+def flipper_angle(text: str) -> float:
+  """argparse type: a flipper angle (deg) inside the robot's joint range."""
+  from mjx_flipper import robot
+  lo, hi = robot.RobotConfig().flipper_range_deg
+  return _number(text, lo, hi, "flipper angle (deg)")
 
 
 def share(text: str) -> float:

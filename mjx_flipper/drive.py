@@ -26,6 +26,12 @@ COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
             "right": (0.0, -TURN), "stop": (0.0, 0.0)}
 
 
+MIN_STEP_S, MAX_STEP_S = 0.1, 3600.0  # One control tick; an hour, not a typo that never ends.
+PHYSICS_HZ = 200  # Steps per second of the robot's 5 ms time step (robot.RobotConfig.timestep).
+# Frame rates that divide the physics rate, so a video runs at the simulated time's pace.
+FPS_CHOICES = tuple(f for f in range(1, PHYSICS_HZ + 1) if PHYSICS_HZ % f == 0)
+
+
 class ScriptError(ValueError):
   pass
 
@@ -46,8 +52,9 @@ def parse_script(text: str) -> list[Segment]:
     if not m or m.group(1) not in COMMANDS:
       raise ScriptError(f"bad script step {part!r}: use e.g. 'forward 5s' with one of "
                         f"{', '.join(COMMANDS)}")
-    if float(m.group(2)) <= 0:
-      raise ScriptError(f"bad script step {part!r}: the duration must be more than 0 s")
+    if not MIN_STEP_S <= float(m.group(2)) <= MAX_STEP_S:
+      raise ScriptError(f"bad script step {part!r}: a step lasts {MIN_STEP_S:g} s (one control "
+                        f"tick) to {MAX_STEP_S:g} s")
     segments.append(Segment(m.group(1), float(m.group(2))))
   if not segments:
     raise ScriptError("the script is empty")
@@ -90,18 +97,19 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
     from mjx_flipper import video
     recorder = video.Recorder(cs.model, record, fps)
   control_dt = 0.1
-  frame_dt = 1.0 / fps
-  sub = max(1, round(frame_dt / cs.model.opt.timestep))
-  next_control = 0.0
+  dt = cs.model.opt.timestep
+  per_frame = max(1, round(1.0 / (fps * dt)))  # Physics steps between frames (fps divides it).
+  next_control, step = 0.0, 0
   try:
     for seg in segments:
       op.speed, op.yaw_rate = COMMANDS[seg.command]
-      for _ in range(int(round(seg.seconds * fps))):
+      for _ in range(round(seg.seconds / dt)):  # The script's own duration, whatever the fps.
         if cs.data.time >= next_control - 1e-9:
           cs.apply(op(cs.data.time, cs.measurement()))
           next_control += control_dt
-        cs.advance(sub)
-        if recorder:
+        cs.advance(1)
+        step += 1
+        if recorder and step % per_frame == 0:
           recorder.add(cs.data)
   except BaseException:
     if recorder:
@@ -172,7 +180,15 @@ def main(argv=None) -> int:
                  help="replace an existing --record file (only once the new video is complete)")
   a = p.parse_args(argv)
   try:
-    text = a.script_file.read_text() if a.script_file else a.script
+    if a.script and a.script_file:
+      raise ScriptError("give --script or --script-file, not both")
+    if a.record and a.fps not in FPS_CHOICES:
+      raise ScriptError(f"--fps {a.fps}: the video must divide the {PHYSICS_HZ} Hz physics; "
+                        f"use one of {', '.join(map(str, FPS_CHOICES))}")
+    try:
+      text = a.script_file.read_text() if a.script_file else a.script
+    except UnicodeDecodeError:
+      raise ScriptError(f"--script-file {a.script_file}: not a text file") from None
     segments = parse_script(text) if text is not None else None
     if a.record and segments is None:
       raise ScriptError("--record needs a --script (headless run)")

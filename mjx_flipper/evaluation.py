@@ -39,6 +39,7 @@ def _csv_list(choices):
 
 
 def parser():
+  from mjx_flipper import cli
   from mjx_flipper.cli import Parser, positive_int
   p = Parser(prog="python -m mjx_flipper.eval", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None,
@@ -47,7 +48,7 @@ def parser():
                  help=f"comma list of {', '.join(ENVS)}, heldout (default: the paper's three)")
   p.add_argument("--heldout-stairs", type=positive_int, default=40,
                  help="heldout: random stairs per direction (a stream training never draws)")
-  p.add_argument("--heldout-seed", type=int, default=0)
+  p.add_argument("--heldout-seed", type=cli.seed, default=0)
   p.add_argument("--tries", type=positive_int, default=3,
                  help="heldout: Boltzmann tries per stair for best-of-K and the oracle")
   p.add_argument("--directions", type=_csv_list(("climb", "descend")), default=("climb", "descend"))

@@ -29,13 +29,13 @@ CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "retu
 def parser() -> argparse.ArgumentParser:
   from mjx_flipper import randomize
   p = cli.Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
-  p.add_argument("--num-envs", type=cli.positive_int, default=64, help="worlds stepped in parallel")
+  p.add_argument("--num-envs", type=cli.num_envs, default=64, help="worlds stepped in parallel")
   p.add_argument("--episodes", type=cli.positive_int, default=1000,
                  help="stop once at least this many episodes completed (paper: 1000); envs "
                  "that finish in the same tick all count, so a run may end a few past it")
   p.add_argument("--steps", type=cli.positive_int, default=None,
                  help="stop after this many control ticks (0.1 s each) instead")
-  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--seed", type=cli.seed, default=0)
   p.add_argument("--schedule", choices=randomize.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
   p.add_argument("--terrain", choices=randomize.TERRAINS, default="random",
@@ -51,7 +51,7 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--threads", type=cli.positive_int, default=None, help="cpu backend threads")
   p.add_argument("--devices", type=cli.positive_int, default=None,
                  help="mjx backend: shard the envs over this many devices (default: all)")
-  p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+  p.add_argument("--coordinator", type=cli.host_port, default=None, metavar="HOST:PORT",
                  help="multi-host: jax.distributed coordinator address")
   p.add_argument("--num-processes", type=cli.positive_int, default=None)
   p.add_argument("--process-id", type=int, default=None)

@@ -63,12 +63,29 @@ def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
     (["--checkpoint", "{tmp}/no-such-run", "--script", "forward 1s"], "no such checkpoint"),
     (["--terrain", "{tmp}/mars.ply", "--script", "forward 1s", "--fixed"], "no such file"),
     (["--fixed", "--script", "forward 1s", "--record", "{tmp}/holiday.mp4"], "--overwrite"),
+    (["--fixed", "--script", "forward 0.001s"], "0.1 s"),
+    (["--fixed", "--script", "forward 99999999s"], "3600 s"),
+    (["--fixed", "--script", "forward 1s", "--script-file", "{tmp}/binary.txt"], "not both"),
+    (["--fixed", "--script-file", "{tmp}/binary.txt"], "not a text file"),
+    (["--fixed", "--script", "forward 1s", "--fps", "150", "--record", "{tmp}/new.mp4"],
+     "--fps 150"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
   from mjx_flipper import drive
   (tmp_path / "holiday.mp4").write_bytes(b"a user's own video")
+  (tmp_path / "binary.txt").write_bytes(b"\x89\xff\xfe\x00forward")
   rc, _, err = run_main(drive.main, *(a.format(tmp=tmp_path) for a in args))
   lines = [ln for ln in err.splitlines() if ln.strip() and "warp" not in ln]
   assert rc == 2 and len(lines) == 1 and message in lines[0], err
   assert (tmp_path / "holiday.mp4").read_bytes() == b"a user's own video"
-  assert sorted(p.name for p in tmp_path.iterdir()) == ["holiday.mp4"]
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["binary.txt", "holiday.mp4"]
+
+
+@pytest.mark.parametrize("fps", [1, 8, 20, 200])
+def test_a_script_runs_for_its_own_durations_at_any_frame_rate(fps):
+  from mjx_flipper import evaluation
+  stair = evaluation.stair_for("multi-step", "climb", 0)
+  cs, frames = drive.run_script(stair, drive.parse_script("forward 1.5s; left 0.5s"), None,
+                                None, fps)
+  assert cs.data.time == pytest.approx(2.0, abs=1e-9)
+  assert frames == 0  # Nothing recorded without --record.
