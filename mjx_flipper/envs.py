@@ -103,7 +103,15 @@ class Env:
     return State(data, geom_pos, ts, key, zero, obs, jnp.zeros(()), false, info)
 
   def step(self, state: State, action) -> State:
-    """Runs one decision with `action` (int32 in [0, 25)); auto-resets a finished world."""
+    """Runs one decision with `action` (an integer in [0, 25)); auto-resets a finished world.
+
+    Inside jit an action's value cannot raise, so one outside [0, 25) is clipped to it (99 ->
+    24, -1 -> 0), never remapped; a float action is refused when traced (its dtype is static).
+    """
+    if not jnp.issubdtype(jnp.asarray(action).dtype, jnp.integer):
+      raise TypeError(f"action must be an integer in [0, {self.n_actions}), got dtype "
+                      f"{jnp.asarray(action).dtype}")
+    action = jnp.clip(action, 0, self.n_actions - 1)
     cfg = self.cfg
     meas, _ = self._measure(state.data)
     start_x = meas.pos[:, 0]

@@ -35,6 +35,7 @@ from mjx_flipper import gl, measure, randomize, sim, spec, task, world
 from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
+TERRAINS = ("random", "single-step", "multi-step")  # `stairs_lib.preset` names.
 
 
 class FlipperStairsEnv(gymnasium.Env):
@@ -46,6 +47,8 @@ class FlipperStairsEnv(gymnasium.Env):
     if self.policy is not None:
       cfg = dataclasses.replace(cfg, state=self.policy.state_spec)
     self.cfg = cfg
+    if terrain not in TERRAINS:  # At make(), not at the first reset().
+      raise ValueError(f"terrain {terrain!r}: choose one of {', '.join(TERRAINS)}")
     self.terrain = terrain  # "random" (the training distribution) or a stairs preset name.
     self.render_mode = render_mode
     if render_mode == "rgb_array":
@@ -99,6 +102,11 @@ class FlipperStairsEnv(gymnasium.Env):
   def step(self, action):
     if self._sim is None:
       raise RuntimeError("call reset() before step()")
+    # An integer (Python or NumPy, 0-d arrays too) in [0, 25): no silent 2.7 -> 2 or "3" -> 3.
+    if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) and not (
+        isinstance(action, np.ndarray) and action.shape == () and
+        np.issubdtype(action.dtype, np.integer)):
+      raise TypeError(f"action must be an integer in [0, {spec.N_ACTIONS}), got {action!r}")
     action = int(action)
     if not self.action_space.contains(action):
       raise ValueError(f"action {action} is not in Discrete({spec.N_ACTIONS})")

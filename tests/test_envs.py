@@ -181,3 +181,22 @@ def test_gymnasium_env_climbs_a_low_step_and_ends_with_success():
   assert terminated and info["success"] and not info["tipped"], info
   rise = env._sim.stair.goal_height - env._sim.stair.start_height
   assert rise > 0.5 and float(env._sim.data.qpos[2]) - z0 > rise - 0.02  # It rose by the stair.
+
+
+@pytest.mark.parametrize("action, error", [(2.7, TypeError), ("3", TypeError), (True, TypeError),
+                                           (25, ValueError), (-1, ValueError)])
+def test_gymnasium_env_refuses_actions_that_are_not_one_of_the_25(action, error):
+  from mjx_flipper.gym import FlipperStairsEnv
+  env = FlipperStairsEnv(TINY)
+  env.reset(seed=0)
+  with pytest.raises(error):
+    env.step(action)
+  env.step(np.int64(12))  # NumPy integers are actions.
+
+
+def test_gymnasium_env_refuses_an_unknown_terrain_at_make():
+  import gymnasium
+
+  import mjx_flipper.gym  # noqa: F401
+  with pytest.raises(ValueError, match="random"):
+    gymnasium.make("FlipperStairs-v0", terrain="mars")
