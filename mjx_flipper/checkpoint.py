@@ -210,12 +210,28 @@ def _restore(run_dir: Path, step: int | None):
     mgr.close()
 
 
+def run_dir_of(path: Path) -> Path:
+  """The run directory a --checkpoint names: the run itself, its config.json, or one of its
+  checkpoints/<tick> dirs; anything else is a one-line CheckpointError naming `path`."""
+  path = Path(path)
+  if path.is_file():
+    if path.name == "config.json":
+      return path.parent
+    raise CheckpointError(f"{path}: a file, not a training run directory (or an exported "
+                          "policy .npz)")
+  if (path / "config.json").exists():
+    return path
+  if path.parent.name == "checkpoints" and (path.parent.parent / "config.json").exists():
+    return path.parent.parent
+  return path  # read_config then says it has no config.json, naming this path.
+
+
 def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   """The Q-table and its state spec from a run directory (newest checkpoint)."""
   path = Path(path)
   if not path.exists():
     raise CheckpointError(f"{path}: no such checkpoint")
-  run_dir = path if (path / "config.json").exists() else path.parent.parent
+  run_dir = run_dir_of(path)
   cfg = env_config_from(read_config(run_dir))
   train, _, _, _ = restore(run_dir)
   q = np.asarray(train.agent.q)
@@ -259,7 +275,7 @@ def check_robot(path: Path) -> None:
   """Refuses a table learned on another robot (e.g. the sphere-roller tracks) or sensor
   layout: its states and actions would mean other things on this one."""
   path = Path(path)
-  run_dir = path if (path / "config.json").exists() else path.parent.parent
+  run_dir = run_dir_of(path)
   _check_robot_config(path, read_config(run_dir)["env"]["world"]["robot"])
 
 

@@ -22,6 +22,17 @@ def positive_int(text: str) -> int:
   return v
 
 
+def count(text: str) -> int:
+  """argparse type: an integer 0 or more (0 switches the thing off)."""
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer 0 or more, got {text!r}") from None
+  if v < 0:
+    raise argparse.ArgumentTypeError(f"expected an integer 0 or more, got {v}")
+  return v
+
+
 MAX_SEED = 2**31 - 1  # JAX's PRNGKey takes a 32-bit seed without x64.
 MAX_ENVS = 2**20  # A million worlds: beyond one GPU's memory (65,536 measured), a typo.
 

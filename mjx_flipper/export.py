@@ -21,7 +21,7 @@ from mjx_flipper import checkpoint, cli
 def export(run: Path, out: Path) -> int:
   """Writes the policy of `run` to `out` (atomically); returns the number of rows kept."""
   q, st = checkpoint.load_table(run)
-  run_dir = run if (run / "config.json").exists() else run.parent.parent
+  run_dir = checkpoint.run_dir_of(run)
   config = checkpoint.read_config(run_dir)
   states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
   tmp = out.with_name(f".{out.name}.tmp")

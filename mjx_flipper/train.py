@@ -63,7 +63,7 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--init-from", type=Path, default=None, metavar="CKPT",
                  help="transfer RL (eq. 7): start from Q_t + tau * Q_s of this run's table")
   p.add_argument("--transfer-rate", type=cli.rate, default=0.5, metavar="TAU")
-  p.add_argument("--heldout-every", type=int, default=200, metavar="EPISODES",
+  p.add_argument("--heldout-every", type=cli.count, default=200, metavar="EPISODES",
                  help="log greedy success on held-out stairs to heldout.csv each this many "
                  "episodes (0: never)")
   p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
@@ -163,7 +163,8 @@ def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,
       for b in range(block, int(data["episode"].max()) + 1, block):
         ax.axvline(b, color="grey", lw=0.5, ls="--")
   ax.set(xlabel="episode", ylabel="decisions per episode", title="Learning curve")
-  ax.legend(loc="upper left" if data.size else "upper right")
+  if data.size:  # No episode finished yet: nothing to label.
+    ax.legend(loc="upper left")
   if heldout_csv is not None and heldout_csv.exists():
     ho = np.atleast_1d(np.genfromtxt(heldout_csv, delimiter=",", names=True))
     if ho.size:
@@ -182,8 +183,17 @@ def main(argv=None) -> int:
   if args.resume and args.init_from:
     print("error: --resume and --init-from exclude each other", file=sys.stderr)
     return 2
+  explicit = _explicit_flags(argv)
+  # Flags that would do nothing here are refused, not silently ignored.
+  useless = [("transfer_rate", not args.init_from, "--transfer-rate needs --init-from"),
+             ("process_id", not args.coordinator, "--process-id needs --coordinator and "
+              "--num-processes")]
+  for flag, idle, message in useless:
+    if flag in explicit and idle:
+      print(f"error: {message}", file=sys.stderr)
+      return 2
   try:
-    return _train(args, _explicit_flags(argv))
+    return _train(args, explicit)
   except SystemExit as e:
     if isinstance(e.code, str):
       print(e.code, file=sys.stderr)
@@ -294,6 +304,9 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule, terrain=args.terrain,
         world=world.WorldConfig(n_boxes=randomize.n_boxes_for(args.terrain))))
   backend_name = pick_backend(args.backend)
+  if backend_name == "cpu" and "physics_impl" in explicit and args.physics_impl != "auto":
+    raise SystemExit(f"error: --physics-impl {args.physics_impl} is for the mjx backend; this "
+                     "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
   impl = pick_impl(backend_name, args.physics_impl)
   q_source = None
   if args.init_from:

@@ -204,6 +204,9 @@ def main(argv=None) -> int:
   p.add_argument("--overwrite", action="store_true",
                  help="replace --out if it holds a previous output of this command")
   a = p.parse_args(argv)
+  if a.cloud is None and (a.flip_axes or a.translate):
+    print("error: --flip-axes and --translate transform a --cloud; give one", file=sys.stderr)
+    return 2
   try:
     check_out(a.out, a.overwrite)  # Before the work: a refused --out costs nothing.
     points = (scan.simulate_scan() if a.cloud is None

@@ -144,3 +144,11 @@ def test_malformed_clouds_are_one_clear_error(tmp_path, make, message):
   path = next(tmp_path.glob("c.*"))
   with pytest.raises(cloud_io.CloudError, match=message):
     cloud_io.read(path)
+
+
+@pytest.mark.parametrize("args", [("--flip-axes", "x,-z,y"), ("--translate", "0", "0", "1")])
+def test_transform_flags_without_a_cloud_are_refused(tmp_path, run_main, args):
+  from terrains import lidar
+  rc, _, err = run_main(lidar.main, *args, "--out", tmp_path / "t")
+  assert rc == 2 and "--cloud" in err and len(err.strip().splitlines()) == 1, err
+  assert not (tmp_path / "t").exists()

@@ -149,3 +149,19 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
   assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
   with pytest.raises(checkpoint.CheckpointError, match=message):
     gymnasium.make("FlipperStairs-v0", policy=str(bad))
+
+
+def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
+  from mjx_flipper import drive, evaluation
+  f = run_dir / "episodes.csv"
+  for main, args in ((evaluation.main, ("--envs", "single-step", "--out", tmp_path / "e")),
+                     (drive.main, ("--script", "forward 1s")),
+                     (train.main, (*TRAIN, "--out", tmp_path / "r"))):
+    flag = "--init-from" if main is train.main else "--checkpoint"
+    rc, _, err = run_main(main, flag, f, *args)
+    assert rc == 2 and f"{f}: a file, not a training run" in err, err
+  # Its config.json or one of its checkpoints/<tick> dirs name the run itself.
+  from mjx_flipper import checkpoint
+  tick = next(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+  assert checkpoint.run_dir_of(run_dir / "config.json") == run_dir
+  assert checkpoint.run_dir_of(tick) == run_dir

@@ -92,6 +92,13 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     (["--out", "{tmp}/a-file/run"], "cannot create output dir"),
     (["--resume", "{tmp}/no-such-run"], "no such run directory"),
     (["--resume", "{tmp}/empty-dir"], "no config.json"),
+    (["--transfer-rate", "0.3"], "needs --init-from"),
+    (["--process-id", "1"], "--coordinator"),
+    (["--heldout-every", "-5"], "0 or more"),
+    (["--backend", "cpu", "--physics-impl", "warp", "--out", "{tmp}/r"], "mjx backend"),
+    (["--seed", "100000000000000000000000"], "seed must be"),
+    (["--num-envs", "100000000"], "at most"),
+    (["--coordinator", "not a host", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
 ])
 def test_bad_flags_give_one_line_and_exit_2(args, message, tmp_path, run_main):
   from mjx_flipper import train
