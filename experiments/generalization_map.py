@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -75,11 +76,18 @@ def main(argv=None) -> int:
                  help="table to map (default: train a short one into --out)")
   p.add_argument("--out", type=Path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
-  outdir.claim_or_exit(a.out, "experiments/generalization_map")
   from mjx_flipper import evaluation as eval_lib
-  ckpt = a.checkpoint or _shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
-                                           8 if a.quick else 64, ["--schedule", "mixed"])
-  table = eval_lib.load_table(ckpt)
+  table = None
+  if a.checkpoint is not None:  # A bad table is refused before --out is made.
+    try:
+      table = eval_lib.load_table(a.checkpoint)
+    except eval_lib.EvalError as e:
+      print(f"error: {e}", file=sys.stderr)
+      return 2
+  outdir.claim_or_exit(a.out, "experiments/generalization_map")
+  if table is None:
+    table = eval_lib.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
+                                                  8 if a.quick else 64, ["--schedule", "mixed"]))
   rises = list(np.round(np.linspace(0.0, 0.35, 3 if a.quick else 8), 3))
   treads = list(np.round(np.linspace(0.12, 0.35, 3 if a.quick else 8), 3))
   cells = [(r, t, d, pol, table) for r in rises for t in treads for d in ("climb", "descend")

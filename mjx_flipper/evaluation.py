@@ -90,12 +90,23 @@ def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False)
                     "to replace them or choose another --out")
   if out.exists() and not out.is_dir():
     raise EvalError(f"--out {out} exists and is not a directory")
+  parent = out.absolute()
+  while not parent.exists():
+    parent = parent.parent
+  if not parent.is_dir() or not os.access(parent, os.W_OK):
+    raise EvalError(f"--out {out}: cannot create or write it ({parent} is not a writable dir)")
+
+
+def _make_out(out: Path) -> None:
+  """Creates --out once every input passed, and locks it for this process."""
   try:
     out.mkdir(parents=True, exist_ok=True)
   except OSError as e:
     raise EvalError(f"--out {out}: cannot create it ({e.strerror})") from None
-  if not os.access(out, os.W_OK):
-    raise EvalError(f"--out {out} is not writable")
+  try:  # Two evals into one --out would lose one's results.
+    outdir.lock(out, "eval")
+  except SystemExit as e:
+    raise EvalError(str(e.code).removeprefix("error: ")) from None
 
 
 def newest_run(root: Path = Path("runs")) -> Path:
@@ -269,15 +280,15 @@ def main(argv=None) -> int:
                       for p in args.policies for k in range(args.seeds))
     # Before any run: a bad --out must not cost the results, nor an eval an earlier one's.
     _check_out(args.out, writes, args.overwrite)
-    try:  # Two evals into one --out would lose one's results.
-      outdir.lock(args.out, "eval")
-    except SystemExit as e:
-      raise EvalError(str(e.code).removeprefix("error: ")) from None
     if "lidar" in envs:
       lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
     table = None
     if "auto" in args.policies or "heldout" in envs:
-      table = load_table(args.checkpoint or newest_run())
+      run = args.checkpoint or newest_run()
+      if args.checkpoint is None:
+        print(f"evaluating the newest run, {run} (pass --checkpoint DIR for another)")
+      table = load_table(run)
+    _make_out(args.out)  # Only now: a refused command leaves no empty --out behind.
     if "heldout" in envs:
       from mjx_flipper import heldout
       print(heldout.write(heldout.evaluate(table, args.heldout_stairs, args.heldout_seed,

@@ -199,6 +199,14 @@ def main(argv=None) -> int:
       print(e.code, file=sys.stderr)
       return 2
     raise
+  except KeyboardInterrupt:
+    # Checkpoints are atomic and a resume redoes the episodes after the last one: nothing is
+    # lost, so one line with the way back instead of a traceback.
+    where = getattr(args, "run_dir", None)
+    where = where if where is not None and (where / "config.json").exists() else None
+    print("\ninterrupted" + (f"; continue with: python -m mjx_flipper.train --resume {where}"
+                             if where else ""), file=sys.stderr)
+    return 130
 
 
 # config.json's run fields that must be there (the rest may be null or absent: older runs).
@@ -342,6 +350,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   else:
     out = args.out or Path("runs") / "multi-host"
     out.mkdir(parents=True, exist_ok=True)
+  args.run_dir = out  # For the line a Ctrl-C prints.
   lock = outdir.lock(out, "train") if primary else None
   try:
     if primary and not args.resume and any(p.name != ".lock" for p in out.iterdir()):

@@ -421,3 +421,32 @@ def test_lidar_out_through_a_symlink_writes_where_it_points(tmp_path):
   assert res.returncode == 0, res.stderr[-1500:]
   assert link.is_symlink() and (target / "terrain.json").read_text() == first
   assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]  # Nothing left over.
+
+
+def test_ctrl_c_during_training_is_one_line_with_the_resume_command(tmp_path):
+  import signal
+  import time
+  out = tmp_path / "run"
+  proc = subprocess.Popen([sys.executable, "-m", "mjx_flipper.train", *TRAIN[:4], "--steps",
+                           "100000", "--state-spec", "tiny", "--no-progress", "--out", str(out)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+  deadline = time.time() + 300
+  while not (out / "episodes.csv").exists() and time.time() < deadline:
+    time.sleep(0.2)
+  time.sleep(2.0)  # Training now.
+  proc.send_signal(signal.SIGINT)
+  _, err = proc.communicate(timeout=120)
+  lines = [ln for ln in err.splitlines() if ln.strip()]
+  assert proc.returncode == 130, err[-1500:]
+  assert len(lines) == 1 and f"--resume {out}" in lines[0], err[-1500:]
+  assert (out / "config.json").is_file()
+
+
+@pytest.mark.parametrize("script, args, words", [
+    ("experiments/generalization_map.py", ("--checkpoint", "no-such-run"), ("no such checkpoint",)),
+    ("experiments/reproduce_paper.py", ("--backend", "quantum"), ("quantum",)),
+])
+def test_refused_experiments_leave_no_out_dir(tmp_path, script, args, words):
+  _refused(_run(script, *args, "--out", str(tmp_path / "o"), cwd=tmp_path), *words)
+  assert list(tmp_path.iterdir()) == []

@@ -162,3 +162,17 @@ def test_mjx_and_c_mujoco_take_the_same_decisions_on_a_step_that_changes_them():
   # The final decision of the learner closes the episode; compare the decisions before it.
   assert mjx_actions[: len(c_actions)] == c_actions[: len(mjx_actions)]
   assert abs(len(mjx_actions) - len(c_actions)) <= 1
+
+
+@pytest.mark.parametrize("args", [
+    ("--checkpoint", "{tmp}/no-such-run", "--envs", "single-step"),
+    ("--checkpoint", "{tmp}/bad.npz", "--envs", "single-step"),
+    ("--envs", "lidar", "--policies", "fixed", "--cloud", "{tmp}/empty.xyz"),
+])
+def test_a_refused_eval_leaves_no_out_dir_behind(tmp_path, run_main, args):
+  (tmp_path / "bad.npz").write_bytes(b"not a zip")
+  (tmp_path / "empty.xyz").write_text("")
+  rc, _, err = run_main(eval_lib.main, *(a.format(tmp=tmp_path) for a in args),
+                        "--out", tmp_path / "new" / "e")
+  assert rc == 2, err
+  assert not (tmp_path / "new").exists()
