@@ -149,9 +149,17 @@ def evaluate(table, n_per_direction: int, seed: int = 0, tries: int = 3,
     q = np.asarray(q)
     visited = np.flatnonzero(np.any(q != 0, axis=1))
     q = checkpoint.SparseTable(visited, q[visited], st.n_states)
+  import sys
+
+  from tqdm import tqdm
   rows = stairs(n_per_direction, seed)
+  n_procs = processes or multiprocessing.cpu_count()
+  print(f"held-out suite: {len(rows)} stairs x {len(POLICIES)} policies on {n_procs} processes "
+        "(C MuJoCo)", flush=True)
   with _pool(processes, ((q, st),)) as pool:
-    results = pool.map(run_stair, [(r, tries) for r in rows])
+    # A bar where someone watches (minutes on 2 cores), nothing in logs and pipes.
+    results = list(tqdm(pool.imap(run_stair, [(r, tries) for r in rows]), total=len(rows),
+                        desc="held-out stairs", unit="stair", disable=not sys.stderr.isatty()))
   return [dict(direction=d, rise=round(r, 4), tread=round(t, 4), slope=round(slope_deg(r, t), 1),
                **res) for (d, r, t), res in zip(rows, results)]
 

@@ -494,7 +494,9 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     bar.set_postfix(success=f"{np.mean(successes) if successes else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
     if probe is not None and done_eps >= next_probe:
+      bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
       rate = probe.success(carry.train.agent.q)
+      bar.set_description(None)
       with heldout_csv.open("a") as f:
         f.write(f"{done_eps},{rate:.4f},{probe.n},{time.perf_counter() - start:.1f}\n")
       next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
@@ -504,6 +506,8 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   bar.close()
   wall = time.perf_counter() - start
+  if not args.no_progress:
+    print("saving the last checkpoint and learning_curve.png ...", flush=True)
   if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it already.
     checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                     backend.physics_state(carry))

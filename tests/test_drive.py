@@ -69,6 +69,7 @@ def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
     (["--fixed", "--script-file", "{tmp}/binary.txt"], "not a text file"),
     (["--fixed", "--script", "forward 1s", "--fps", "150", "--record", "{tmp}/new.mp4"],
      "--fps 150"),
+    (["--fixed", "--script", "forward 1s", "--record", "/proc/self/run.mp4"], "cannot write"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
   from mjx_flipper import drive
