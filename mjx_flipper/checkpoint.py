@@ -39,6 +39,9 @@ def env_config_from(d: dict) -> task.EnvConfig:
   _register_checks()
   if not isinstance(d, dict) or "env" not in d:
     raise schema.SchemaError("env: missing")
+  for section in ("state", "reward", "q", "world"):  # What every run has saved.
+    if isinstance(d["env"], dict) and section not in d["env"]:
+      raise schema.SchemaError(f"env.{section}: missing")
   return schema.decode(task.EnvConfig, d["env"], "env")
 
 

@@ -74,12 +74,15 @@ def n_boxes_for(terrain: str) -> int:
 
 def box_centers(stair: task.Stairs, n_boxes: int):
   """Stair box centres (n, n_boxes, 3), as `terrains.stairs.Stair.box_centers` in JAX."""
-  i = jnp.minimum(jnp.arange(n_boxes)[None, :], stair.n_steps[:, None] - 1)
+  box = jnp.arange(n_boxes)[None, :]
+  i = jnp.minimum(box, stair.n_steps[:, None] - 1)
   edges = i * stair.tread[:, None]
   climb = stair.direction[:, None] == task.CLIMB
   tops = jnp.where(climb, (i + 1), stair.n_steps[:, None] - i) * stair.rise[:, None]
   x = edges + jnp.where(climb, 0.5, -0.5) * stairs_lib.BOX_LENGTH
-  return jnp.stack([x, jnp.zeros_like(x), tops - stairs_lib.BOX_HEIGHT / 2], axis=-1)
+  centers = jnp.stack([x, jnp.zeros_like(x), tops - stairs_lib.BOX_HEIGHT / 2], axis=-1)
+  parked = (box >= stair.n_steps[:, None])[..., None]  # One box per step, as in C.
+  return jnp.where(parked, jnp.asarray(stairs_lib.PARKED_BOX, centers.dtype), centers)
 
 
 def stair_model(mx, geom_pos):

@@ -1,23 +1,28 @@
 """The crawler rescue robot: chassis, two main tracks, four flippers, sensors.
 
-Built with `mujoco.MjSpec` so the very same model compiles for C MuJoCo and MJX.
+Built with `mujoco.MjSpec` so the very same model compiles for C MuJoCo and MJX. The robot is
+the TRADR / NIFTi UGV (BlueBotics Absolem, ~35 kg): its figures come from CTU's validated
+Gazebo model (osrf/subt, submitted_models/ctu_cras_norlab_absolem_sensor_config_1:
+urdf/nifti_robot.xacro and specifications.md), each named at its field in `RobotConfig`.
 
-Design choices (measured on MuJoCo/MJX 3.17, see tests/test_robot.py):
-  * Tracks are continuous belts by surface velocity (geom `surfacevel`), the mechanism of the
-    paper's simulator (Webots' Track node sets a surface velocity on the track's contacts): each
-    straight run is ONE capsule fixed to the chassis or to a flipper whose surface moves along
-    its axis, and each flipper tip carries a sphere whose surface turns about the tip axle, so a
-    nosing touching the tip is driven the way a belt wrapping a sprocket drives it (a capsule's
-    rounded end alone drives at v sin(angle), zero at the very front). No extra dofs: 10 in all
-    (free base + 4 flipper hinges), against 44 for the sphere-roller tracks this replaces.
-  * Only track geoms and four bumpers collide, and only with the terrain (robot contype 2 /
+Design choices (physics v3; measured on MuJoCo/MJX 3.17, see tests/test_robot.py and the
+capability map in benchmarks/RESULTS.md):
+  * Belts drive like belts: each straight run (main tracks, flippers) is ONE capsule whose
+    surface moves along its axis (geom `surfacevel`, the mechanism of the paper's Webots Track
+    node). A contact under the belt is driven in full, one square to it (a face met by the
+    belt's rounded end) not at all, as in Webots; the flat robot cannot climb a face by
+    friction. No extra dofs: 10 in all (free base + 4 flipper hinges).
+  * The flipper belt has the main track's radius, so the two meet flush at the axle: a thinner
+    belt left the track's end cap proud of it, and a nosing sliding down a raised flipper
+    lodged there (raised flippers then stalled on 0.10 m steps).
+  * Only belts and four hull bumpers collide, and only with the terrain (robot contype 2 /
     conaffinity 1, terrain 1 / 2): MJX-JAX has no broadphase, so every allowed pair costs.
-  * Most of the chassis mass sits at axle height (batteries and motors low in the hull, as real
-    crawlers are built): with the mass at the hull's centre, fixed 45/45 flippers reared at every
-    nosing of a 0.16/0.28 m building stair and fell back, which the paper's fixed robot did not.
-  * Friction 1.0, rubber on concrete: 2.0 with continuous tracks climbed 59 deg stairs, which no
-    real crawler of this size does.
-  * Newton solver, implicitfast integrator and dt 5 ms: float32 MJX stays finite.
+    The robot's geoms outrank the terrain's (priority), so each contact has the belt's
+    friction, 0.8: rubber sliding on concrete.
+  * Flippers as strong and as fast as Absolem's (20 Nm, pi/4 rad/s): they support the robot
+    but cannot lift it onto all four, and a scripted climb cannot jack it up a wall.
+  * Newton solver iterated to convergence (outcomes equal at 10 and 50 iterations),
+    implicitfast integrator, dt 5 ms: float32 MJX stays finite.
   * Flipper angle convention: 0 rad = flipper horizontal, positive = tip raised. The front hinge
     axis is -y and the rear +y so that the same sign raises both tips.
 """
@@ -41,7 +46,6 @@ REAR_FLIPPERS = FLIPPERS[2:]
 TRACK_GEOMS = (
     ("track_l", True), ("track_r", False),
     *((f"{f}_belt", f.endswith("l")) for f in FLIPPERS),
-    *((f"{f}_tip", f.endswith("l")) for f in FLIPPERS),
 )
 TRACK_GEOM_NAMES = tuple(g[0] for g in TRACK_GEOMS)
 # Rangefinders: name, site position in the base frame (m), direction (pitch of the ray, deg;
@@ -71,34 +75,52 @@ TERRAIN_CONTYPE, TERRAIN_CONAFFINITY = 1, 2
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-  """Dimensions, masses and gains of the crawler (SI units)."""
+  """Dimensions, masses and gains of the crawler (SI units), after the TRADR / NIFTi UGV
+  (BlueBotics Absolem; CTU's Gazebo model, osrf/subt submitted_models/
+  ctu_cras_norlab_absolem_sensor_config_1: urdf/nifti_robot.xacro and specifications.md)."""
 
-  chassis_length: float = 0.65
-  chassis_width: float = 0.30  # Between the tracks; with tracks and flippers ~0.52 m overall.
-  chassis_height: float = 0.16
-  chassis_mass: float = 28.0  # kg; with tracks and flippers the robot weighs ~33 kg.
-  # Height of the chassis' centre of mass above the hull's centre: at the track axles.
-  chassis_com_z: float = -0.06
-  track_y: float = 0.19  # Lateral offset of the main tracks.
-  flipper_y: float = 0.26  # Flippers run outside the main tracks.
-  track_radius: float = 0.06  # Main track: half its height, the sprockets' radius.
-  track_mass: float = 1.0  # Per main track.
-  flipper_length: float = 0.35
-  flipper_radius: float = 0.045  # Flipper belt.
-  flipper_tip_radius: float = 0.05  # Tip sprocket; just proud of the belt so it meets nosings.
+  # Hull: the 0.50 m axle spacing plus a track radius at each end; 0.30 m between the tracks
+  # (Absolem: track centres 0.397 m apart, tracks 0.097 m wide); 0.14 m tall (body 0.139 m).
+  chassis_length: float = 0.678
+  chassis_width: float = 0.30
+  chassis_height: float = 0.14
+  # Absolem's axles sit 0.0995 m under its body's centre (ground clearance 0.12 m).
+  axle_below_hull: float = 0.10
+  # Absolem: ~35 kg in all (its model's parts: body 16, battery 2.7, sensors 4.3, tracks
+  # 2 x 6.06, flippers 4 x 0.75 kg): 20 kg of hull and payload, 12 kg of tracks, 3 of flippers.
+  chassis_mass: float = 20.0
+  # Its body's centre of mass is 0.024 m above the body's centre, the battery below it, the
+  # sensor mast above: at the hull's centre, 0.19 m above the ground (0.15 m for the robot).
+  chassis_com_z: float = 0.0
+  track_y: float = 0.1985  # Absolem: main track centres 0.397 m apart.
+  flipper_y: float = 0.272  # Absolem: 0.594 m over the 0.05 m wide flippers.
+  track_radius: float = 0.089  # Absolem's track wheel radius (also the axle height).
+  track_mass: float = 6.0  # Absolem: 6.06 kg per main track (motors and sprockets in it).
+  flipper_length: float = 0.33  # Absolem: axle to tip pulley.
+  # Absolem's flipper pulleys taper from the track wheel's 0.089 m at the axle to 0.029 m at
+  # the tip; one capsule of the axle's radius keeps the belt flush with the main track where
+  # they meet (a thinner belt left a notch there that stalled raised flippers on low steps).
+  flipper_radius: float = 0.089
   bumper_radius: float = 0.04
-  flipper_mass: float = 1.0
-  friction: float = 1.0  # Rubber track on concrete.
-  flipper_kp: float = 1500.0  # Nm/rad.
-  # Enough for two flippers to lift the robot (33 kg at 0.35 m is ~115 Nm), not to launch it:
-  # at 400 Nm a -40/-40 action threw the robot into the air.
-  flipper_torque: float = 150.0  # Nm at most per flipper.
-  flipper_damping: float = 100.0  # Nm s/rad: caps the flipper speed near 1.5 rad/s.
+  flipper_mass: float = 0.75  # Absolem: 0.75 kg per flipper.
+  # Rubber belt on concrete slides at 0.6-0.85 (static ~1.0); Absolem's model uses 0.7, CTU's
+  # MARV 0.8 along the belt. At 1.0 with an uncapped belt the robot climbed faces by friction.
+  friction: float = 0.8
+  hull_friction: float = 0.5  # The hull's bumpers: aluminium on concrete, ~0.5.
+  flipper_kp: float = 1500.0  # Nm/rad: a stiff position servo, limited by the two below.
+  # Absolem's flipper effort limit (its model's joint effort 20 Nm): enough to support the
+  # robot on its flippers, not to lift it onto all four (4 x 86 N at 0.25 m is 22 Nm each).
+  flipper_torque: float = 20.0
+  # Absolem's flippers turn at pi/4 rad/s at most: 20 Nm / 25.5 Nm s/rad.
+  flipper_damping: float = 25.5
   flipper_range_deg: tuple[float, float] = (-70.0, 90.0)
   timestep: float = 0.005
-  # Newton 4/4 (sphere-roller robot: 119 of 120 fixed-flipper stair outcomes of 6/6).
-  solver_iterations: int = 4
-  ls_iterations: int = 4
+  # Newton to convergence: the outcomes at 10 iterations equal those at 50 with tolerance
+  # 1e-10 on 40 of 40 (stair, pose) pairs (at 4: 39 of 40; tests/test_robot.py); converged
+  # steps take 1-3 iterations, so the cap costs only where contacts change.
+  solver_iterations: int = 10
+  ls_iterations: int = 10
+  solver_tolerance: float = 1e-8  # MuJoCo's default.
 
   @property
   def axle_x(self) -> float:
@@ -108,7 +130,7 @@ class RobotConfig:
   @property
   def axle_z(self) -> float:
     """Height of the track axles in the base frame."""
-    return -self.chassis_height / 2 + 0.02
+    return -self.axle_below_hull
 
 
 def track_surfacevel(speed_left: float, speed_right: float,
@@ -116,15 +138,12 @@ def track_surfacevel(speed_left: float, speed_right: float,
   """`geom_surfacevel` rows (len(TRACK_GEOMS), 6) for belt speeds of the two sides (m/s).
 
   Belts (capsules along their local z, which points at the robot's front or at the flipper
-  tip) move their surface backwards; tip sprockets turn about their local y, which is the
-  robot's +y, at speed / radius, so their front moves down and their rear up, as a belt does.
+  tip) move their surface backwards along their axis, their rounded ends included.
   """
   rows = np.zeros((len(TRACK_GEOMS), 6))
   for i, (name, left) in enumerate(TRACK_GEOMS):
     v = speed_left if left else speed_right
-    if name.endswith("_tip"):
-      rows[i, 4] = v / cfg.flipper_tip_radius
-    elif name.startswith(FRONT_FLIPPERS) or name.startswith("track"):
+    if name.startswith(FRONT_FLIPPERS) or name.startswith("track"):
       rows[i, 2] = -v  # Local z points forward (to the tip): the surface runs back.
     else:
       rows[i, 2] = v  # Rear flippers: local z points back, to the tip.
@@ -151,9 +170,16 @@ _Z_FORWARD = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
 _Z_BACKWARD = [np.cos(np.pi / 4), 0.0, -np.sin(np.pi / 4), 0.0]
 
 
+# The robot's geoms outrank the terrain's (priority 1 against 0): a contact takes the robot's
+# friction, which is the pair's (rubber belt or aluminium hull on concrete). Without it MuJoCo
+# takes the larger of the two, the terrain's default 1.0, whatever the belt's value.
+ROBOT_PRIORITY = 1
+
+
 def _add_track_geom(body, name: str, cfg: RobotConfig, **kw):
   body.add_geom(name=name, contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, condim=3,
-                friction=[cfg.friction, 0.005, 0.0001], rgba=[0.15, 0.15, 0.15, 1], **kw)
+                priority=ROBOT_PRIORITY, friction=[cfg.friction, 0.005, 0.0001],
+                rgba=[0.15, 0.15, 0.15, 1], **kw)
 
 
 def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = DRIVE_SPEED) -> None:
@@ -176,7 +202,8 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = DRIVE_SPEED)
       base.add_geom(
           type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.bumper_radius, 0, 0], mass=0.0,
           pos=[x, y, half_h - cfg.bumper_radius], contype=ROBOT_CONTYPE,
-          conaffinity=ROBOT_CONAFFINITY, condim=3, friction=[0.6, 0.005, 0.0001],
+          conaffinity=ROBOT_CONAFFINITY, condim=3, priority=ROBOT_PRIORITY,
+          friction=[cfg.hull_friction, 0.005, 0.0001],
           rgba=[0.8, 0.45, 0.1, 1])
   for name, side, sign, tilt in RANGEFINDERS:
     pos, quat = _rangefinder_frame(side, sign, tilt, cfg)
@@ -200,9 +227,6 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = DRIVE_SPEED)
     _add_track_geom(flipper, f"{name}_belt", cfg, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                     size=[cfg.flipper_radius, half, 0], pos=[sign * half, 0, 0],
                     quat=_Z_FORWARD if front else _Z_BACKWARD, mass=cfg.flipper_mass)
-    _add_track_geom(flipper, f"{name}_tip", cfg, type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                    size=[cfg.flipper_tip_radius, 0, 0], pos=[sign * cfg.flipper_length, 0, 0],
-                    mass=0.0)
 
   sv = track_surfacevel(speed, speed, cfg)
   for row, name in zip(sv, TRACK_GEOM_NAMES):

@@ -49,6 +49,7 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
   spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL  # Elliptic cones were 6x slower in MJX.
   spec.option.iterations = rc.solver_iterations
   spec.option.ls_iterations = rc.ls_iterations
+  spec.option.tolerance = rc.solver_tolerance
   # MJX rangefinders crash on a model without any material; this one also colours the stairs.
   spec.add_material(name="stair", rgba=[0.6, 0.6, 0.65, 1])
   spec.add_material(name="floor", rgba=[0.35, 0.4, 0.35, 1])

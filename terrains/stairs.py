@@ -25,14 +25,19 @@ BOX_LENGTH = 4.0  # Long enough to hold the start landing and the goal landing.
 BOX_WIDTH = 3.0
 BOX_HEIGHT = 3.0  # Reaches below the floor for every top height used here (<= 2.1 m).
 
+# Where boxes a stair does not use wait: far behind the start and below the floor, out of every
+# contact and every rangefinder's reach.
+PARKED_BOX = (-100.0, 0.0, -10.0 - BOX_HEIGHT / 2)
+
 # Paper's training distribution (method section): rise U(0, 0.3) m, tread U(0.15, 0.2) m.
 RANDOM_RISE = (0.0, 0.3)
 RANDOM_TREAD = (0.15, 0.2)
 RANDOM_STEPS = 5
 
-# Found by a sweep of single steps 0.18-0.30 m (C MuJoCo, default robot): with both flipper
-# pairs fixed at 45 deg the robot stalls at the edge from 0.18 to 0.24 m and flips backwards
-# above; the scripted sequence of tests/test_robot.py (front +40, then rear -40) climbs all.
+# As the paper chose its step: one the 45/45 robot cannot climb. Physics v3 capability map
+# (benchmarks/RESULTS.md): 45/45 climbs 0.10 m and fails 0.15 m and above (0.22 and 0.24 m from
+# every start of tests/test_robot.py); raised front flippers (40/0) climb up to 0.30 m and the
+# scripted front-up / rear-push sequence up to 0.40 m.
 SINGLE_STEP_RISE = 0.22
 # A building stair (rise 0.16 m, tread 0.28 m: 29.7 deg), five steps.
 MULTI_STEP = dict(n_steps=5, rise=0.16, tread=0.28)
@@ -78,10 +83,14 @@ class Stair:
     return float(self.edges[-1])
 
   def box_centers(self) -> np.ndarray:
-    """Centres of the boxes (n_boxes, 3), for `geom_pos`."""
+    """Centres of the boxes (n_boxes, 3), for `geom_pos`: one box per step; the boxes past the
+    last step are parked far from the robot (stacked copies of the last box generated every
+    contact once per copy, which flipped borderline outcomes)."""
     offset = BOX_LENGTH / 2 if self.direction == "climb" else -BOX_LENGTH / 2
-    return np.stack(
+    centers = np.stack(
         [self.edges + offset, np.zeros_like(self.edges), self.tops - BOX_HEIGHT / 2], axis=1)
+    centers[self.n_steps:] = PARKED_BOX
+    return centers
 
   def height_at(self, x: np.ndarray | float) -> np.ndarray:
     """Terrain height under x (the highest box covering x, or the floor)."""

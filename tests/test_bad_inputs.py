@@ -245,8 +245,7 @@ def test_refused_commands_leave_nothing_behind(tmp_path):
 
 def test_episodes_csv_is_lf_only_and_byte_identical_across_resume(tmp_path):
   a, b = tmp_path / "a", tmp_path / "b"
-  base = ("--backend", "cpu", "--num-envs", "2", "--state-spec", "tiny", "--no-progress",
-          "--terrain", "single-step")
+  base = ("--backend", "cpu", "--num-envs", "4", "--state-spec", "tiny", "--no-progress")
   assert _run("mjx_flipper.train", *base, "--steps", "160", "--out", str(a)).returncode == 0
   assert _run("mjx_flipper.train", *base, "--steps", "80", "--checkpoint-every", "1",
               "--out", str(b)).returncode == 0
@@ -287,7 +286,7 @@ def test_eval_never_replaces_an_earlier_result_unasked(tmp_path, run_dir):
 @pytest.mark.parametrize("args, words", [
     (("--fps", "0"), ("--fps",)), (("--fps", "-5"), ("--fps",)),
     (("--script", "forward 1s", "--record", "x.txt"), ("mp4",)),
-    (("--script", "forward 0s"), ("more than 0",)),
+    (("--script", "forward 0s"), ("0.1 s",)),
     ((), ("--script",)),  # The viewer without a display.
 ])
 def test_drive_refuses_bad_flags_in_one_line(tmp_path, args, words):

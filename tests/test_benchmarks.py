@@ -79,11 +79,11 @@ def test_best_pose_per_slope_bin_is_counted_beside_the_table(tmp_path):
 
 
 def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
-  # Two poses of the 25: flat flippers climb the paper's single step, both reaching down
-  # (-40/-40) do not; both descend it.
-  monkeypatch.setattr(fixed_baseline, "POSES", [(0.0, 0.0), (-40.0, -40.0)])
+  # Two poses of the 25: front flippers up (40/0) climb the paper's 0.22 m single step, flat
+  # flippers (0/0) do not (their belt ends square to the face do not drive); both descend it.
+  monkeypatch.setattr(fixed_baseline, "POSES", [(40.0, 0.0), (0.0, 0.0)])
   out = fixed_baseline.poses_on_terrains(["single-step"])
-  assert out == {"single-step climb": ["0/0"], "single-step descend": ["0/0", "-40/-40"]}
+  assert out == {"single-step climb": ["40/0"], "single-step descend": ["40/0", "0/0"]}
 
 
 def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, monkeypatch):

@@ -28,14 +28,13 @@ def test_angular_velocity_metrics_match_hand_computation():
 
 
 def rule_table(st=spec.TINY):
-  """A known good rule: front flippers up (+20/0) when level, rear pushes (0/-40) when the
-  nose is up 10 deg or more. (At +40 the continuous-track robot stands on its front flippers
-  before a 0.16 m riser and stalls.)"""
+  """A known good rule: front flippers up (40/0) when level, to meet a step's edge; flat (0/0)
+  once the nose is up 10 deg or more, for the longest footprint over the nosing."""
   q = np.zeros((st.n_states, spec.N_ACTIONS), np.float32)
   pitch_feature = len(st.rangefinders) + 1
   for idx, digits in enumerate(itertools.product(*[range(r) for r in st.radices])):
     nose_up = digits[pitch_feature] >= 5
-    q[idx, spec.action_of(0.0, -40.0) if nose_up else spec.action_of(20.0, 0.0)] = 1.0
+    q[idx, spec.action_of(0.0, 0.0) if nose_up else spec.action_of(40.0, 0.0)] = 1.0
   return q
 
 
@@ -148,9 +147,9 @@ def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
 @pytest.mark.slow
 def test_mjx_and_c_mujoco_take_the_same_decisions_on_a_step_that_changes_them():
   q = rule_table()
-  # A 0.22 m step: the table's action changes on it (20/0 level, 0/-40 nose up and back),
-  # and the pitch at each decision (C: about 0, 6, 16, 0, 0 deg) is 4 deg or more from the
-  # rule's 10 deg bin edge, so both simulators must see the same states to agree.
+  # A 0.22 m step: the table's action changes on it (40/0 level, 0/0 nose up, 40/0 on top),
+  # and the pitch at each decision (C: about 0, 0, 16, 25, 0, 0 deg) is 5 deg or more from
+  # the rule's 10 deg bin edge, so both simulators must see the same states to agree.
   stair = stairs.stairs(1, 0.22, 0.5)
   mjx_actions, mjx_success = _mjx_decisions(q, stair)
   cs = sim.CpuSim(stair)
