@@ -120,10 +120,10 @@ def main(argv=None) -> int:
       "values come from one Webots robot and are not comparable number for number with this "
       "MuJoCo crawler; compare the ordering (auto below fixed) cell by cell.", "",
       "Where we differ, the likely reasons: our LiDAR stair is a simulated scan of a 37 deg "
-      "stair, our tracks are MuJoCo surface-velocity belts with friction 1.0 on a robot whose "
-      "mass sits at axle height (the paper's Webots robot is not specified to that level), "
-      "and with the paper's 10.6 M-state table most states are visited rarely in 1000 "
-      "episodes.", ""]
+      "stair; our robot is the Absolem crawler (robot.py), whose fixed 45/45 pose has no rear "
+      "support and rears on the building stair's first nosing, where the paper's Webots robot "
+      "climbed (physics wins: README, 'What happens in a world'); and with the paper's 10.6 "
+      "M-state table most states are visited rarely in 1000 episodes.", ""]
   (a.out / "REPORT.md").write_text("\n".join(report))
   print("\n".join(report))
   return 0

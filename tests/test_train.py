@@ -180,3 +180,24 @@ def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
   np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-5)
   far = lambda x: np.minimum(np.asarray(x), 100.0)  # MJX misses read ~1e12, not exactly -1.
   np.testing.assert_allclose(far(got.sensordata), far(want.sensordata), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_second_run_reuses_the_per_user_compile_cache(tmp_path):
+  import os
+  import time
+  cache = tmp_path / "cache"
+  env = dict(os.environ, MJX_FLIPPER_CACHE=str(cache))
+  args = [sys.executable, "-m", "mjx_flipper.train", "--backend", "mjx", "--state-spec", "tiny",
+          "--num-envs", "2", "--steps", "5", "--no-progress"]
+  walls, files = [], []
+  for k in range(2):
+    start = time.perf_counter()
+    res = subprocess.run([*args, "--out", str(tmp_path / f"run{k}")], capture_output=True,
+                         text=True, timeout=900, env=env)
+    walls.append(time.perf_counter() - start)
+    assert res.returncode == 0, res.stderr[-1500:]
+    files.append(sorted(p.name for p in (cache / "jax").iterdir()))
+  assert files[0], "the first run wrote no compiled programs to the cache"
+  assert files[1] == files[0]  # The second compiled nothing new: every program was a hit.
+  assert walls[1] < walls[0]
