@@ -84,13 +84,14 @@ def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
     assert cs.data.qpos[0] - start[ids.gps_adr] > 0.2  # The belts drove it (0.3 m/s).
 
 
-def test_warp_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs():
+@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
   rows = _pairs()
   assert len(rows) == 40
-  mjx_out, _, _ = _mjx_outcomes("warp", rows, EPISODE_S)
+  mjx_out, _, _ = _mjx_outcomes(impl, rows, EPISODE_S)
   c_out = [_c_outcome(*r, EPISODE_S) for r in rows]
   agree = sum(a == b for a, b in zip(mjx_out, c_out))
-  print(f"warp vs C: {agree} of {len(rows)} (stair, pose) outcomes agree; C: "
+  print(f"{impl} vs C: {agree} of {len(rows)} (stair, pose) outcomes agree; C: "
         f"{ {o: c_out.count(o) for o in set(c_out)} }")
   assert agree >= 0.95 * len(rows)
   assert len(set(c_out)) > 1  # The set holds both passes and failures, or it tests little.
