@@ -28,7 +28,9 @@ def _gpu_present() -> bool:
 
 def headless_choice() -> str | None:
   """The backend a headless machine should use ("egl" / "osmesa"), or None if it has none."""
-  if _gpu_present() and ctypes.util.find_library("EGL"):
+  # EGL needs libEGL and a GL library beside it (PyOpenGL loads both when mujoco is imported).
+  gl_lib = ctypes.util.find_library("OpenGL") or ctypes.util.find_library("GL")
+  if _gpu_present() and ctypes.util.find_library("EGL") and gl_lib:
     return "egl"
   if ctypes.util.find_library("OSMesa"):
     return "osmesa"
