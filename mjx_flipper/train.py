@@ -365,6 +365,32 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
       os.close(lock)
 
 
+class _StopOnCtrlC:
+  """The first Ctrl-C asks the host loop to stop after the chunk it is in (then the run saves
+  a checkpoint and says how to resume); a second one interrupts at once. A KeyboardInterrupt
+  raised inside XLA's compile or the C backend's step threads could crash or hang the
+  interpreter's shutdown (seen on a cold compile cache)."""
+
+  def __init__(self):
+    import signal
+    import threading
+    self.requested = False
+    self._old = None
+    if threading.current_thread() is threading.main_thread():
+      self._old = signal.signal(signal.SIGINT, self._handle)
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      raise KeyboardInterrupt
+    self.requested = True
+
+  def restore(self) -> None:
+    if self._old is not None:
+      import signal
+      signal.signal(signal.SIGINT, self._old)
+      self._old = None
+
+
 HELDOUT_HEADER = "episode,heldout_success,stairs,wall_s"
 
 
@@ -471,9 +497,12 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   decisions0 = int(carry.train.counters.decisions)
   start = time.perf_counter()
   run_ticks = 0
+  stop = _StopOnCtrlC()
   while True:
     ticks = int(carry.train.counters.ticks)
     if (args.steps and ticks >= args.steps) or (not args.steps and done_eps >= args.episodes):
+      break
+    if stop.requested:
       break
     n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
     if jax.process_count() > 1:
@@ -505,6 +534,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
                       backend.physics_state(carry))
       next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
   bar.close()
+  stop.restore()
   wall = time.perf_counter() - start
   if not args.no_progress:
     print("saving the last checkpoint and learning_curve.png ...", flush=True)
@@ -512,6 +542,10 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                     backend.physics_state(carry))
   mgr.close()
+  if stop.requested:
+    print(f"\ninterrupted; continue with: python -m mjx_flipper.train --resume {out}",
+          file=sys.stderr)
+    return 130
   if primary:
     plot_learning_curve(csv_path, out / "learning_curve.png",
                         cfg.block_episodes if cfg.schedule == "paper" else None,

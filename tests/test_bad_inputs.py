@@ -439,7 +439,11 @@ def test_ctrl_c_during_training_is_one_line_with_the_resume_command(tmp_path):
   lines = [ln for ln in err.splitlines() if ln.strip()]
   assert proc.returncode == 130, err[-1500:]
   assert len(lines) == 1 and f"--resume {out}" in lines[0], err[-1500:]
-  assert (out / "config.json").is_file()
+  # It stopped after the chunk it was in and saved it: the resume command continues the run.
+  ticks = max(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())
+  res = _run("mjx_flipper.train", "--resume", str(out), "--steps", str(ticks + 10),
+             "--no-progress")
+  assert res.returncode == 0, res.stderr[-1500:]
 
 
 @pytest.mark.parametrize("script, args, words", [
