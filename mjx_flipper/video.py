@@ -23,8 +23,8 @@ def ensure_backend() -> None:
 
 
 def backend_ready(argv, flag: str) -> bool:
-  """For a CLI that renders when `flag` is in `argv`: picks the backend before mujoco is
-  imported (it reads MUJOCO_GL once); prints the one-line error and returns False if none."""
+  """For a CLI that renders when `flag` is in `argv`: checks that offscreen rendering can
+  work before any work is done; prints the one-line error and returns False if not."""
   if flag not in argv:
     return True
   try:
