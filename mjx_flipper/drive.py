@@ -10,7 +10,6 @@ Script: "forward 5s; left 1s; forward 10s" (commands forward, back, left, right,
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mjx_flipper import DRIVE_SPEED as SPEED
-from mjx_flipper import FIXED_BASELINE_DEG
+from mjx_flipper import FIXED_BASELINE_DEG, outdir
 from terrains.catalog import NAMES as TERRAINS
 
 TURN = 0.6  # rad/s of a turn command (in place).
@@ -199,13 +198,9 @@ def main(argv=None) -> int:
       raise ScriptError(f"--record {a.record} is a directory")
     if a.record and (a.record.exists() or a.record.is_symlink()) and not a.overwrite:
       raise ScriptError(f"--record {a.record} exists; pass --overwrite to replace it")
-    if a.record:  # Before the run: ffmpeg would fail only at the first frame, in many lines.
-      parent = a.record.absolute().parent
-      while not parent.exists():
-        parent = parent.parent
-      if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ScriptError(f"--record {a.record}: cannot write there ({parent} is not a "
-                          "writable directory)")
+    # Before the run: ffmpeg would fail only at the first frame, in many lines.
+    if a.record and outdir.creatable(a.record) is None:
+      raise ScriptError(f"--record {a.record}: cannot write there (no writable directory)")
     if segments is None and not _has_display():
       raise ScriptError("no display for the viewer; run headless with --script (and "
                         "--record FILE.mp4 for a video)")

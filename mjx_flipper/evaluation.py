@@ -90,11 +90,8 @@ def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False)
                     "to replace them or choose another --out")
   if out.exists() and not out.is_dir():
     raise EvalError(f"--out {out} exists and is not a directory")
-  parent = out.absolute()
-  while not parent.exists():
-    parent = parent.parent
-  if not parent.is_dir() or not os.access(parent, os.W_OK):
-    raise EvalError(f"--out {out}: cannot create or write it ({parent} is not a writable dir)")
+  if not (os.access(out, os.W_OK) if out.exists() else outdir.creatable(out)):
+    raise EvalError(f"--out {out}: cannot create or write it")
 
 
 def _make_out(out: Path) -> None:

@@ -59,6 +59,15 @@ def claim_or_exit(out: Path, command: str) -> Path:
   return out
 
 
+def creatable(path: Path) -> Path | None:
+  """The nearest existing ancestor of `path` if it is a writable directory (so `path` can be
+  created under it), else None."""
+  parent = Path(path).absolute().parent
+  while not parent.exists():
+    parent = parent.parent
+  return parent if parent.is_dir() and os.access(parent, os.W_OK) else None
+
+
 def check_appendable_or_exit(path: Path | None, flag: str = "--results") -> None:
   """Exits 2 with one line unless `path` (a file a script appends to at the end) can be
   written: checked before the measurement, so a bad path does not cost it."""
@@ -67,10 +76,5 @@ def check_appendable_or_exit(path: Path | None, flag: str = "--results") -> None
   path = Path(path)
   if path.exists() and not path.is_file():
     _refuse(f"{flag} {path} is not a regular file")
-  parent = path.resolve().parent
-  while not parent.exists():
-    parent = parent.parent
-  if not parent.is_dir():
-    _refuse(f"{flag} {path}: {parent} is not a directory")
-  if not os.access(path if path.exists() else parent, os.W_OK):
+  if not (os.access(path, os.W_OK) if path.exists() else creatable(path.resolve())):
     _refuse(f"{flag} {path} is not writable")

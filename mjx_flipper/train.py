@@ -227,10 +227,7 @@ def _check_saved_run(saved: dict, path: Path) -> None:
     try:
       if action.choices is not None:
         schema.one_of(action.choices)(v)
-      elif action.type is not None:
-        if action.type in (int, cli.positive_int) and (isinstance(v, bool) or
-                                                       not isinstance(v, int)):
-          raise ValueError(f"expected an integer, got {v!r}")
+      elif action.type is not None:  # int("5.5") and int("True") fail as the flag would.
         schema.by_flag_type(action.type)(v)
     except ValueError as e:
       raise SystemExit(f"error: {path}: bad field {action.dest}: {e}") from None
