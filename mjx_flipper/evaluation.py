@@ -19,6 +19,8 @@ import numpy as np
 
 from mjx_flipper import metrics, outdir
 from terrains.catalog import NAMES as ENVS
+from terrains.catalog import directions as directions_of
+from terrains.families import SUITE as SUITE_FAMILIES
 from terrains.catalog import PAPER as PAPER_ENVS
 
 POLICIES = ("fixed", "auto")
@@ -46,8 +48,11 @@ def parser():
                  help="training output dir (default: the newest under runs/)")
   p.add_argument("--envs", type=_csv_list(ENVS + ("heldout",)), default=None,
                  help=f"comma list of {', '.join(ENVS)}, heldout (default: the paper's three)")
-  p.add_argument("--heldout-stairs", type=positive_int, default=40,
-                 help="heldout: random stairs per direction (a stream training never draws)")
+  p.add_argument("--heldout-stairs", type=positive_int, default=10,
+                 help="heldout: stairs per (family, direction) cell (a stream training never "
+                 "draws; 8 cells)")
+  p.add_argument("--heldout-families", type=_csv_list(SUITE_FAMILIES), default=SUITE_FAMILIES,
+                 help=f"heldout: comma list of {', '.join(SUITE_FAMILIES)} (default all)")
   p.add_argument("--heldout-seed", type=cli.seed, default=0)
   p.add_argument("--tries", type=positive_int, default=3,
                  help="heldout: Boltzmann tries per stair for best-of-K and the oracle")
@@ -257,7 +262,13 @@ def plot(runs, out: Path) -> None:
 def evaluate(envs, directions, policies, seeds, table=None, boltzmann=False,
              cloud=None, video_dir=None) -> list[dict]:
   return [run_cell(e, d, p, s, table, boltzmann, cloud, video_dir)
-          for e in envs for d in directions for p in policies for s in range(seeds)]
+          for e, d in cells(envs, directions)
+          for p in policies for s in range(seeds)]
+
+
+def cells(envs, directions) -> list[tuple[str, str]]:
+  """(env, direction) pairs to run: a family that goes one way only is run that way."""
+  return [(e, d) for e in envs for d in directions if d in directions_of(e)]
 
 
 def main(argv=None) -> int:
@@ -273,7 +284,7 @@ def main(argv=None) -> int:
     writes = (HELDOUT_FILES if "heldout" in envs else ()) + (
         TABLE_FILES if set(envs) - {"heldout"} else ())
     if args.video:
-      writes += tuple(f"videos/{video_name(e, d, p, k)}" for e in envs for d in args.directions
+      writes += tuple(f"videos/{video_name(e, d, p, k)}" for e, d in cells(envs, args.directions)
                       for p in args.policies for k in range(args.seeds))
     # Before any run: a bad --out must not cost the results, nor an eval an earlier one's.
     _check_out(args.out, writes, args.overwrite)
@@ -288,8 +299,8 @@ def main(argv=None) -> int:
     _make_out(args.out)  # Only now: a refused command leaves no empty --out behind.
     if "heldout" in envs:
       from mjx_flipper import heldout
-      print(heldout.write(heldout.evaluate(table, args.heldout_stairs, args.heldout_seed,
-                                           args.tries), args.out))
+      rows = heldout.stairs(args.heldout_stairs, args.heldout_seed, args.heldout_families)
+      print(heldout.write(heldout.evaluate(table, rows, args.tries), args.out))
       envs = tuple(e for e in envs if e != "heldout")
       if not envs:
         return 0

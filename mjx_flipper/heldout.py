@@ -1,20 +1,28 @@
-"""The held-out suite: random stairs training never sees, by slope, beside the baselines.
+"""The held-out suite: stairs of every terrain family training never sees, by family,
+direction and rise, beside every fixed pose.
 
-  python -m mjx_flipper.eval --envs heldout --checkpoint RUN [--heldout-stairs 40] [--tries 3]
+  python -m mjx_flipper.eval --envs heldout --checkpoint RUN [--heldout-stairs 20] [--tries 3]
 
-Stairs come from the training distribution (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps,
-both directions) but from NumPy's generator seeded with (HELDOUT_STREAM, seed): training draws
-its stairs in JAX from its own PRNG keys, so no held-out stair is a training stair by
-construction. Each stair is run (C MuJoCo, all cores) by:
+The suite has `n` stairs per (family, direction) cell of `SUITE_FAMILIES` (steps up, drops
+down, kerbs, building stairs and the paper's random stairs both ways), drawn from NumPy's
+generator seeded with (HELDOUT_STREAM, seed, family, direction): training draws its stairs
+in JAX from its own PRNG keys, so no held-out stair is a training stair by construction, and
+a cell's stairs do not depend on the other cells' sizes. Each stair is run (C MuJoCo, all
+cores) by:
 
+  every pose   the 25 fixed (front, rear) poses of the action set ("40/0", ...)
   fixed45      both pairs held at 45 deg (the paper's baseline)
+  scripted     front up when level, rear pushes when the nose is up (climb); front down
+  sequence     `capability.front_up_rear_push`: the scripted single-step climb
   untrained    the all-zero table, greedy (ties take action 0: 40/40 everywhere)
   greedy       the learned table, highest Q
   best_of_K    the learned table, Boltzmann (T 0.2), passes if any of K tries passes
-  oracle       passes if any of {25 fixed poses, the K Boltzmann tries, a scripted
-               front-up / rear-push controller} passes: the climbable subset
+  oracle       passes if any of the above passes: the climbable subset
 
-Success on the climbable subset = greedy passes among the stairs the oracle passes.
+The summary names the best single fixed pose over the whole suite (one pose for every
+family: a robot with fixed flippers) and each family's own best pose, and compares the ride
+(E and V of the pseudo angular velocity, eqs. 8-10) of greedy and the best single pose on the
+stairs both pass.
 """
 
 from __future__ import annotations
@@ -22,35 +30,65 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
+from mjx_flipper import spec
+from terrains import families as families_lib
+
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
-SLOPE_BINS = (0.0, 20.0, 35.0, 45.0, 55.0, 64.0)  # deg; rise 0.3 / tread 0.15 is 63.4 deg.
-POLICIES = ("fixed45", "untrained", "greedy", "best_of_K", "oracle")
+SUITE_FAMILIES = families_lib.SUITE
+RISE_BINS = (0.0, 0.10, 0.20, 0.30, 0.40, 0.50)  # m; `steps` reaches 0.50 m.
+POSES = tuple(f"{f:g}/{r:g}" for f, r in itertools.product(spec.FLIPPER_ANGLES,
+                                                            spec.FLIPPER_ANGLES))
+# Table-free policies: run once per suite (`baselines`) and reused for every table scored on it.
+BASELINES = POSES + ("fixed45", "scripted", "sequence")
+TABLE_POLICIES = ("untrained", "greedy", "best_of_K")
+SMOOTHNESS = POSES + ("greedy",)  # The policies whose E and V of omega are kept.
+ROW_FIELDS = ("family", "direction", "n_steps", "rise", "tread")
 
 
-def stairs(n_per_direction: int, seed: int = 0):
-  """[(direction, rise, tread)] of the suite: n climbs then n descents."""
-  from terrains import stairs as stairs_lib
-  rng = np.random.default_rng([HELDOUT_STREAM, seed])
+class Row(NamedTuple):
+  """One held-out stair."""
+
+  family: str
+  direction: str
+  n_steps: int
+  rise: float
+  tread: float
+
+
+def cells(names=SUITE_FAMILIES) -> list[tuple[str, str]]:
+  """(family, direction) cells of the suite, in its order."""
+  return [(f, d) for f in names for d in families_lib.FAMILIES[f].directions]
+
+
+def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES) -> list[Row]:
+  """The suite's rows: `n_per_cell` stairs of each (family, direction) cell."""
   rows = []
-  for direction in ("climb", "descend"):
-    for _ in range(n_per_direction):
-      rows.append((direction, float(rng.uniform(*stairs_lib.RANDOM_RISE)),
-                   float(rng.uniform(*stairs_lib.RANDOM_TREAD))))
+  for family, direction in cells(names):
+    rng = np.random.default_rng([HELDOUT_STREAM, seed, families_lib.NAMES.index(family),
+                                 ("climb", "descend").index(direction)])
+    for _ in range(n_per_cell):
+      s = families_lib.sample(family, rng, direction)
+      rows.append(Row(family, direction, s.n_steps, round(s.rise, 4), round(s.tread, 4)))
   return rows
 
 
-def stair_of(row):
-  """The `terrains.stairs.Stair` of a suite row (direction, rise, tread)."""
+def probe_families(terrain: str) -> tuple[str, ...]:
+  """The suite families that measure a table trained on `terrain` while it trains: the
+  whole suite for the mix, the family itself, else the paper's random stairs."""
+  if terrain == "mix":
+    return SUITE_FAMILIES
+  return (terrain,) if terrain in families_lib.FAMILIES else ("random",)
+
+
+def stair_of(row: Row):
+  """The `terrains.stairs.Stair` of a suite row."""
   from terrains import stairs as stairs_lib
-  direction, rise, tread = row
-  return stairs_lib.stairs(stairs_lib.RANDOM_STEPS, rise, tread, direction)
-
-
-def slope_deg(rise: float, tread: float) -> float:
-  return float(np.degrees(np.arctan2(rise, tread)))
+  return stairs_lib.stairs(row.n_steps, row.rise, row.tread, row.direction,
+                           n_boxes=families_lib.n_boxes(row.family))
 
 
 def _scripted(direction: str):
@@ -64,16 +102,42 @@ def _scripted(direction: str):
   return climb if direction == "climb" else sim.fixed(-40.0, 0.0)
 
 
-def passes(stair, controller) -> bool:
-  """Whether `controller` drives the robot from the start to the goal of `stair` (C MuJoCo,
-  the training episode's time limit) without tipping over."""
-  from mjx_flipper import sim, task
+def ride(stair, controller) -> tuple[bool, float, float]:
+  """(passed, E, V): whether `controller` drives the robot from the start to the goal of
+  `stair` (C MuJoCo, the training episode's time limit) without tipping over, and the E and V
+  of its pseudo angular velocity (eqs. 8-10, deg/s and (deg/s)^2)."""
+  from mjx_flipper import metrics, sim, task
   cfg = task.EnvConfig()
   cs = sim.CpuSim(stair)
   over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
-  cs.run(controller, cfg.episode_time, cfg.control_dt, stop=over)
+  tr = cs.run(controller, cfg.episode_time, cfg.control_dt, stop=over)
   m = cs.measurement()
-  return bool(cs.reached_goal(m) and not sim.tipped(m, cfg.reward))
+  omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
+  return (bool(cs.reached_goal(m) and not sim.tipped(m, cfg.reward)),
+          metrics.expectation(omega), metrics.variance(omega))
+
+
+def passes(stair, controller) -> bool:
+  """Whether `controller` passes `stair` (see `ride`)."""
+  return ride(stair, controller)[0]
+
+
+def _controller(name: str, direction: str):
+  from mjx_flipper import capability, sim
+  if name == "fixed45":
+    return sim.fixed()
+  if name == "scripted":
+    return _scripted(direction)
+  if name == "sequence":
+    return capability.front_up_rear_push() if direction == "climb" else sim.fixed(0.0, 0.0)
+  front, rear = (float(v) for v in name.split("/"))
+  return sim.fixed(front, rear)
+
+
+def _record(out: dict, name: str, result) -> None:
+  out[name] = result[0]
+  if name in SMOOTHNESS:
+    out[f"{name}:E"], out[f"{name}:V"] = round(result[1], 4), round(result[2], 4)
 
 
 _TABLE = {}
@@ -100,68 +164,71 @@ def _pool(processes, initargs=()):
   return pool
 
 
-def run_stair(args) -> dict:
-  """Every policy on one stair: {policy: passed}."""
+def _baseline_row(row: Row) -> dict:
+  stair, out = stair_of(row), {}
+  for name in BASELINES:
+    _record(out, name, ride(stair, _controller(name, row.direction)))
+  return out
+
+
+def _table_row(args) -> dict:
+  """The table's policies on one stair: {policy: passed, "greedy:E": ..., ...}."""
   row, tries = args
-  from mjx_flipper import checkpoint, policy, sim, spec
-  stair, direction = stair_of(row), row[0]
+  from mjx_flipper import checkpoint, policy
+  stair = stair_of(row)
   q, st = _TABLE["table"]
   # The untrained table without its 1 GiB: no stored rows, every row reads zero.
   untrained = checkpoint.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
                                      st.n_states)
-  out = {"fixed45": passes(stair, sim.fixed()),
-         "untrained": passes(stair, policy.TableController(untrained, st)),
-         "greedy": passes(stair, policy.TableController(q, st))}
-  boltz = [passes(stair, policy.TableController(q, st, greedy=False, seed=k))
-           for k in range(tries)]
-  out["best_of_K"] = any(boltz)
-  oracle = out["fixed45"] or out["untrained"] or out["greedy"] or out["best_of_K"]
-  out["oracle"] = oracle or _passes_without_a_table(stair, direction)
+  out = {}
+  _record(out, "untrained", ride(stair, policy.TableController(untrained, st)))
+  _record(out, "greedy", ride(stair, policy.TableController(q, st)))
+  out["best_of_K"] = any(passes(stair, policy.TableController(q, st, greedy=False, seed=k))
+                         for k in range(tries))
   return out
 
 
-def _passes_without_a_table(stair, direction: str) -> bool:
-  """Whether the scripted controller or any of the 25 fixed poses passes `stair`."""
-  from mjx_flipper import sim, spec
-  if passes(stair, _scripted(direction)):
-    return True
-  return any(passes(stair, sim.fixed(front, rear))
-             for front, rear in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
+def _run_pool(fn, jobs, processes, initargs, desc) -> list:
+  import sys
+
+  from tqdm import tqdm
+  with _pool(processes, initargs) as pool:
+    # A bar where someone watches (minutes on 2 cores), nothing in logs and pipes.
+    return list(tqdm(pool.imap(fn, jobs), total=len(jobs), desc=desc, unit="stair",
+                     disable=not sys.stderr.isatty()))
 
 
-def _climbable_row(row) -> bool:
-  return _passes_without_a_table(stair_of(row), row[0])
+def baselines(rows: list[Row], processes: int | None = None) -> list[dict]:
+  """Every table-free policy (`BASELINES`) on each row: one dict per row, in order."""
+  n_procs = processes or multiprocessing.cpu_count()
+  print(f"held-out suite: {len(rows)} stairs x {len(BASELINES)} fixed and scripted policies "
+        f"on {n_procs} processes (C MuJoCo)", flush=True)
+  return _run_pool(_baseline_row, rows, processes, (), "held-out baselines")
 
 
-def climbable(rows, processes: int | None = None) -> np.ndarray:
-  """(n,) bool: which suite rows a fixed pose or the scripted controller passes (the oracle
-  without a table's tries; for benchmarks that score many tables on one suite)."""
-  with _pool(processes) as pool:
-    return np.array(pool.map(_climbable_row, rows), bool)
-
-
-def evaluate(table, n_per_direction: int, seed: int = 0, tries: int = 3,
-             processes: int | None = None) -> list[dict]:
-  """One row per stair: direction, rise, tread, slope and each policy's pass/fail."""
+def evaluate(table, rows: list[Row], tries: int = 3, processes: int | None = None,
+             base: list[dict] | None = None) -> list[dict]:
+  """One dict per stair: the row's fields, every policy's pass/fail (and E, V where kept)
+  and the oracle. `base`: the rows' `baselines`, when already run for this suite."""
   from mjx_flipper import checkpoint
   q, st = table
   if not isinstance(q, checkpoint.SparseTable):  # Workers get the visited rows, not 1 GiB.
     q = np.asarray(q)
     visited = np.flatnonzero(np.any(q != 0, axis=1))
     q = checkpoint.SparseTable(visited, q[visited], st.n_states)
-  import sys
-
-  from tqdm import tqdm
-  rows = stairs(n_per_direction, seed)
-  n_procs = processes or multiprocessing.cpu_count()
-  print(f"held-out suite: {len(rows)} stairs x {len(POLICIES)} policies on {n_procs} processes "
-        "(C MuJoCo)", flush=True)
-  with _pool(processes, ((q, st),)) as pool:
-    # A bar where someone watches (minutes on 2 cores), nothing in logs and pipes.
-    results = list(tqdm(pool.imap(run_stair, [(r, tries) for r in rows]), total=len(rows),
-                        desc="held-out stairs", unit="stair", disable=not sys.stderr.isatty()))
-  return [dict(direction=d, rise=round(r, 4), tread=round(t, 4), slope=round(slope_deg(r, t), 1),
-               **res) for (d, r, t), res in zip(rows, results)]
+  if base is None:
+    base = baselines(rows, processes)
+  if len(base) != len(rows):
+    raise ValueError(f"{len(base)} baseline rows for {len(rows)} stairs")
+  print(f"held-out suite: {len(rows)} stairs x {2 + tries} runs of the table", flush=True)
+  tab = _run_pool(_table_row, [(r, tries) for r in rows], processes, ((q, st),),
+                  "held-out table")
+  runs = []
+  for row, b, t in zip(rows, base, tab):
+    r = {**row._asdict(), **b, **t}
+    r["oracle"] = any(r[p] for p in BASELINES + TABLE_POLICIES)
+    runs.append(r)
+  return runs
 
 
 def _ci95(k: int, n: int) -> float:
@@ -172,58 +239,154 @@ def _ci95(k: int, n: int) -> float:
   return float(z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n))
 
 
-def summary(runs: list[dict]) -> list[dict]:
-  """Success per slope bin and overall, per policy; greedy on the climbable subset."""
-  bins = list(zip(SLOPE_BINS[:-1], SLOPE_BINS[1:]))
-  out = []
-  for name, (lo, hi) in [(f"{lo:.0f}-{hi:.0f} deg", (lo, hi)) for lo, hi in bins] + [
-      ("all", (-1.0, 90.0))]:
-    sub = [r for r in runs if lo <= r["slope"] < hi]
-    row = {"slope": name, "stairs": len(sub)}
-    for p in POLICIES:
-      k = sum(r[p] for r in sub)
-      row[p] = f"{k / len(sub):.2f}" if sub else "-"
-    climbable = [r for r in sub if r["oracle"]]
-    k = sum(r["greedy"] for r in climbable)
-    row["greedy_on_climbable"] = (f"{k / len(climbable):.2f} ({len(climbable)})"
-                                  if climbable else "-")
-    if name == "all" and sub:
-      row["ci95"] = f"+-{_ci95(sum(r['greedy'] for r in sub), len(sub)):.2f}"
-    else:
-      row["ci95"] = ""
-    out.append(row)
-  return out
+def _bins():
+  return list(zip(RISE_BINS[:-1], RISE_BINS[1:]))
+
+
+def best_pose(runs: list[dict]) -> tuple[str, int]:
+  """(pose, passes) of the fixed pose of the action set that passes most of `runs` (ties:
+  the first in `POSES` order)."""
+  counts = [sum(r[p] for r in runs) for p in POSES]
+  i = int(np.argmax(counts))
+  return POSES[i], counts[i]
+
+
+def _rate(runs, key) -> str:
+  return f"{sum(r[key] for r in runs) / len(runs):.2f}" if runs else "-"
+
+
+def summary(runs: list[dict]) -> dict:
+  """The suite's tables: {"cells": per family x direction x rise bin, "families": per
+  family and all, "goals": the headline comparison, "smoothness": greedy vs the best single
+  pose on the stairs both pass}. Rates are shares of the stairs in the row."""
+  single, _ = best_pose(runs)
+  fams = list(dict.fromkeys(r["family"] for r in runs))
+  fam_best = {f: best_pose([r for r in runs if r["family"] == f])[0] for f in fams}
+  cols = ("fixed45", "untrained", "single_pose", "family_pose", "greedy", "best_of_K", "oracle")
+
+  def line(sub, **head):
+    out = dict(head, stairs=len(sub))
+    for c in cols:
+      out[c] = _rate(sub, {"single_pose": single,
+                           "family_pose": fam_best.get(head.get("family"), single)}.get(c, c))
+    return out
+
+  cell_rows = []
+  for f, d in dict.fromkeys((r["family"], r["direction"]) for r in runs):
+    for lo, hi in _bins():
+      sub = [r for r in runs if r["family"] == f and r["direction"] == d
+             and lo <= r["rise"] < hi]
+      if sub:
+        cell_rows.append(line(sub, family=f, direction=d, rise=f"{lo:.2f}-{hi:.2f}"))
+  fam_rows = [line([r for r in runs if r["family"] == f], family=f, pose=fam_best[f])
+              for f in fams]
+  fam_rows.append(line(runs, family="all", pose=single))
+  n, k = len(runs), sum(r["greedy"] for r in runs)
+  oracle = sum(r["oracle"] for r in runs)
+  singles = sum(r[single] for r in runs)
+  per_family = {}
+  for f in fams:
+    sub = [r for r in runs if r["family"] == f]
+    per_family[f] = dict(stairs=len(sub), greedy=sum(r["greedy"] for r in sub),
+                         family_pose=fam_best[f], family_pose_passes=sum(r[fam_best[f]]
+                                                                         for r in sub))
+  goals = dict(stairs=n, greedy=round(k / n, 3), greedy_ci95=round(_ci95(k, n), 3),
+               best_single_pose=single, best_single_pose_success=round(singles / n, 3),
+               oracle=round(oracle / n, 3),
+               greedy_over_oracle=round(k / oracle, 3) if oracle else float("nan"),
+               per_family=per_family)
+  both = [r for r in runs if r["greedy"] and r[single]]
+  mean = lambda key: (round(float(np.nanmean([r[key] for r in both])), 3)
+                      if both else float("nan"))
+  smooth = dict(stairs=len(both), pose=single, greedy_E=mean("greedy:E"),
+                pose_E=mean(f"{single}:E"), greedy_V=mean("greedy:V"), pose_V=mean(f"{single}:V"))
+  return dict(cells=cell_rows, families=fam_rows, goals=goals, smoothness=smooth)
 
 
 def read_runs(path: Path) -> list[dict]:
   """The rows `write` stored in `path` (a heldout_runs.csv), typed as `evaluate` returns them."""
+  return _read_csv(path, "held-out runs")
+
+
+def _read_csv(path: Path, what: str) -> list[dict]:
   import csv
-  floats, bools = ("rise", "tread", "slope"), POLICIES
+
+  def typed(k, v):
+    if k in ("family", "direction"):
+      return v
+    if k == "n_steps":
+      return int(v)
+    if k in ("rise", "tread") or k.endswith((":E", ":V")):
+      return float(v)
+    if v not in ("True", "False"):
+      raise ValueError(f"column {k!r}: {v!r} is not True or False")
+    return v == "True"
   try:
     with Path(path).open(newline="") as f:
       rows = list(csv.DictReader(f))
-    return [{k: float(v) if k in floats else (v == "True") if k in bools else v
-             for k, v in r.items()} for r in rows]
-  except (OSError, ValueError, csv.Error) as e:
-    raise SystemExit(f"error: cannot read held-out runs {path}: {e}") from None
+    if not rows or any(k not in rows[0] for k in ROW_FIELDS):
+      raise ValueError(f"no rows with the columns {', '.join(ROW_FIELDS)}")
+    return [{k: typed(k, v) for k, v in r.items()} for r in rows]
+  except (OSError, ValueError, TypeError, csv.Error) as e:
+    raise SystemExit(f"error: cannot read {what} {path}: {e}") from None
+
+
+def _write_csv(rows: list[dict], path: Path) -> None:
+  import csv
+  with path.open("w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+
+
+def write_baselines(rows: list[Row], base: list[dict], path: Path) -> None:
+  """Store a suite's `baselines` (with its rows) for the next table scored on it."""
+  _write_csv([{**row._asdict(), **b} for row, b in zip(rows, base)], path)
+
+
+def read_baselines(rows: list[Row], path: Path) -> list[dict] | None:
+  """The baselines `write_baselines` stored for exactly these rows, else None."""
+  if not Path(path).is_file():
+    return None
+  stored = _read_csv(path, "held-out baselines")
+  if [Row(*(r[k] for k in ROW_FIELDS)) for r in stored] != rows:
+    return None
+  return [{k: v for k, v in r.items() if k not in ROW_FIELDS} for r in stored]
+
+
+def md_table(rows: list[dict]) -> str:
+  cols = list(rows[0])
+  md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+  return "\n".join(md + ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows])
+
+
+def report(summ: dict) -> str:
+  """The summary as Markdown: headline, per family, per cell and rise bin, smoothness."""
+  g, sm = summ["goals"], summ["smoothness"]
+  fam = "; ".join(f"{f} {v['greedy']} vs {v['family_pose']} {v['family_pose_passes']} of "
+                  f"{v['stairs']}" for f, v in g["per_family"].items())
+  return (
+      f"Held-out suite, {g['stairs']} stairs: greedy {g['greedy']:.2f} +- {g['greedy_ci95']:.2f}"
+      f" (95 % Wilson); best single fixed pose {g['best_single_pose']} "
+      f"{g['best_single_pose_success']:.2f}; oracle {g['oracle']:.2f}; greedy / oracle "
+      f"{g['greedy_over_oracle']:.2f}\nPer family, greedy vs the family's own best pose "
+      f"(stairs passed): {fam}\n\n"
+      "Success per family (single_pose: the best single fixed pose over the whole suite; "
+      "family_pose: each family's own best, named in `pose`)\n\n" + md_table(summ["families"])
+      + "\n\nBy family, direction and rise (m)\n\n" + md_table(summ["cells"])
+      + f"\n\nRide on the {sm['stairs']} stairs both greedy and {sm['pose']} pass (eqs. 8-10):"
+      f" E {sm['greedy_E']} vs {sm['pose_E']} deg/s, V {sm['greedy_V']} vs {sm['pose_V']} "
+      "(deg/s)^2\n")
 
 
 def write(runs: list[dict], out: Path) -> str:
-  """heldout.{csv,json,md} into `out`; returns the Markdown table."""
-  import csv
+  """heldout_runs.csv, heldout.json and heldout.md into `out`; returns the Markdown."""
   import json
   out.mkdir(parents=True, exist_ok=True)
-  with (out / "heldout_runs.csv").open("w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=list(runs[0]), lineterminator="\n")
-    w.writeheader()
-    w.writerows(runs)
-  rows = summary(runs)
-  (out / "heldout.json").write_text(json.dumps(rows, indent=2))
-  cols = list(rows[0])
-  md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-  md += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-  text = ("Held-out random stairs (success; greedy on the climbable subset with its size; "
-          "ci95: Wilson half-width of greedy overall)\n\n" + "\n".join(md) + "\n")
+  _write_csv(runs, out / "heldout_runs.csv")
+  summ = summary(runs)
+  (out / "heldout.json").write_text(json.dumps(summ, indent=2))
+  text = report(summ)
   (out / "heldout.md").write_text(text)
   return text
 
@@ -232,15 +395,14 @@ class Probe:
   """Greedy success of a table on a small fixed held-out set, in the run's own backend with
   learning off: the learning curve `train` logs to heldout.csv."""
 
-  def __init__(self, cfg, backend_name: str, n_per_direction: int, seed: int = 0,
+  def __init__(self, cfg, backend_name: str, n_per_cell: int, seed: int = 0,
                threads=None, impl=None):
     import dataclasses
 
     from mjx_flipper import backends, randomize
-    self.rows = stairs(n_per_direction, seed)
+    self.rows = stairs(n_per_cell, seed, probe_families(cfg.terrain))
     self.n = len(self.rows)
-    self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed",
-                                   terrain="random")
+    self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed")
     self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows])
     self.backend = backends.make_backend(self.cfg, backend_name, self.n, threads, 1, impl)
 

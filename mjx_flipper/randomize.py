@@ -15,25 +15,49 @@ import jax
 import jax.numpy as jnp
 
 from mjx_flipper import task
+from terrains import families
 from terrains import stairs as stairs_lib
 
 SCHEDULES = ("paper", "mixed", "climb", "descend")
-TERRAINS = ("random", "single-step", "multi-step", "lidar")
+# A family draws a new stair per episode; a named stair is the same every episode.
+TERRAINS = (*families.NAMES, "single-step", "multi-step", "lidar")
+
+
+def _family_draw(name: str, key, n: int):
+  """(n_steps, rise, tread, forced direction: -1 the schedule's, else CLIMB / DESCEND) (n,)
+  of family `name`, or of the mix (each env picks a member family by `families.MIX`)."""
+  members = tuple(families.MIX) if name == "mix" else (name,)
+  fams = [families.FAMILIES[m] for m in members]
+  k_fam, k_steps, k_rise, k_tread = jax.random.split(key, 4)
+  table = lambda f: jnp.asarray([f(fam) for fam in fams], jnp.float32)
+  if len(fams) > 1:
+    weights = jnp.asarray([families.MIX[m] for m in members])
+    i = jax.random.choice(k_fam, len(fams), (n,), p=weights / weights.sum())
+  else:
+    i = jnp.zeros((n,), jnp.int32)
+  pick = lambda f: table(f)[i]
+  u = jax.random.uniform(k_steps, (n,))
+  lo, hi = pick(lambda f: f.steps[0]), pick(lambda f: f.steps[1])
+  n_steps = jnp.minimum(lo + jnp.floor(u * (hi - lo + 1)), hi).astype(jnp.int32)
+  uniform = lambda k, lo, hi: lo + jax.random.uniform(k, (n,)) * (hi - lo)
+  rise = uniform(k_rise, pick(lambda f: f.rise[0]), pick(lambda f: f.rise[1]))
+  tread = uniform(k_tread, pick(lambda f: f.tread[0]), pick(lambda f: f.tread[1]))
+  forced = pick(lambda f: -1 if len(f.directions) > 1 else
+                (task.CLIMB if f.directions[0] == "climb" else task.DESCEND)).astype(jnp.int32)
+  return n_steps, rise, tread, forced
 
 
 def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stairs:
-  """New stairs for n envs: the terrain's geometry and the schedule's direction."""
-  k_rise, k_tread, k_dir = jax.random.split(key, 3)
-  if cfg.terrain == "random":
-    rise = jax.random.uniform(k_rise, (n,), minval=stairs_lib.RANDOM_RISE[0],
-                              maxval=stairs_lib.RANDOM_RISE[1])
-    tread = jax.random.uniform(k_tread, (n,), minval=stairs_lib.RANDOM_TREAD[0],
-                               maxval=stairs_lib.RANDOM_TREAD[1])
-    n_steps = jnp.full((n,), stairs_lib.RANDOM_STEPS, jnp.int32)
+  """New stairs for n envs: the terrain's geometry and the schedule's direction (a family
+  that goes one way only, `steps` up and `drops` down, keeps its own)."""
+  k_geom, k_dir = jax.random.split(key)
+  if cfg.terrain in families.NAMES:
+    n_steps, rise, tread, forced = _family_draw(cfg.terrain, k_geom, n)
   else:
     steps, r, t = terrain_steps(cfg.terrain, cfg.world.n_boxes)
     n_steps = jnp.full((n,), steps, jnp.int32)
     rise, tread = jnp.full((n,), r), jnp.full((n,), t)
+    forced = jnp.full((n,), -1, jnp.int32)
   if cfg.schedule == "paper":  # Table I: blocks of climbs, then descents, alternating.
     direction = jnp.full((n,), (episodes_done // cfg.block_episodes) % 2, jnp.int32)
   elif cfg.schedule == "mixed":
@@ -41,6 +65,7 @@ def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stair
   else:
     direction = jnp.full((n,), task.CLIMB if cfg.schedule == "climb" else task.DESCEND,
                          jnp.int32)
+  direction = jnp.where(forced >= 0, forced, direction)
   return task.Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction)
 
 
@@ -67,7 +92,9 @@ def terrain_steps(terrain: str, n_boxes: int) -> tuple[int, float, float]:
 
 def n_boxes_for(terrain: str) -> int:
   """Boxes the world needs for a training terrain."""
-  if terrain in ("random", "single-step", "multi-step"):
+  if terrain in families.NAMES:
+    return families.n_boxes(terrain)
+  if terrain in ("single-step", "multi-step"):
     return stairs_lib.RANDOM_STEPS
   return max(stairs_lib.RANDOM_STEPS, terrain_steps(terrain, stairs_lib.RANDOM_STEPS)[0])
 

@@ -1,6 +1,7 @@
 """The named terrains of train, eval and drive, in one place.
 
-  random       a stair of the training distribution (rise U(0, 0.3) m, tread U(0.15, 0.2) m)
+  random       a stair of the paper's training distribution (rise U(0, 0.3) m, tread U(0.15, 0.2) m)
+  steps, drops, kerbs, building, mix   a stair of that family (`terrains.families`)
   single-step  one 0.22 m step;  multi-step  5 steps of 0.16 / 0.28 m (a building stair)
   lidar        the stair reconstructed from the simulated VLP-16 scan, or from a cloud file
 """
@@ -11,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from terrains import stairs
+from terrains import families, stairs
 
 # `lidar` and `reconstruct` are imported where used: they import mujoco, which must not be
 # loaded before mjx_flipper picks the OpenGL backend (mjx_flipper.gl, at its import).
 
-NAMES = ("single-step", "multi-step", "lidar", "random")
+NAMES = ("single-step", "multi-step", "lidar", *families.NAMES)
 PAPER = ("single-step", "multi-step", "lidar")  # The paper's evaluation terrains.
 
 _LIDAR: dict = {}
@@ -33,14 +34,27 @@ def lidar_stair(direction: str, cloud: Path | None = None) -> stairs.Stair:
   return stair if direction == "climb" else reconstruct.descending(stair)
 
 
+def directions(name: str) -> tuple[str, ...]:
+  """The directions terrain `name` can be run in (`steps` only up, `drops` only down)."""
+  return families.FAMILIES[name].directions if name in families.FAMILIES else stairs.DIRECTIONS
+
+
 def stair(name: str, direction: str = "climb", seed: int = 0,
           cloud: Path | None = None) -> stairs.Stair:
-  """The named terrain's stair; `random` draws from the training distribution with `seed`
-  (a stream training never uses: training draws in JAX from its own keys)."""
+  """The named terrain's stair; a family (`random`, `steps`, ...) draws one with `seed` (a
+  stream training never uses: training draws in JAX from its own keys). A family that goes
+  one way only (`steps` up, `drops` down) raises ValueError for the other direction."""
   if name == "lidar":
     return lidar_stair(direction, cloud)
   if name == "random":
     return stairs.random_stairs(np.random.default_rng(1000 + seed), direction)
+  if name in families.NAMES:
+    rng = np.random.default_rng(1000 + seed)
+    if name == "mix":
+      fams = [f for f in families.MIX if direction in families.FAMILIES[f].directions]
+      w = np.array([families.MIX[f] for f in fams])
+      name = fams[int(rng.choice(len(fams), p=w / w.sum()))]
+    return families.sample(name, rng, direction)
   if name in NAMES:
     return stairs.preset(name, direction)
   raise ValueError(f"unknown terrain {name!r}; choose {', '.join(NAMES)}")

@@ -1,0 +1,83 @@
+"""Terrain families: the distributions of stairs that train and evaluate a table.
+
+Every family is a distribution over regular stairs (steps, rise, tread, direction), so one
+compiled world serves them all (`terrains.stairs`: only box positions change). A rescue robot
+meets kerbs, single ledges, building stairs and drop-offs; the paper trained and evaluated on
+its `random` stairs, kept for the reproduction.
+
+  steps     one step up, rise U(0.05, 0.50) m: past what any fixed pose climbs (0.30 m)
+  drops     one step down, rise U(0.10, 0.35) m (the descent of `steps`)
+  kerbs     2-3 steps, rise U(0.10, 0.30) m, tread U(0.25, 0.50) m, up or down
+  building  5-10 steps, rise U(0.14, 0.20) m, tread U(0.24, 0.32) m (building-code range),
+            up or down
+  random    the paper's: 5 steps, rise U(0, 0.3) m, tread U(0.15, 0.2) m, up or down
+  mix       all of the above in `MIX` proportions: the default for a table meant to be
+            deployed
+
+`sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from terrains import stairs as stairs_lib
+
+# A single step's tread is the length of its top landing; only its rise matters.
+SINGLE_STEP_TREAD = 0.3
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+  """A stair distribution: steps uniform in [steps[0], steps[1]], rise and tread uniform (m),
+  direction uniform over `directions` (or the training schedule's, where both are allowed)."""
+
+  steps: tuple[int, int]
+  rise: tuple[float, float]
+  tread: tuple[float, float]
+  directions: tuple[stairs_lib.Direction, ...] = stairs_lib.DIRECTIONS
+
+
+FAMILIES: dict[str, Family] = {
+    "steps": Family((1, 1), (0.05, 0.50), (SINGLE_STEP_TREAD,) * 2, ("climb",)),
+    "drops": Family((1, 1), (0.10, 0.35), (SINGLE_STEP_TREAD,) * 2, ("descend",)),
+    "kerbs": Family((2, 3), (0.10, 0.30), (0.25, 0.50)),
+    "building": Family((5, 10), (0.14, 0.20), (0.24, 0.32)),
+    "random": Family((stairs_lib.RANDOM_STEPS,) * 2, stairs_lib.RANDOM_RISE,
+                     stairs_lib.RANDOM_TREAD),
+}
+# The deployable mix, close to the held-out suite's eight (family, direction) cells (steps 1,
+# drops 1, kerbs 2, building 2, random 2), with single steps up weighted up (the one regime
+# past every fixed pose's reach, where the flippers decide) and drops down (every pose passes
+# them). `random` stays in: its treads, shorter than the flippers, make ridged slopes, the one
+# regime where flat flippers beat raised ones. Weights sum to 1.
+MIX: dict[str, float] = {"steps": 0.3, "kerbs": 0.2, "building": 0.2, "drops": 0.1,
+                         "random": 0.2}
+NAMES = (*FAMILIES, "mix")
+SUITE = tuple(MIX)  # The held-out suite's families.
+
+MAX_STEPS = max(f.steps[1] for f in FAMILIES.values())
+
+
+def n_boxes(name: str) -> int:
+  """Boxes a world needs for every stair of family `name` (or of the mix)."""
+  members = MIX if name == "mix" else (name,)
+  return max(stairs_lib.RANDOM_STEPS, *(FAMILIES[m].steps[1] for m in members))
+
+
+def sample(name: str, rng: np.random.Generator, direction: stairs_lib.Direction | None = None,
+           n_boxes_: int | None = None) -> stairs_lib.Stair:
+  """One stair of family `name` (not "mix"), deterministic for `rng`; `direction` None draws
+  one of the family's. Raises ValueError for a direction the family does not have."""
+  fam = FAMILIES[name]
+  if direction is None:
+    direction = fam.directions[int(rng.integers(len(fam.directions)))]
+  elif direction not in fam.directions:
+    raise ValueError(f"family {name!r} has no {direction} (only {', '.join(fam.directions)})")
+  steps = int(rng.integers(fam.steps[0], fam.steps[1] + 1))
+  rise = float(rng.uniform(*fam.rise))
+  tread = float(rng.uniform(*fam.tread))
+  return stairs_lib.stairs(steps, rise, tread, direction,
+                           n_boxes=n_boxes_ or n_boxes(name))
