@@ -2,7 +2,6 @@
 
   python benchmarks/fixed_baseline.py --stairs 40              # the fixed 45 deg baseline
   python benchmarks/fixed_baseline.py --stairs 20 --any-pose   # ceiling: best of the 25 poses
-  python benchmarks/fixed_baseline.py --stairs 30 --every-pose # each pose on the held-out suite
   python benchmarks/fixed_baseline.py --every-pose --terrains single-step multi-step lidar
 
 Same stairs as training (rise U(0, 0.3) m, tread U(0.15, 0.2) m, 5 steps), same success and
@@ -64,39 +63,13 @@ def pose_matrix(stair_list) -> np.ndarray:
   return np.array(ok, bool).reshape(len(POSES), len(stair_list))
 
 
-def every_pose(n: int, seed: int) -> tuple[list, np.ndarray]:
-  """(suite rows, passed (25, 2n) bool): each of the 25 poses on the held-out suite's stairs
-  (`heldout.stairs`), the same stairs `eval --envs heldout` and the learning study score."""
-  rows = heldout.stairs(n, seed)
-  return rows, pose_matrix([heldout.stair_of(row) for row in rows])
-
-
 def poses_on_terrains(names) -> dict:
   """{"<terrain> <direction>": [poses that pass]} for each named terrain, both directions:
   which fixed poses solve the paper's evaluation stairs without learning."""
-  cells = [(n, d) for n in names for d in stairs.DIRECTIONS]
+  cells = [(n, d) for n in names for d in catalog.directions(n)]
   passed = pose_matrix([catalog.stair(n, d) for n, d in cells])
   return {f"{n} {d}": [f"{f:g}/{r:g}" for (f, r), ok in zip(POSES, passed[:, i]) if ok]
           for i, (n, d) in enumerate(cells)}
-
-
-def by_slope(rows, passed: np.ndarray, table_runs: Path) -> list[dict]:
-  """Per slope bin: the best pose for that bin beside a table's greedy passes, from the
-  `heldout_runs.csv` of `eval --envs heldout` on the same suite."""
-  runs = heldout.read_runs(table_runs)
-  if len(runs) != len(rows):
-    raise SystemExit(f"error: {table_runs} has {len(runs)} stairs, the suite {len(rows)}")
-  slope = np.array([heldout.slope_deg(r, t) for _, r, t in rows])
-  greedy = np.array([r["greedy"] for r in runs])
-  out = []
-  for lo, hi in [*zip(heldout.SLOPE_BINS[:-1], heldout.SLOPE_BINS[1:]), (0.0, 90.0)]:
-    sub = (slope >= lo) & (slope < hi)
-    per_pose = passed[:, sub].sum(1)
-    out.append({"slope": f"{lo:g}-{hi:g}", "stairs": int(sub.sum()),
-                "table_greedy": int(greedy[sub].sum()), "best_pose": int(per_pose.max()),
-                "best_poses": [f"{f:g}/{r:g}" for (f, r), k in zip(POSES, per_pose)
-                               if k == per_pose.max()][:4]})
-  return out
 
 
 if __name__ == "__main__":
@@ -108,25 +81,16 @@ if __name__ == "__main__":
   p.add_argument("--any-pose", action="store_true",
                  help="a stair passes when any of the 25 fixed poses passes it")
   p.add_argument("--every-pose", action="store_true",
-                 help="each of the 25 poses on the held-out suite (--stairs per direction)")
-  p.add_argument("--table-runs", type=Path, default=None, metavar="heldout_runs.csv",
-                 help="with --every-pose: per slope bin, the best pose beside this table")
+                 help="each of the 25 poses on the --terrains (the held-out suite runs every "
+                 "pose itself: python -m mjx_flipper.eval --envs heldout)")
   p.add_argument("--terrains", nargs="+", choices=catalog.NAMES, default=None,
                  help="with --every-pose: each pose on these named terrains, both directions")
   a = p.parse_args()
-  if a.every_pose and a.terrains:
+  if a.every_pose != bool(a.terrains):
+    p.error("--every-pose and --terrains go together")
+  if a.every_pose:
     for cell, ok in poses_on_terrains(a.terrains).items():
       print(f"{cell}: {len(ok)} of {len(POSES)} poses pass: {' '.join(ok)}")
-    sys.exit(0)
-  if a.every_pose:
-    rows, passed = every_pose(a.stairs, a.seed)
-    per_pose = {f"{f:g}/{r:g}": round(float(k), 3) for (f, r), k in zip(POSES, passed.mean(1))}
-    best = max(per_pose.values())
-    print({"held_out_stairs": 2 * a.stairs, "best": best,
-           "best_poses": [k for k, v in per_pose.items() if v == best], "per_pose": per_pose})
-    if a.table_runs:
-      for row in by_slope(rows, passed, a.table_runs):
-        print(row)
     sys.exit(0)
   pose = "any of the 25" if a.any_pose else {"front": a.front, "rear": a.rear}
   print({"pose": pose, "stairs_per_direction": a.stairs,

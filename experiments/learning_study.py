@@ -1,5 +1,5 @@
-"""What learns: train state-spec, exploration, learning-rate, batch-update and reward variants,
-rank them on the held-out suite.
+"""What learns: train state-spec, exploration, learning-rate, batch-update and reward variants
+on a terrain family (default the deployable `mix`), rank them on the held-out suite.
 
   python experiments/learning_study.py --quick          # minutes on a 2-core CPU
   python experiments/learning_study.py --backend mjx    # on a GPU: 4096 worlds per variant
@@ -7,12 +7,13 @@ rank them on the held-out suite.
 Each variant trains from the same seed for the same number of episodes (the physics per
 episode is the same for every spec; the table update is under 1 % of a tick), logging
 held-out greedy success to its heldout.csv; then every table runs the held-out suite
-(`mjx_flipper.heldout`: random stairs of the training distribution from a stream training
-never draws, both directions) and the variants are ranked by greedy success on the
-climbable subset (stairs the oracle passes). Writes to --out: study.md / study.csv (one row
-per variant, with the fixed 45 deg and untrained baselines beside it), success_vs_time.png
-(held-out greedy success against training wall-clock, per variant) and each variant's run.
-A variant already trained and scored in --out is reused, so the study can be extended or
+(`mjx_flipper.heldout`: every terrain family, both directions, from a stream training never
+draws) and the variants are ranked by greedy success over the whole suite, beside fixed 45,
+the untrained table, the best single fixed pose and the oracle. The fixed and scripted
+policies of the suite run once (`heldout_baselines.csv`) and serve every variant. Writes to
+--out: study.md / study.csv (one row per variant), success_vs_time.png (held-out greedy
+success against training wall-clock, per variant) and each variant's run and suite. A
+variant already trained and scored in --out is reused, so the study can be extended or
 rerun after an interruption.
 """
 
@@ -45,8 +46,15 @@ VARIANTS = {
     # the flipper pose held since the last decision.
     "tuned+pitch-rate": lambda e: ["--state-spec", "tuned-pitch-rate"],
     "tuned+last-action": lambda e: ["--state-spec", "tuned-last-action"],
+    # A state that sees a step (`spec.STEP`: down-ray edges at a step top, a face and a drop,
+    # finer pitch) alone, with the side ray, and with the exploration variants.
+    "step": lambda e: ["--state-spec", "step"],
+    "step-side": lambda e: ["--state-spec", "step-side"],
+    "step+epsilon": lambda e: ["--state-spec", "step", "--epsilon", "0.1"],
+    "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "tuned"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
+TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random")
 
 
 def main() -> None:
@@ -56,8 +64,10 @@ def main() -> None:
   p.add_argument("--physics-impl", default="auto", choices=("auto", "warp", "jax"))
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
+  p.add_argument("--terrain", default="mix", choices=TRAIN_TERRAINS,
+                 help="the family the variants train on (default mix)")
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
-                 help="held-out stairs per direction for the final ranking")
+                 help="held-out stairs per (family, direction) cell for the final ranking")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
@@ -67,43 +77,48 @@ def main() -> None:
   episodes = a.episodes or (400 if q else 20000)
   n_heldout = a.heldout_stairs or (10 if q else 40)
   from mjx_flipper import checkpoint, heldout
+  suite_rows = heldout.stairs(n_heldout, seed=0)
+  base_file = a.out / "heldout_baselines.csv"
+  base = heldout.read_baselines(suite_rows, base_file)
+  if base is None:  # Table-free: once per suite, for every variant.
+    base = heldout.baselines(suite_rows)
+    heldout.write_baselines(suite_rows, base, base_file)
   rows = []
   for name in a.variants:
     t0 = time.perf_counter()
     wall_file = a.out / name / "train_wall_s.txt"
     run = _shared.train_run(a.out / name, 0, episodes, envs,
                             ["--backend", a.backend, "--physics-impl", a.physics_impl,
-                             "--schedule", "mixed", "--heldout-every", str(max(1, episodes // 4)),
-                             "--heldout-stairs", "4", *VARIANTS[name](episodes)])
+                             "--schedule", "mixed", "--terrain", a.terrain,
+                             "--heldout-every", str(max(1, episodes // 4)),
+                             "--heldout-stairs", "1", *VARIANTS[name](episodes)])
     if not wall_file.is_file():  # Trained now, not reused from an earlier invocation.
       wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
     wall = float(wall_file.read_text())
     suite = a.out / name / "heldout_suite"
     runs = heldout.read_runs(suite / "heldout_runs.csv") \
         if (suite / "heldout_runs.csv").is_file() else []
-    if len(runs) != 2 * n_heldout:  # Not this suite's size yet: score the table now.
-      runs = heldout.evaluate(checkpoint.load_table(run), n_heldout, seed=0, tries=3)
+    if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] != suite_rows:
+      runs = heldout.evaluate(checkpoint.load_table(run), suite_rows, tries=3, base=base)
       heldout.write(runs, suite)
-    climbable = [r for r in runs if r["oracle"]]
-    share = lambda key, sub: sum(r[key] for r in sub) / max(1, len(sub))
+    g = heldout.summary(runs)["goals"]
+    share = lambda key: round(sum(r[key] for r in runs) / len(runs), 3)
     rows.append(dict(variant=name, paper_reward="yes" if PAPER_REWARD[name] else "no",
-                     episodes=episodes, envs=envs, train_wall_s=round(wall, 1),
-                     stairs=len(runs), climbable=len(climbable),
-                     greedy_on_climbable=round(share("greedy", climbable), 3),
-                     best_of_3_on_climbable=round(share("best_of_K", climbable), 3),
-                     greedy_all=round(share("greedy", runs), 3),
-                     fixed45_all=round(share("fixed45", runs), 3),
-                     untrained_all=round(share("untrained", runs), 3),
-                     greedy_all_ci95=round(heldout._ci95(sum(r["greedy"] for r in runs),
-                                                         len(runs)), 3)))
+                     terrain=a.terrain, episodes=episodes, envs=envs,
+                     train_wall_s=round(wall, 1), stairs=len(runs),
+                     greedy=g["greedy"], greedy_ci95=g["greedy_ci95"],
+                     best_of_3=share("best_of_K"), fixed45=share("fixed45"),
+                     untrained=share("untrained"),
+                     best_single_pose=f"{g['best_single_pose']} {g['best_single_pose_success']}",
+                     oracle=g["oracle"], greedy_over_oracle=g["greedy_over_oracle"]))
     print(rows[-1], flush=True)
-  rows.sort(key=lambda r: -r["greedy_on_climbable"])
+  rows.sort(key=lambda r: -r["greedy"])
   with (a.out / "study.csv").open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
   (a.out / "study.md").write_text(
-      "Learning study: variants ranked by held-out greedy success on the climbable subset\n\n"
+      "Learning study: variants ranked by held-out greedy success over the whole suite\n\n"
       + _shared.md_table(rows))
   _plot(a.out, [r["variant"] for r in rows])
   print(_shared.md_table(rows))

@@ -206,6 +206,12 @@ def baselines(rows: list[Row], processes: int | None = None) -> list[dict]:
   return _run_pool(_baseline_row, rows, processes, (), "held-out baselines")
 
 
+def climbable(rows: list[Row], processes: int | None = None) -> np.ndarray:
+  """(n,) bool: which rows a fixed pose or a scripted controller passes (the oracle without a
+  table's tries; for benchmarks that score many tables on one suite)."""
+  return np.array([any(b[p] for p in BASELINES) for b in baselines(rows, processes)], bool)
+
+
 def evaluate(table, rows: list[Row], tries: int = 3, processes: int | None = None,
              base: list[dict] | None = None) -> list[dict]:
   """One dict per stair: the row's fields, every policy's pass/fail (and E, V where kept)

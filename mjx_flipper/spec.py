@@ -140,7 +140,21 @@ TUNED = StateSpec(rangefinders=(0, 2))
 # Candidates of the learning study beyond the paper's features, on the tuned layout: the
 # pitch change over the last decision interval in 5 bins (falling fast / falling / level /
 # rising / rising fast; 6,480 states), and the held flipper pose (32,400 states).
-PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED,
+# A state that sees what a step needs (issue 27), from what the rays read on the v3 robot
+# (front rays at the hull's nose; `experiments/RESULTS.md`, eighth session): the 30 deg down
+# ray reads 0.52 m on flat ground, 0.3-0.45 m with a step top ahead, under 0.3 m at the
+# face, 1.0 m over a 0.25 m drop and more with the nose up, so it gets edges there instead of
+# the paper's single 1 m edge (which cannot tell a step ahead from flat ground); the
+# horizontal ray sees only faces above its mount (it misses a 0.25 m step's face).
+# Pitch gets 10 deg bins where a climb's phases differ (flat, front on the edge, rearing),
+# roll three (stairs are straight; roll only warns of a tip). 4 * 5 * 3 * 8 * 2 = 960 states.
+STEP = StateSpec(rangefinders=(0, 2), tilted_edges=(0.3, 0.45, 0.7, 1.5),
+                 attitude_edges=(-50.0, -30.0, -10.0, 10.0, 20.0, 30.0, 50.0),
+                 roll_edges=(-30.0, 30.0))
+PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED, "step": STEP,
+           # + the left side's down ray: 0.52 m on flat ground, longer while the hull is
+           # over a step edge (the front is on the step, the rear not yet): 4,800 states.
+           "step-side": dataclasses.replace(STEP, rangefinders=(0, 2, 8)),
            "tuned-pitch-rate": dataclasses.replace(TUNED,
                                                    pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
            "tuned-last-action": dataclasses.replace(TUNED, last_action=True)}

@@ -62,22 +62,6 @@ def test_fixed_baseline_passes_a_low_stair_and_fails_the_single_step():
   assert not fixed_baseline.passes(stairs.preset("single-step"), 45.0, 45.0)
 
 
-def test_best_pose_per_slope_bin_is_counted_beside_the_table(tmp_path):
-  import numpy as np
-  rows = [("climb", 0.05, 0.2), ("climb", 0.25, 0.16), ("descend", 0.28, 0.15)]  # 14, 57, 62 deg
-  passed = np.zeros((len(fixed_baseline.POSES), 3), bool)
-  passed[0] = [True, False, False]  # 40/40 passes the shallow stair only ...
-  passed[12] = [True, True, False]  # ... 0/0 the shallow one and the 57 deg one.
-  runs = tmp_path / "heldout_runs.csv"
-  runs.write_text("direction,rise,tread,slope,greedy\nclimb,0.05,0.2,14.0,True\n"
-                  "climb,0.25,0.16,57.4,True\ndescend,0.28,0.15,61.8,True\n")
-  out = {r["slope"]: r for r in fixed_baseline.by_slope(rows, passed, runs)}
-  assert out["0-20"]["best_pose"] == 1 and out["0-20"]["table_greedy"] == 1
-  assert out["55-64"] == {"slope": "55-64", "stairs": 2, "table_greedy": 2, "best_pose": 1,
-                          "best_poses": ["0/0"]}
-  assert out["0-90"]["best_pose"] == 2 and out["0-90"]["table_greedy"] == 3
-
-
 def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
   # Two poses of the 25: front flippers up (40/0) climb the paper's 0.22 m single step, flat
   # flippers (0/0) do not (their belt ends square to the face do not drive); both descend it.

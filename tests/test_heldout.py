@@ -8,38 +8,77 @@ import numpy as np
 import pytest
 
 from mjx_flipper import heldout, spec
+from terrains import families
 
 
-def test_heldout_stairs_are_reproducible_and_not_trainings():
+def test_heldout_stairs_are_reproducible_by_cell_and_not_trainings():
   a, b = heldout.stairs(5, seed=0), heldout.stairs(5, seed=0)
-  assert a == b and len(a) == 10
+  assert a == b and len(a) == 5 * len(heldout.cells())
   assert heldout.stairs(5, seed=1) != a
-  assert [d for d, _, _ in a] == ["climb"] * 5 + ["descend"] * 5
-  assert all(0.0 <= r <= 0.3 and 0.15 <= t <= 0.2 for _, r, t in a)
+  assert [(r.family, r.direction) for r in a[::5]] == heldout.cells()
+  assert len(heldout.cells()) == 8  # steps up, drops down, kerbs / building / random both ways.
+  # A cell's stairs do not depend on which other cells the suite has.
+  assert heldout.stairs(5, names=("kerbs",)) == [r for r in a if r.family == "kerbs"]
+  for r in a:
+    fam = families.FAMILIES[r.family]
+    assert fam.rise[0] <= r.rise <= fam.rise[1] and fam.steps[0] <= r.n_steps <= fam.steps[1]
+    assert heldout.stair_of(r).n_steps == r.n_steps
   # Training draws from jax.random with its seed; the suite from NumPy's stream: the first
   # training stairs of seed 0 are not among the suite's.
   import jax
 
-  from mjx_flipper import randomize, task
-  train = randomize.sample_stairs(task.EnvConfig(), jax.random.PRNGKey(0), 10, 0)
-  rises = set(np.round(np.asarray(train.rise), 4))
-  assert not rises & {round(r, 4) for _, r, _ in a}
+  from mjx_flipper import randomize, task, world
+  cfg = task.EnvConfig(terrain="mix", world=world.WorldConfig(n_boxes=10))
+  train = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), 40, 0)
+  assert not set(np.round(np.asarray(train.rise), 4)) & {r.rise for r in a}
 
 
-def test_summary_by_slope_with_the_climbable_subset():
-  runs = [dict(slope=10.0, fixed45=True, untrained=True, greedy=True, best_of_K=True, oracle=True),
-          dict(slope=40.0, fixed45=False, untrained=False, greedy=True, best_of_K=True,
-               oracle=True),
-          dict(slope=40.0, fixed45=False, untrained=False, greedy=False, best_of_K=True,
-               oracle=True),
-          dict(slope=60.0, fixed45=False, untrained=False, greedy=False, best_of_K=False,
-               oracle=False)]
-  rows = {r["slope"]: r for r in heldout.summary(runs)}
-  assert rows["0-20 deg"]["greedy"] == "1.00" and rows["35-45 deg"]["stairs"] == 2
-  assert rows["35-45 deg"]["greedy"] == "0.50" and rows["35-45 deg"]["best_of_K"] == "1.00"
-  assert rows["all"]["greedy"] == "0.50"
-  assert rows["all"]["greedy_on_climbable"] == "0.67 (3)"  # 2 of the 3 climbable stairs.
-  assert rows["55-64 deg"]["greedy_on_climbable"] == "-"
+def _run(family, direction, rise, passing, greedy, **extra):
+  """A suite row where the poses in `passing` pass (with E = 10), greedy as given."""
+  r = dict(family=family, direction=direction, n_steps=1, rise=rise, tread=0.3)
+  for p in heldout.POSES:
+    r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 10.0, 1.0
+  r.update(fixed45=False, scripted=False, sequence=False, untrained=False, greedy=greedy,
+           best_of_K=greedy, **{"greedy:E": 5.0, "greedy:V": 0.5})
+  r.update(extra)
+  r["oracle"] = any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
+  return r
+
+
+def test_summary_names_the_best_single_pose_and_each_familys_own():
+  runs = [_run("steps", "climb", 0.15, {"40/0", "20/0"}, True),
+          _run("steps", "climb", 0.35, set(), True, sequence=True),   # Only flipper control.
+          _run("steps", "climb", 0.45, set(), False),                 # Nothing climbs it.
+          _run("random", "climb", 0.10, {"0/0"}, True),
+          _run("random", "descend", 0.10, {"0/0", "40/0"}, True)]
+  s = heldout.summary(runs)
+  g = s["goals"]
+  # 40/0 passes 2 of 5 (as 0/0 does; 40/0 comes first in POSES), greedy 4, the oracle 4.
+  assert g["best_single_pose"] == "40/0" and g["best_single_pose_success"] == 0.4
+  assert g["greedy"] == 0.8 and g["oracle"] == 0.8 and g["greedy_over_oracle"] == 1.0
+  assert g["per_family"]["random"] == dict(stairs=2, greedy=2, family_pose="0/0",
+                                           family_pose_passes=2)
+  assert g["per_family"]["steps"]["family_pose"] == "40/0"
+  fam = {r["family"]: r for r in s["families"]}
+  assert fam["random"]["single_pose"] == "0.50" and fam["random"]["family_pose"] == "1.00"
+  assert fam["all"]["stairs"] == 5 and fam["all"]["greedy"] == "0.80"
+  cells = {(r["family"], r["direction"], r["rise"]): r for r in s["cells"]}
+  assert cells[("steps", "climb", "0.30-0.40")]["oracle"] == "1.00"
+  assert cells[("steps", "climb", "0.30-0.40")]["single_pose"] == "0.00"
+  assert cells[("steps", "climb", "0.40-0.50")]["oracle"] == "0.00"
+  # The ride: the stairs both greedy and 40/0 pass (the first and the last), E of 40/0 = 10.
+  assert s["smoothness"] == dict(stairs=2, pose="40/0", greedy_E=5.0, pose_E=10.0,
+                                 greedy_V=0.5, pose_V=1.0)
+
+
+def test_baselines_are_reused_only_for_the_same_suite(tmp_path):
+  rows = heldout.stairs(1, names=("drops",))
+  base = [{p: True for p in heldout.BASELINES}]
+  path = tmp_path / "b.csv"
+  heldout.write_baselines(rows, base, path)
+  assert heldout.read_baselines(rows, path) == base
+  assert heldout.read_baselines(heldout.stairs(1, seed=2, names=("drops",)), path) is None
+  assert heldout.read_baselines(rows, tmp_path / "none.csv") is None
 
 
 @pytest.mark.slow
@@ -50,27 +89,24 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   run = tmp_path / "run"
   checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.eval", "--checkpoint", str(run),
-                        "--envs", "heldout", "--heldout-stairs", "2", "--tries", "1",
-                        "--out", str(tmp_path / "e")], capture_output=True, text=True,
-                       timeout=600)
+                        "--envs", "heldout", "--heldout-stairs", "1", "--tries", "1",
+                        "--heldout-families", "steps,kerbs", "--out", str(tmp_path / "e")],
+                       capture_output=True, text=True, timeout=600)
   assert res.returncode == 0, res.stderr[-1500:]
-  rows = json.loads((tmp_path / "e" / "heldout.json").read_text())
-  assert rows[-1]["slope"] == "all" and rows[-1]["stairs"] == 4
+  summ = json.loads((tmp_path / "e" / "heldout.json").read_text())
+  assert summ["goals"]["stairs"] == 3 and "best single fixed pose" in res.stdout
   runs = heldout.read_runs(tmp_path / "e" / "heldout_runs.csv")
-  assert len(runs) == 4
+  rows = heldout.stairs(1, names=("steps", "kerbs"))
+  assert [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows
   for r in runs:
-    assert r["oracle"] >= max(r[p] for p in heldout.POLICIES[:-1])
-  assert [(r["direction"], r["rise"], r["tread"]) for r in runs] == [
-      (d, round(rise, 4), round(tread, 4)) for d, rise, tread in heldout.stairs(2)]
-  # The table always holds 20/0: its greedy runs are the fixed 20/0 pose's.
-  from mjx_flipper import sim
-  for r, row in zip(runs, heldout.stairs(2)):
-    assert r["greedy"] == heldout.passes(heldout.stair_of(row), sim.fixed(20.0, 0.0))
+    assert r["oracle"] == any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
+    # The table always holds 20/0 (after a first tick at 0/0): it passes where 20/0 does.
+    assert r["greedy"] == r["20/0"]
 
 
 def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
   bad = tmp_path / "heldout_runs.csv"
-  bad.write_text("direction,rise,tread,slope,greedy\nclimb,high,0.2,40,True\n")
+  bad.write_text("family,direction,n_steps,rise,tread,greedy\nsteps,climb,1,high,0.3,True\n")
   with pytest.raises(SystemExit, match="cannot read held-out runs"):
     heldout.read_runs(bad)
 
@@ -80,14 +116,14 @@ def test_train_logs_a_heldout_learning_curve(tmp_path):
   out = tmp_path / "run"
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
                         "--num-envs", "8", "--episodes", "40", "--state-spec", "tiny",
-                        "--heldout-every", "20", "--heldout-stairs", "2", "--no-progress",
+                        "--heldout-every", "20", "--heldout-stairs", "1", "--no-progress",
                         "--out", str(out)], capture_output=True, text=True, timeout=600)
   assert res.returncode == 0, res.stderr[-1500:]
   lines = (out / "heldout.csv").read_text().splitlines()
   assert lines[0] == "episode,heldout_success,stairs,wall_s" and len(lines) >= 3
   eps = [int(x.split(",")[0]) for x in lines[1:]]
   assert eps == sorted(eps) and eps[0] >= 20
-  assert all(0.0 <= float(x.split(",")[1]) <= 1.0 and x.split(",")[2] == "4" for x in lines[1:])
+  assert all(0.0 <= float(x.split(",")[1]) <= 1.0 and x.split(",")[2] == "2" for x in lines[1:])
 
 
 def _jax_platforms(_):

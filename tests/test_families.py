@@ -1,0 +1,103 @@
+"""Terrain families (issue 27): NumPy and JAX draw the same distributions, one-way families
+keep their direction, the mix keeps its proportions, every stair fits the world."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_flipper import randomize, task, world
+from terrains import catalog, families, stairs
+
+N = 2000
+
+
+def _draw(terrain: str, schedule: str = "mixed"):
+  cfg = task.EnvConfig(terrain=terrain, schedule=schedule,
+                       world=world.WorldConfig(n_boxes=randomize.n_boxes_for(terrain)))
+  s = randomize.sample_stairs(cfg, jax.random.PRNGKey(3), N, 0)
+  return cfg, tuple(np.asarray(x) for x in s)
+
+
+@pytest.mark.parametrize("name", list(families.FAMILIES))
+def test_jax_draws_stay_in_the_family_and_cover_its_step_counts(name):
+  fam = families.FAMILIES[name]
+  _, (n_steps, rise, tread, direction) = _draw(name)
+  assert set(np.unique(n_steps)) == set(range(fam.steps[0], fam.steps[1] + 1))
+  assert fam.rise[0] <= rise.min() and rise.max() <= fam.rise[1]
+  assert fam.rise[0] + 0.9 * (fam.rise[1] - fam.rise[0]) < rise.max()  # The range is used.
+  assert fam.tread[0] <= tread.min() + 1e-6 and tread.max() <= fam.tread[1] + 1e-6
+  names = {task.CLIMB: "climb", task.DESCEND: "descend"}
+  assert {names[int(d)] for d in np.unique(direction)} == set(fam.directions)
+
+
+def test_one_way_families_keep_their_direction_under_any_schedule():
+  for schedule in ("paper", "climb", "descend", "mixed"):
+    _, (_, _, _, up) = _draw("steps", schedule)
+    _, (_, _, _, down) = _draw("drops", schedule)
+    assert (up == task.CLIMB).all() and (down == task.DESCEND).all()
+  _, (_, _, _, kerbs) = _draw("kerbs", "descend")
+  assert (kerbs == task.DESCEND).all()  # A two-way family follows the schedule.
+
+
+def test_the_mix_draws_its_families_in_the_documented_proportions():
+  _, (n_steps, rise, tread, direction) = _draw("mix")
+  # Only `steps` climbs a single step, only `drops` descends one, only `building` has more
+  # than 5 steps and only `random` has treads under 0.24 m.
+  shares = {"steps": np.mean((n_steps == 1) & (direction == task.CLIMB)),
+            "drops": np.mean((n_steps == 1) & (direction == task.DESCEND)),
+            "kerbs": np.mean((n_steps >= 2) & (n_steps <= 3)),
+            "random": np.mean(tread < 0.24)}
+  for name, share in shares.items():
+    assert abs(share - families.MIX[name]) < 0.04, (name, share)
+  assert abs(sum(families.MIX.values()) - 1.0) < 1e-9
+
+
+def test_jax_box_centres_are_the_numpy_stairs():
+  cfg, (n_steps, rise, tread, direction) = _draw("mix")
+  centers = np.asarray(randomize.box_centers(
+      task.Stairs(*(jax.numpy.asarray(x) for x in (n_steps, rise, tread, direction))),
+      cfg.world.n_boxes))
+  for i in np.flatnonzero(n_steps == 10)[:3].tolist() + np.flatnonzero(n_steps == 1)[:3].tolist():
+    s = stairs.stairs(int(n_steps[i]), float(rise[i]), float(tread[i]),
+                      "climb" if direction[i] == task.CLIMB else "descend",
+                      n_boxes=cfg.world.n_boxes)
+    np.testing.assert_allclose(centers[i], s.box_centers(), atol=1e-5)
+
+
+def test_numpy_draws_and_catalog_names():
+  rng = np.random.default_rng(0)
+  for name, fam in families.FAMILIES.items():
+    for _ in range(20):
+      s = families.sample(name, rng)
+      assert s.direction in fam.directions and s.n_boxes == families.n_boxes(name)
+      assert fam.steps[0] <= s.n_steps <= fam.steps[1] and fam.rise[0] <= s.rise <= fam.rise[1]
+  assert families.n_boxes("mix") == 10 and families.n_boxes("kerbs") == stairs.RANDOM_STEPS
+  with pytest.raises(ValueError, match="no climb"):
+    catalog.stair("drops", "climb")
+  assert catalog.stair("drops", "descend").direction == "descend"
+  assert catalog.stair("mix", "climb", seed=4).direction == "climb"
+  a, b = catalog.stair("building", "climb", seed=1), catalog.stair("building", "climb", seed=1)
+  np.testing.assert_array_equal(a.box_centers(), b.box_centers())
+  from mjx_flipper import evaluation
+  assert evaluation.cells(["steps", "kerbs"], ("climb", "descend")) == [
+      ("steps", "climb"), ("kerbs", "climb"), ("kerbs", "descend")]
+
+
+@pytest.mark.slow
+def test_single_steps_above_every_fixed_pose_are_climbed_by_flipper_control():
+  """The regime of `steps` where flipper control decides: at 0.36 and 0.39 m (neighbours
+  0.35-0.41 m alike, see experiments/RESULTS.md) none of the 25 fixed poses climbs the step
+  and the scripted front-up / rear-push sequence does, and its base rises by the step."""
+  import itertools
+
+  from mjx_flipper import capability, heldout, sim, spec
+  for rise in (0.36, 0.39):
+    stair = stairs.stairs(1, rise, families.SINGLE_STEP_TREAD)
+    assert not any(heldout.passes(stair, sim.fixed(f, r))
+                   for f, r in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
+    cs = sim.CpuSim(stair)
+    z0 = cs.measurement().pos[2]
+    cs.run(capability.front_up_rear_push(), 40.0, stop=cs.reached_goal)
+    m = cs.measurement()
+    assert cs.reached_goal(m) and not sim.tipped(m, task.EnvConfig().reward)
+    assert m.pos[2] - z0 > rise - 0.02
