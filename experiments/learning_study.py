@@ -54,7 +54,7 @@ VARIANTS = {
     "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "tuned"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
-TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random")
+TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")
 
 
 def main() -> None:
@@ -68,6 +68,8 @@ def main() -> None:
                  help="the family the variants train on (default mix)")
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
                  help="held-out stairs per (family, direction) cell for the final ranking")
+  p.add_argument("--heldout-families", nargs="+", choices=TRAIN_TERRAINS[1:],
+                 default=None, help="the suite's families (default: the mix's)")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
@@ -77,7 +79,8 @@ def main() -> None:
   episodes = a.episodes or (400 if q else 20000)
   n_heldout = a.heldout_stairs or (10 if q else 40)
   from mjx_flipper import checkpoint, heldout
-  suite_rows = heldout.stairs(n_heldout, seed=0)
+  suite_rows = heldout.stairs(n_heldout, seed=0,
+                              names=a.heldout_families or heldout.SUITE_FAMILIES)
   base_file = a.out / "heldout_baselines.csv"
   base = heldout.read_baselines(suite_rows, base_file)
   if base is None:  # Table-free: once per suite, for every variant.

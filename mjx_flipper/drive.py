@@ -19,6 +19,7 @@ import numpy as np
 
 from mjx_flipper import DRIVE_SPEED as SPEED
 from mjx_flipper import FIXED_BASELINE_DEG, outdir
+from terrains import catalog
 from terrains.catalog import NAMES as TERRAINS
 
 TURN = 0.6  # rad/s of a turn command (in place).
@@ -63,8 +64,8 @@ def parse_script(text: str) -> list[Segment]:
 
 def terrain(name: str, seed: int = 0):
   from mjx_flipper import evaluation
-  if name in TERRAINS:
-    return evaluation.stair_for(name, "climb", seed)
+  if name in TERRAINS:  # Climbed, or descended where that is all a family does (drops).
+    return evaluation.stair_for(name, catalog.directions(name)[0], seed)
   path = Path(name)
   if not path.exists():
     raise ScriptError(f"--terrain {name!r}: not one of {', '.join(TERRAINS)} and no such file")

@@ -20,6 +20,7 @@ import numpy as np
 from mjx_flipper import metrics, outdir
 from terrains.catalog import NAMES as ENVS
 from terrains.catalog import directions as directions_of
+from terrains.families import FAMILIES
 from terrains.families import SUITE as SUITE_FAMILIES
 from terrains.catalog import PAPER as PAPER_ENVS
 
@@ -51,8 +52,9 @@ def parser():
   p.add_argument("--heldout-stairs", type=positive_int, default=10,
                  help="heldout: stairs per (family, direction) cell (a stream training never "
                  "draws; 8 cells)")
-  p.add_argument("--heldout-families", type=_csv_list(SUITE_FAMILIES), default=SUITE_FAMILIES,
-                 help=f"heldout: comma list of {', '.join(SUITE_FAMILIES)} (default all)")
+  p.add_argument("--heldout-families", type=_csv_list(tuple(FAMILIES)), default=SUITE_FAMILIES,
+                 help=f"heldout: comma list of {', '.join(FAMILIES)} (default: "
+                 f"{', '.join(SUITE_FAMILIES)}, the mix's)")
   p.add_argument("--heldout-seed", type=cli.seed, default=0)
   p.add_argument("--tries", type=positive_int, default=3,
                  help="heldout: Boltzmann tries per stair for best-of-K and the oracle")

@@ -32,10 +32,12 @@ import numpy as np
 from gymnasium import spaces
 
 from mjx_flipper import gl, measure, randomize, sim, spec, task, world
+from terrains import families
 from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
-TERRAINS = ("random", "single-step", "multi-step")  # `stairs_lib.preset` names.
+# A family draws a new stair each reset (`terrains.families`); a preset is the same stair.
+TERRAINS = (*families.NAMES, "single-step", "multi-step")
 
 
 class FlipperStairsEnv(gymnasium.Env):
@@ -49,7 +51,7 @@ class FlipperStairsEnv(gymnasium.Env):
     self.cfg = cfg
     if terrain not in TERRAINS:  # At make(), not at the first reset().
       raise ValueError(f"terrain {terrain!r}: choose one of {', '.join(TERRAINS)}")
-    self.terrain = terrain  # "random" (the training distribution) or a stairs preset name.
+    self.terrain = terrain
     self.render_mode = render_mode
     if render_mode == "rgb_array":
       gl.require_offscreen()  # Fail at make(), with what to install, not at the first frame.
@@ -80,10 +82,14 @@ class FlipperStairsEnv(gymnasium.Env):
             "flippers": f32(m.flippers), "state": int(index)}
 
   def _stair(self) -> stairs_lib.Stair:
+    name = self.terrain
+    if name == "mix":
+      w = np.array(list(families.MIX.values()))
+      name = list(families.MIX)[int(self.np_random.choice(len(w), p=w / w.sum()))]
+    if name in families.FAMILIES:
+      return families.sample(name, self.np_random)  # A direction of the family's.
     direction = "climb" if self.np_random.random() < 0.5 else "descend"
-    if self.terrain == "random":
-      return stairs_lib.random_stairs(self.np_random, direction)
-    return stairs_lib.preset(self.terrain, direction)
+    return stairs_lib.preset(name, direction)
 
   # -- Gymnasium API -------------------------------------------------------------------------
   def reset(self, *, seed=None, options=None):

@@ -39,8 +39,9 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--schedule", choices=randomize.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
   p.add_argument("--terrain", choices=randomize.TERRAINS, default="random",
-                 help="random stairs (rise U(0,0.3), tread U(0.15,0.2), 5 steps), a preset, "
-                 "or the LiDAR stair (default simulated scan)")
+                 help="a terrain family drawn anew each episode (random: the paper's stairs; "
+                 "steps, drops, kerbs, building; mix: all of them, for a table to deploy; "
+                 "README 'Terrain families'), a preset stair, or the LiDAR stair")
   p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
                  help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders; tuned: the "
                  "learning study's best (1296 states)")

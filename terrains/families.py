@@ -11,6 +11,9 @@ its `random` stairs, kept for the reproduction.
   building  5-10 steps, rise U(0.14, 0.20) m, tread U(0.24, 0.32) m (building-code range),
             up or down
   random    the paper's: 5 steps, rise U(0, 0.3) m, tread U(0.15, 0.2) m, up or down
+  ledges    one step up, rise U(0.30, 0.40) m: above every fixed pose's reach (0.30 m on
+            the capability map) and within the scripted flipper sequence's (0.41 m): the
+            band where only flipper control climbs (not in the mix; `steps` covers it)
   mix       all of the above in `MIX` proportions: the default for a table meant to be
             deployed
 
@@ -47,6 +50,7 @@ FAMILIES: dict[str, Family] = {
     "building": Family((5, 10), (0.14, 0.20), (0.24, 0.32)),
     "random": Family((stairs_lib.RANDOM_STEPS,) * 2, stairs_lib.RANDOM_RISE,
                      stairs_lib.RANDOM_TREAD),
+    "ledges": Family((1, 1), (0.30, 0.40), (SINGLE_STEP_TREAD,) * 2, ("climb",)),
 }
 # The deployable mix, close to the held-out suite's eight (family, direction) cells (steps 1,
 # drops 1, kerbs 2, building 2, random 2), with single steps up weighted up (the one regime

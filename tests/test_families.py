@@ -101,3 +101,26 @@ def test_single_steps_above_every_fixed_pose_are_climbed_by_flipper_control():
     m = cs.measurement()
     assert cs.reached_goal(m) and not sim.tipped(m, task.EnvConfig().reward)
     assert m.pos[2] - z0 > rise - 0.02
+
+
+def test_gymnasium_env_draws_from_a_family():
+  from mjx_flipper import spec
+  from mjx_flipper.gym import FlipperStairsEnv
+  env = FlipperStairsEnv(task.EnvConfig(state=spec.TINY), terrain="steps")
+  for k in range(3):
+    env.reset(seed=k)
+    s = env._sim.stair
+    assert s.direction == "climb" and s.n_steps == 1 and 0.05 <= s.rise <= 0.5
+  env = FlipperStairsEnv(task.EnvConfig(state=spec.TINY), terrain="mix")
+  kinds = set()
+  for k in range(12):
+    env.reset(seed=k)
+    kinds.add((env._sim.stair.n_steps, env._sim.stair.direction))
+  assert len(kinds) >= 4  # Several families: single steps up and down, multi-step stairs.
+
+
+def test_drive_opens_every_terrain_family():
+  from mjx_flipper import drive
+  assert drive.terrain("drops").direction == "descend"
+  assert drive.terrain("building", seed=2).n_steps >= 5
+  assert drive.terrain("ledges").rise >= 0.30
