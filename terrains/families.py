@@ -11,9 +11,9 @@ its `random` stairs, kept for the reproduction.
   building  5-10 steps, rise U(0.14, 0.20) m, tread U(0.24, 0.32) m (building-code range),
             up or down
   random    the paper's: 5 steps, rise U(0, 0.3) m, tread U(0.15, 0.2) m, up or down
-  ledges    one step up, rise U(0.30, 0.40) m: above every fixed pose's reach (0.30 m on
-            the capability map) and within the scripted flipper sequence's (0.41 m): the
-            band where only flipper control climbs (not in the mix; `steps` covers it)
+  ledges    one step up, rise U(0.30, 0.40) m: above the reach of every fixed pose but one
+            (20/-40 climbs to about 0.35 m) and within the scripted flipper sequence's
+            (0.41 m): the band where flipper control decides
   mix       all of the above in `MIX` proportions: the default for a table meant to be
             deployed
 
@@ -52,13 +52,16 @@ FAMILIES: dict[str, Family] = {
                      stairs_lib.RANDOM_TREAD),
     "ledges": Family((1, 1), (0.30, 0.40), (SINGLE_STEP_TREAD,) * 2, ("climb",)),
 }
-# The deployable mix, close to the held-out suite's eight (family, direction) cells (steps 1,
-# drops 1, kerbs 2, building 2, random 2), with single steps up weighted up (the one regime
-# past every fixed pose's reach, where the flippers decide) and drops down (every pose passes
-# them). `random` stays in: its treads, shorter than the flippers, make ridged slopes, the one
-# regime where flat flippers beat raised ones. Weights sum to 1.
-MIX: dict[str, float] = {"steps": 0.3, "kerbs": 0.2, "building": 0.2, "drops": 0.1,
-                         "random": 0.2}
+# The deployable mix, close to the held-out suite's nine (family, direction) cells (steps 1,
+# ledges 1, drops 1, kerbs 2, building 2, random 2), with drops and random weighted down
+# (every pose passes drops; random's steep half nothing passes). `ledges` is in because on
+# the other families one fixed pose (20/0 or 40/0) is within 0.04 of the oracle (the
+# capability map: raised front flippers climb every kerb and building stair, every pose
+# descends): single steps just past the fixed poses' reach are where flipper control pays.
+# `random` stays in: its treads, shorter than the flippers, make ridged slopes, the regime
+# where flat flippers beat raised ones. Weights sum to 1.
+MIX: dict[str, float] = {"steps": 0.25, "ledges": 0.1, "kerbs": 0.2, "building": 0.2,
+                         "drops": 0.1, "random": 0.15}
 NAMES = (*FAMILIES, "mix")
 SUITE = tuple(MIX)  # The held-out suite's families.
 

@@ -41,14 +41,18 @@ def test_one_way_families_keep_their_direction_under_any_schedule():
 
 def test_the_mix_draws_its_families_in_the_documented_proportions():
   _, (n_steps, rise, tread, direction) = _draw("mix")
-  # Only `steps` climbs a single step, only `drops` descends one, only `building` has more
-  # than 5 steps and only `random` has treads under 0.24 m.
-  shares = {"steps": np.mean((n_steps == 1) & (direction == task.CLIMB)),
-            "drops": np.mean((n_steps == 1) & (direction == task.DESCEND)),
-            "kerbs": np.mean((n_steps >= 2) & (n_steps <= 3)),
-            "random": np.mean(tread < 0.24)}
-  for name, share in shares.items():
-    assert abs(share - families.MIX[name]) < 0.04, (name, share)
+  # Only `steps` and `ledges` climb a single step (ledges only 0.30-0.40 m), only `drops`
+  # descends one, only `kerbs` has 2-3 steps and only `random` treads under 0.24 m.
+  up = (n_steps == 1) & (direction == task.CLIMB)
+  band = (rise >= 0.30) & (rise <= 0.40)
+  mix = families.MIX
+  shares = {"steps+ledges": (np.mean(up), mix["steps"] + mix["ledges"]),
+            "0.30-0.40 m up": (np.mean(up & band), mix["ledges"] + mix["steps"] * 0.10 / 0.45),
+            "drops": (np.mean((n_steps == 1) & (direction == task.DESCEND)), mix["drops"]),
+            "kerbs": (np.mean((n_steps >= 2) & (n_steps <= 3)), mix["kerbs"]),
+            "random": (np.mean(tread < 0.24), mix["random"])}
+  for name, (share, expected) in shares.items():
+    assert abs(share - expected) < 0.04, (name, share, expected)
   assert abs(sum(families.MIX.values()) - 1.0) < 1e-9
 
 

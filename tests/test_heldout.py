@@ -16,7 +16,8 @@ def test_heldout_stairs_are_reproducible_by_cell_and_not_trainings():
   assert a == b and len(a) == 5 * len(heldout.cells())
   assert heldout.stairs(5, seed=1) != a
   assert [(r.family, r.direction) for r in a[::5]] == heldout.cells()
-  assert len(heldout.cells()) == 8  # steps up, drops down, kerbs / building / random both ways.
+  # steps and ledges up, drops down, kerbs / building / random both ways.
+  assert len(heldout.cells()) == 9
   # A cell's stairs do not depend on which other cells the suite has.
   assert heldout.stairs(5, names=("kerbs",)) == [r for r in a if r.family == "kerbs"]
   for r in a:
