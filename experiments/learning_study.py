@@ -30,28 +30,31 @@ from mjx_flipper import cli, outdir  # noqa: E402
 # keep the paper's reward (eqs. 3-5); all train on the mixed schedule.
 VARIANTS = {
     "paper": lambda e: ["--state-spec", "paper"],
-    "tuned": lambda e: ["--state-spec", "tuned"],
-    # Exploration: hot start cooled to near-greedy (`--agent tuned`: T 1.0 -> 0.05 over 200
+    # The tiny layout (front-left horizontal and 30 deg down rays, the paper's bins): the
+    # `tuned` spec of the physics v2 study, with its agent and reward variants.
+    "tiny": lambda e: ["--state-spec", "tiny"],
+    # Exploration: hot start cooled to near-greedy (`--agent anneal`: T 1.0 -> 0.05 over 200
     # episodes, the first half of a --quick run); an epsilon floor.
-    "tuned+T-anneal": lambda e: ["--state-spec", "tuned", "--agent", "tuned"],
-    "tuned+epsilon": lambda e: ["--state-spec", "tuned", "--epsilon", "0.1"],
+    "tiny+T-anneal": lambda e: ["--state-spec", "tiny", "--agent", "anneal"],
+    "tiny+epsilon": lambda e: ["--state-spec", "tiny", "--epsilon", "0.1"],
     # Learning rate: large early, small late.
-    "tuned+alpha-decay": lambda e: ["--state-spec", "tuned", "--alpha", "0.3", "--alpha-end",
-                                    "0.02", "--anneal-episodes", str(e // 2)],
+    "tiny+alpha-decay": lambda e: ["--state-spec", "tiny", "--alpha", "0.3", "--alpha-end",
+                                   "0.02", "--anneal-episodes", str(e // 2)],
     # Batch update: duplicates as that many sequential updates instead of one averaged one.
-    "tuned+sequential": lambda e: ["--state-spec", "tuned", "--duplicates", "sequential"],
+    "tiny+sequential": lambda e: ["--state-spec", "tiny", "--duplicates", "sequential"],
     # Not paper-faithful: a reward for reaching the goal.
-    "tuned+goal-bonus": lambda e: ["--state-spec", "tuned", "--goal-bonus", "10"],
+    "tiny+goal-bonus": lambda e: ["--state-spec", "tiny", "--goal-bonus", "10"],
     # State features beyond the paper's: the pitch change over the last decision interval,
     # the flipper pose held since the last decision.
-    "tuned+pitch-rate": lambda e: ["--state-spec", "tuned-pitch-rate"],
-    "tuned+last-action": lambda e: ["--state-spec", "tuned-last-action"],
+    "tiny+pitch-rate": lambda e: ["--state-spec", "tiny-pitch-rate"],
+    "tiny+last-action": lambda e: ["--state-spec", "tiny-last-action"],
     # A state that sees a step (`spec.STEP`: down-ray edges at a step top, a face and a drop,
-    # finer pitch) alone, with the side ray, and with the exploration variants.
+    # finer pitch; the study's winner, `--state-spec tuned`) alone, with the side ray, and
+    # with the exploration variants.
     "step": lambda e: ["--state-spec", "step"],
     "step-side": lambda e: ["--state-spec", "step-side"],
     "step+epsilon": lambda e: ["--state-spec", "step", "--epsilon", "0.1"],
-    "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "tuned"],
+    "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "anneal"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")

@@ -243,16 +243,6 @@ def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   return q, cfg.state
 
 
-def check_compatible(saved: dict, current: dict,
-                     keys=("env", "backend", "num_envs", "physics_impl")) -> None:
-  plain = lambda d: json.loads(json.dumps(d))  # Tuples and lists compare equal after this.
-  saved, current = plain(saved), plain(current)
-  for k in keys:
-    if saved.get(k) != current.get(k):
-      raise CheckpointError(
-          f"checkpoint was trained with a different {k!r}; refusing to resume it here")
-
-
 def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   """Writes a hand-made or imported Q-table as a run directory that eval and drive read."""
   import jax.numpy as jnp

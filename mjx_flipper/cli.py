@@ -110,11 +110,13 @@ def finite(text: str) -> float:
 
 def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   """The agent / reward variant flags of train, the learning study and time_to_skill."""
+  from mjx_flipper.agents import tabular  # Imports JAX: only the parsers that train need it.
   g = parser.add_argument_group("agent and reward variants (default: the paper's; see "
                                 "experiments/learning_study.py)")
-  g.add_argument("--agent", choices=("paper", "tuned"), default="paper",
-                 help="paper: alpha 0.1, T 0.2 throughout; tuned: T 1.0 cooled to 0.05 over the "
-                 "first 200 episodes (the learning study's best); the flags below override it")
+  g.add_argument("--agent", choices=tuple(tabular.PRESETS), default="paper",
+                 help="paper: alpha 0.1, T 0.2 throughout; tuned: the learning study's best (on "
+                 "the terrain mix: the paper's); anneal: T 1.0 cooled to 0.05 over the first "
+                 "200 episodes; the flags below override it")
   g.add_argument("--alpha", type=share, default=None, help="learning rate (paper 0.1)")
   g.add_argument("--temperature", type=temperature, default=None,
                  help="Boltzmann temperature T (paper 0.2)")
@@ -125,7 +127,7 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   g.add_argument("--anneal-episodes", type=positive_int, default=None)
   g.add_argument("--epsilon", type=share, default=None,
                  help="share of decisions taken uniformly at random (paper 0)")
-  g.add_argument("--duplicates", choices=("mean", "sequential"), default=None,
+  g.add_argument("--duplicates", choices=tabular.DUPLICATES, default=None,
                  help="envs sharing (s, a) in a tick: averaged (default) or as that many "
                  "updates in a row")
   g.add_argument("--goal-bonus", type=finite, default=None,

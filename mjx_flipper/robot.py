@@ -65,9 +65,8 @@ RANGEFINDERS = (
     ("rf_right_down", "right", -1, -30.0),
 )
 RANGEFINDER_NAMES = tuple(r[0] for r in RANGEFINDERS)
-# Index groups into the rangefinder block of sensordata.
+# The horizontal rays: their own distance bins in a state spec (`spec.StateSpec`).
 HORIZONTAL_RANGEFINDERS = tuple(i for i, r in enumerate(RANGEFINDERS) if r[3] == 0.0)
-TILTED_RANGEFINDERS = tuple(i for i, r in enumerate(RANGEFINDERS) if r[3] != 0.0)
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 TERRAIN_CONTYPE, TERRAIN_CONAFFINITY = 1, 2

@@ -130,16 +130,10 @@ class StateSpec:
 # A small spec for tests and quick CPU runs: two front rangefinders (horizontal and 30 deg
 # down, left column), roll, pitch and the GPS bit: 4 * 2 * 9 * 9 * 2 = 1296 states.
 TINY = StateSpec(rangefinders=(0, 2))
-# What the learning study (experiments/learning_study.py --quick, experiments/RESULTS.md)
-# ranked best on held-out stairs: the tiny layout (front-left horizontal and 30 deg down rays,
-# the paper's attitude bins). It beat the paper's spec and a finer candidate (the front-left
-# column with nosing-distance bins, 10 deg pitch bins: 8,400 states) by 1-3 stairs of 60,
-# inside the 95 % interval: a larger study (GPU) may rank them otherwise. Small tables learn
-# from few episodes; the side and right rays add states the stairs never tell apart.
-TUNED = StateSpec(rangefinders=(0, 2))
-# Candidates of the learning study beyond the paper's features, on the tuned layout: the
-# pitch change over the last decision interval in 5 bins (falling fast / falling / level /
-# rising / rising fast; 6,480 states), and the held flipper pose (32,400 states).
+# Candidates of the learning study beyond the paper's features, on the tiny layout (the
+# `tuned` spec of physics v2 and the v3 robot's first study): the pitch change over the last
+# decision interval in 5 bins (falling fast / falling / level / rising / rising fast; 6,480
+# states), and the held flipper pose (32,400 states).
 # A state that sees what a step needs (issue 27), from what the rays read on the v3 robot
 # (front rays at the hull's nose; `experiments/RESULTS.md`, eighth session): the 30 deg down
 # ray reads 0.52 m on flat ground, 0.3-0.45 m with a step top ahead, under 0.3 m at the
@@ -151,10 +145,14 @@ TUNED = StateSpec(rangefinders=(0, 2))
 STEP = StateSpec(rangefinders=(0, 2), tilted_edges=(0.3, 0.45, 0.7, 1.5),
                  attitude_edges=(-50.0, -30.0, -10.0, 10.0, 20.0, 30.0, 50.0),
                  roll_edges=(-30.0, 30.0))
-PRESETS = {"paper": StateSpec(), "tiny": TINY, "tuned": TUNED, "step": STEP,
+# `--state-spec tuned`: what the learning study over the terrain mix ranked best on the
+# held-out suite (experiments/RESULTS.md, eighth session): `step`. It climbs the ledges no
+# fixed pose climbs, which the tiny layout (the earlier `tuned`) does not learn to.
+TUNED = STEP
+PRESETS = {"paper": StateSpec(), "tiny": TINY, "step": STEP, "tuned": TUNED,
            # + the left side's down ray: 0.52 m on flat ground, longer while the hull is
            # over a step edge (the front is on the step, the rear not yet): 4,800 states.
            "step-side": dataclasses.replace(STEP, rangefinders=(0, 2, 8)),
-           "tuned-pitch-rate": dataclasses.replace(TUNED,
-                                                   pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
-           "tuned-last-action": dataclasses.replace(TUNED, last_action=True)}
+           "tiny-pitch-rate": dataclasses.replace(TINY,
+                                                  pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
+           "tiny-last-action": dataclasses.replace(TINY, last_action=True)}

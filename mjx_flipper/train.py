@@ -40,11 +40,12 @@ def parser() -> argparse.ArgumentParser:
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
   p.add_argument("--terrain", choices=randomize.TERRAINS, default="random",
                  help="a terrain family drawn anew each episode (random: the paper's stairs; "
-                 "steps, drops, kerbs, building; mix: all of them, for a table to deploy; "
+                 "steps, ledges, drops, kerbs, building; mix: all of them, for a table to deploy; "
                  "README 'Terrain families'), a preset stair, or the LiDAR stair")
   p.add_argument("--state-spec", choices=sorted(spec_lib.PRESETS), default="paper",
-                 help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders; tuned: the "
-                 "learning study's best (1296 states)")
+                 help="paper: all 12 rangefinders (1 GiB table); tiny: 2 rangefinders (1,296 "
+                 "states); step: the front rays binned where a step shows (960 states); tuned: "
+                 "the learning study's best (now step)")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
   p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto",

@@ -97,8 +97,6 @@ class Ids:
   track_geoms: np.ndarray  # (len(robot.TRACK_GEOMS),) geoms whose surface moves
   front_flipper_actuators: np.ndarray  # (2,)
   rear_flipper_actuators: np.ndarray  # (2,)
-  base_qpos_adr: int
-  base_qvel_adr: int
 
   @staticmethod
   def of(m: mujoco.MjModel) -> "Ids":
@@ -114,8 +112,6 @@ class Ids:
         track_geoms=np.array([m.geom(n).id for n in robot.TRACK_GEOM_NAMES]),
         front_flipper_actuators=np.array([m.actuator(n).id for n in robot.FRONT_FLIPPERS]),
         rear_flipper_actuators=np.array([m.actuator(n).id for n in robot.REAR_FLIPPERS]),
-        base_qpos_adr=int(m.jnt_qposadr[m.joint(robot.BASE).id]),
-        base_qvel_adr=int(m.jnt_dofadr[m.joint(robot.BASE).id]),
     )
 
 

@@ -48,9 +48,9 @@ def test_every_learning_study_variant_is_a_valid_training_config():
     args = train.parser().parse_args(flags(400))
     cfg = cli.variant_config(args, task.EnvConfig())
     seen.add((args.state_spec, cfg.q, cfg.reward))
-    if name == "tuned+T-anneal":
+    if name == "tiny+T-anneal":
       assert (cfg.q.temperature, cfg.q.temperature_end, cfg.q.anneal_episodes) == (1.0, 0.05, 200)
-    if name == "tuned+goal-bonus":
+    if name == "tiny+goal-bonus":
       assert cfg.reward.goal_bonus == 10 and not learning_study.PAPER_REWARD[name]
   assert len(seen) == len(learning_study.VARIANTS)  # No two variants train alike.
 
@@ -58,10 +58,10 @@ def test_every_learning_study_variant_is_a_valid_training_config():
 def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   out = tmp_path / "study"
   _run("learning_study.py", "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
-       "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "tuned",
+       "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "step",
        "--out", str(out))
   rows = list(csv.DictReader((out / "study.csv").open()))
-  assert [r["variant"] for r in rows] == ["tuned"] and rows[0]["terrain"] == "drops"
+  assert [r["variant"] for r in rows] == ["step"] and rows[0]["terrain"] == "drops"
   assert rows[0]["stairs"] == "2" and 0.0 <= float(rows[0]["greedy"]) <= 1.0
   pose, share = rows[0]["best_single_pose"].split()
   assert pose.count("/") == 1 and float(share) <= float(rows[0]["oracle"])
@@ -69,6 +69,6 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   assert base[0].startswith("family,direction,n_steps,rise,tread") and len(base) == 3
   # Run again: the trained variant and the suite's baselines are reused, not redone.
   res = _run("learning_study.py", "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
-             "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "tuned",
+             "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "step",
              "--out", str(out))
   assert "fixed and scripted policies" not in res.stdout

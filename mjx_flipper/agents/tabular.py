@@ -52,11 +52,14 @@ class QConfig:
 
 
 # Named agents (`train --agent`). `tuned`: what experiments/learning_study.py ranked best with
-# the `tuned` state spec: a hot start (T 1.0) cooled to near-greedy (T 0.05) over the first
-# 200 episodes, so the greedy table is as good as sampling it (see experiments/RESULTS.md).
+# the `tuned` state spec on the terrain mix (experiments/RESULTS.md, eighth session): the
+# paper's own alpha 0.1 and T 0.2, ahead of the T-anneal (`anneal`: a hot start T 1.0 cooled
+# to near-greedy T 0.05 over the first 200 episodes, the physics v2 study's best) and an
+# epsilon floor.
 PRESETS = {
     "paper": QConfig(),
-    "tuned": QConfig(temperature=1.0, temperature_end=0.05, anneal_episodes=200),
+    "tuned": QConfig(),
+    "anneal": QConfig(temperature=1.0, temperature_end=0.05, anneal_episodes=200),
 }
 
 
