@@ -1,30 +1,24 @@
 """Train the flipper Q-table: `python -m mjx_flipper.train --help`.
 
-The host loop only advances the backend by chunks of control ticks (one jitted scan on MJX),
-writes finished episodes to episodes.csv, draws the progress bar and checkpoints.
+The CLI: its flags, the checks a resume makes, the run's setup. The host loop is
+`trainer.fit`; this module hands it a callback that writes finished episodes to
+episodes.csv, draws the progress bar, runs the held-out probe and checkpoints. The run dir
+and its logs are `runs`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import datetime
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import cli, distributed, outdir
+from mjx_flipper import cli, outdir, runs, trainer
 from mjx_flipper import spec as spec_lib
 from mjx_flipper.backends import make_backend, pick_backend, pick_impl
-
-CHUNK_TICKS = 50  # Control ticks per host-loop iteration (5 s of simulated time).
-CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
-              "tipped", "bad", "sim_time")
-
 
 def parser() -> argparse.ArgumentParser:
   from mjx_flipper import randomize
@@ -82,102 +76,12 @@ RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_pro
 _NOT_IN_CONFIG = ("coordinator", "process_id")
 
 
-def _new_run_dir(args) -> tuple[Path, bool]:
-  """Creates the output dir of a new run atomically (or takes an empty one the user made);
-  refuses one that holds anything. Returns (dir, whether this call created it)."""
-  if args.out is not None:
-    out = args.out
-    try:
-      out.mkdir(parents=True)
-      return out, True
-    except FileExistsError:
-      if not out.is_dir():
-        raise SystemExit(f"error: --out {out} exists and is not a directory") from None
-      if any(out.iterdir()):
-        what = "a run" if (out / "config.json").exists() else "files"
-        raise SystemExit(f"error: --out {out} already holds {what}; use --resume {out} or "
-                         "another --out") from None
-    except OSError as e:
-      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
-    return out, False
-  stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-  for k in range(1, 1000):  # Two runs started in the same second get -2, -3, ...
-    out = Path("runs") / (stamp if k == 1 else f"{stamp}-{k}")
-    try:
-      out.mkdir(parents=True)
-      return out, True
-    except FileExistsError:
-      continue
-    except OSError as e:
-      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
-  raise SystemExit("error: could not find a free runs/<timestamp> dir")
-
-
 def _explicit_flags(argv) -> set[str]:
   """The flags the user gave on the command line (not their defaults)."""
   p = parser()
   for action in p._actions:
     action.default = argparse.SUPPRESS
   return set(vars(p.parse_args(argv)))
-
-
-def _write_episodes(path: Path, episodes, first_index: int) -> tuple[int, list]:
-  """Appends the episodes that ended (done) in a chunk; returns (count, success flags)."""
-  done = np.asarray(episodes.done)
-  ticks, envs = np.nonzero(done)
-  rows = []
-  for k, (t, e) in enumerate(zip(ticks, envs)):
-    get = lambda f: np.asarray(getattr(episodes, f))[t, e]
-    rows.append((first_index + k, int(e), "climb" if get("direction") == 0 else "descend",
-                 f"{get('rise'):.4f}", f"{get('tread'):.4f}", int(get("decisions")),
-                 f"{get('ret'):.3f}", int(get("success")), int(get("tipped")), int(get("bad")),
-                 f"{get('time'):.1f}"))
-  with path.open("a", newline="") as f:
-    csv.writer(f, lineterminator="\n").writerows(rows)  # LF throughout, as the header.
-  return len(rows), [r[7] for r in rows]
-
-
-def _truncate_csv(path: Path, n_rows: int) -> None:
-  """Drops episode rows written after the checkpoint being resumed (they will be redone)."""
-  lines = path.read_text().splitlines(keepends=True) if path.exists() else []
-  if not lines:
-    lines = [",".join(CSV_FIELDS) + "\n"]
-  path.write_text("".join(lines[: n_rows + 1]))
-
-
-def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,
-                        heldout_csv: Path | None = None) -> None:
-  """Fig. 8: decisions per episode vs episode, with a moving average; beside it, held-out
-  greedy success vs episode when `heldout_csv` has rows."""
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-  data = np.genfromtxt(csv_path, delimiter=",", names=True, dtype=None, encoding=None)
-  data = np.atleast_1d(data)
-  fig, ax = plt.subplots(figsize=(8, 3.5))
-  if data.size:
-    dec = data["decisions"].astype(float)
-    ax.plot(data["episode"], dec, ".", ms=2, alpha=0.4, label="decisions")
-    w = min(50, len(dec))
-    ax.plot(data["episode"][w - 1:], np.convolve(dec, np.ones(w) / w, "valid"),
-            label=f"moving average ({w})")
-    if block:
-      for b in range(block, int(data["episode"].max()) + 1, block):
-        ax.axvline(b, color="grey", lw=0.5, ls="--")
-  ax.set(xlabel="episode", ylabel="decisions per episode", title="Learning curve")
-  if data.size:  # No episode finished yet: nothing to label.
-    ax.legend(loc="upper left")
-  if heldout_csv is not None and heldout_csv.exists():
-    ho = np.atleast_1d(np.genfromtxt(heldout_csv, delimiter=",", names=True))
-    if ho.size:
-      right = ax.twinx()
-      right.plot(ho["episode"], ho["heldout_success"], "o-", color="tab:green",
-                 label="held-out greedy success")
-      right.set(ylabel="held-out success", ylim=(0, 1))
-      right.legend(loc="upper right")
-  fig.tight_layout()
-  fig.savefig(png_path, dpi=120)
-  plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -292,7 +196,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}") from None
     _check_saved_run(saved, args.resume / "config.json")
-    _check_run_files(args.resume)
+    runs.check_run_files(args.resume)
     _check_resume_flags(args, explicit, saved)
     cfg = checkpoint.env_config_from(saved)
     args.backend, args.num_envs = saved.get("backend", args.backend), saved["num_envs"]
@@ -345,7 +249,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   if args.resume:
     out = args.resume
   elif primary:
-    out, created = _new_run_dir(args)
+    out, created = runs.new_run_dir(args.out)
   else:
     out = args.out or Path("runs") / "multi-host"
     out.mkdir(parents=True, exist_ok=True)
@@ -390,55 +294,6 @@ class _StopOnCtrlC:
       self._old = None
 
 
-HELDOUT_HEADER = "episode,heldout_success,stairs,wall_s"
-
-
-def _check_run_files(run: Path) -> None:
-  """Refuses a resume whose run files are not what train writes (checked before any work:
-  a damaged heldout.csv must not surface after all the training is done)."""
-  ckpts = run / "checkpoints"
-  if ckpts.exists() and not ckpts.is_dir():
-    raise SystemExit(f"error: --resume {run}: checkpoints is not a directory")
-  for name, header in (("episodes.csv", ",".join(CSV_FIELDS)), ("heldout.csv", HELDOUT_HEADER)):
-    path = run / name
-    if not path.exists():
-      continue
-    if not path.is_file():
-      raise SystemExit(f"error: --resume {run}: {name} is not a regular file")
-    try:
-      with path.open("rb") as f:
-        first = f.readline().decode("utf-8").rstrip("\r\n")
-    except (OSError, UnicodeDecodeError):
-      first = None
-    if first not in (header, ""):
-      raise SystemExit(f"error: --resume {run}: {name} is not this run's log (its first line "
-                       f"is not {header!r}); move it away to resume")
-
-
-def _check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg) -> None:
-  """Refuses a checkpoint that config.json does not describe (edited, or another run's)."""
-  held = int(np.shape(env.action)[0])
-  if held != num_envs:
-    raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "
-                     f"{tick} holds {held} envs; not this run's checkpoint")
-  want = (cfg.state.n_states, spec_lib.N_ACTIONS)
-  if tuple(np.shape(train.agent.q)) != want:
-    raise SystemExit(f"error: {out / 'config.json'}: its state spec needs a {want[0]:,} x "
-                     f"{want[1]} table, checkpoint {tick} holds {np.shape(train.agent.q)}")
-
-
-def _history(out: Path) -> str:
-  """What a run dir records of training done ("12 episodes in episodes.csv"), or ""."""
-  for name in ("episodes.csv", "heldout.csv"):
-    try:
-      rows = (out / name).read_bytes().count(b"\n") - 1
-    except OSError:
-      continue
-    if rows > 0:
-      return f"{rows} rows of {name}"
-  return ""
-
-
 def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   import jax
 
@@ -448,7 +303,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   if args.resume and not resume:
     # A run killed before its first checkpoint has an empty checkpoints/ and starts over
     # (bit-identically); one whose checkpoints/ is gone would lose its history: refuse.
-    done = "" if (out / "checkpoints").is_dir() else _history(out)
+    done = "" if (out / "checkpoints").is_dir() else runs.history(out)
     if done:
       raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
                        "by starting over; restore checkpoints/ or train into a new --out")
@@ -460,10 +315,10 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       train, env, physics, tick = checkpoint.restore(out)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}")
-    _check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg)
+    runs.check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg)
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
-    _truncate_csv(csv_path, int(train.counters.episodes))
+    runs.truncate_csv(csv_path, int(train.counters.episodes))
   else:
     carry = backend.init(jax.random.PRNGKey(args.seed))
     if q_source is not None:
@@ -473,7 +328,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
     if primary:
       checkpoint.write_config(out, config)
-      _truncate_csv(csv_path, 0)
+      runs.truncate_csv(csv_path, 0)
 
   from tqdm import tqdm
   done_eps = int(carry.train.counters.episodes)
@@ -491,50 +346,43 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
     next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
     heldout_csv = out / "heldout.csv"
     if not resume:
-      heldout_csv.write_text(HELDOUT_HEADER + "\n")
+      heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")
   steps_per_tick = args.num_envs * cfg.substeps
   decisions0 = int(carry.train.counters.decisions)
-  start = time.perf_counter()
-  run_ticks = 0
   stop = _StopOnCtrlC()
-  while True:
-    ticks = int(carry.train.counters.ticks)
-    if (args.steps and ticks >= args.steps) or (not args.steps and done_eps >= args.episodes):
-      break
-    if stop.requested:
-      break
-    n = CHUNK_TICKS if not args.steps else min(CHUNK_TICKS, args.steps - ticks)
-    if jax.process_count() > 1:
-      backend.compile(carry, n)  # Into the persistent cache, then all start together.
-      distributed.barrier("chunk")
-    carry, episodes = backend.run(carry, n)
-    run_ticks += n
-    episodes = distributed.gather_episodes(episodes)  # Each process holds its envs' rows.
-    episodes = jax.device_get(episodes)
+  state = {"next_ckpt": next_ckpt, "next_probe": next_probe if probe is not None else None,
+           "successes": successes, "ticks": int(carry.train.counters.ticks)}
+
+  def on_chunk(carry, episodes, progress):
     if primary:
-      count, succ = _write_episodes(csv_path, episodes, done_eps)
+      count, succ = runs.write_episodes(csv_path, episodes, progress.episodes
+                                        - int(np.sum(episodes.done)))
     else:
       count, succ = int(np.sum(episodes.done)), []
-    done_eps += count
-    successes = (successes + succ)[-100:]
-    rate = run_ticks * steps_per_tick / (time.perf_counter() - start)
-    bar.update(n if args.steps else count)
-    bar.set_postfix(success=f"{np.mean(successes) if successes else 0:.2f}",
+    state["successes"] = (state["successes"] + succ)[-100:]
+    rate = progress.run_ticks * steps_per_tick / progress.wall_s
+    bar.update(progress.ticks - state["ticks"] if args.steps else count)
+    state["ticks"] = progress.ticks
+    bar.set_postfix(success=f"{np.mean(state['successes']) if state['successes'] else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
-    if probe is not None and done_eps >= next_probe:
+    if probe is not None and progress.episodes >= state["next_probe"]:
       bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
-      rate = probe.success(carry.train.agent.q)
+      share = probe.success(carry.train.agent.q)
       bar.set_description(None)
       with heldout_csv.open("a") as f:
-        f.write(f"{done_eps},{rate:.4f},{probe.n},{time.perf_counter() - start:.1f}\n")
-      next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
-    if done_eps >= next_ckpt:
+        f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")
+      state["next_probe"] = (progress.episodes // args.heldout_every + 1) * args.heldout_every
+    if progress.episodes >= state["next_ckpt"]:
       checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                       backend.physics_state(carry))
-      next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
+      state["next_ckpt"] = (progress.episodes // args.checkpoint_every + 1) * args.checkpoint_every
+
+  carry, progress = trainer.fit(backend, carry, None if args.steps else args.episodes,
+                                args.steps, on_chunk, lambda: stop.requested)
+  successes, run_ticks = state["successes"], progress.run_ticks
   bar.close()
   stop.restore()
-  wall = time.perf_counter() - start
+  wall = progress.wall_s
   if not args.no_progress:
     print("saving the last checkpoint and learning_curve.png ...", flush=True)
   if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it already.
@@ -546,7 +394,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
           file=sys.stderr)
     return 130
   if primary:
-    plot_learning_curve(csv_path, out / "learning_curve.png",
+    runs.plot_learning_curve(csv_path, out / "learning_curve.png",
                         cfg.block_episodes if cfg.schedule == "paper" else None,
                         out / "heldout.csv")
   t = carry.train.counters

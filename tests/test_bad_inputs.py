@@ -136,10 +136,9 @@ def test_train_refuses_an_out_dir_with_anything_in_it(notes, run_dir):
 
 
 def test_two_runs_in_the_same_second_get_their_own_dirs(tmp_path, monkeypatch):
-  from mjx_flipper import train
+  from mjx_flipper import runs
   monkeypatch.chdir(tmp_path)
-  args = train.parser().parse_args([])
-  a, b = train._new_run_dir(args), train._new_run_dir(args)
+  a, b = runs.new_run_dir(None), runs.new_run_dir(None)
   assert a[0] != b[0] and a[0].is_dir() and b[0].is_dir()
 
 

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, cpu_backend, randomize, spec, task, train
+from mjx_flipper import checkpoint, cpu_backend, randomize, runs, spec, task, train
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
@@ -67,7 +67,7 @@ def test_short_training_run_writes_every_output(tmp_path):
   for name in ("config.json", "episodes.csv", "learning_curve.png"):
     assert (out / name).is_file()
   rows = list(csv.DictReader((out / "episodes.csv").open()))
-  assert len(rows) >= 4 and set(rows[0]) == set(train.CSV_FIELDS)
+  assert len(rows) >= 4 and set(rows[0]) == set(runs.CSV_FIELDS)
   q, st = checkpoint.load_q_table(out)
   assert st == spec.TINY and q.shape == (1296, 25) and np.any(q != 0)
 

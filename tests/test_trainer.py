@@ -1,0 +1,41 @@
+"""The host loop apart from the CLI (`trainer.fit`): it stops where asked and hands every
+chunk's finished episodes to its callback."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_flipper import cpu_backend, spec, task, trainer
+
+
+def _backend(n=4):
+  cfg = dataclasses.replace(task.EnvConfig(state=spec.TINY), episode_time=2.0)
+  return cpu_backend.CpuBackend(cfg, n, threads=2)
+
+
+def test_fit_runs_to_the_episode_target_and_reports_every_chunk():
+  backend = _backend()
+  seen = []
+  carry, progress = trainer.fit(backend, backend.init(jax.random.PRNGKey(0)), episodes=6,
+                                on_chunk=lambda c, eps, p: seen.append((int(eps.done.sum()), p)),
+                                chunk=10)
+  assert progress.episodes >= 6 and progress.episodes == int(carry.train.counters.episodes)
+  assert sum(k for k, _ in seen) == progress.episodes
+  assert [p.run_ticks for _, p in seen] == [10 * (i + 1) for i in range(len(seen))]
+  assert seen[-1][1].episodes == progress.episodes and progress.ticks == 10 * len(seen)
+
+
+def test_fit_stops_at_a_tick_target_or_when_asked():
+  backend = _backend(2)
+  carry, progress = trainer.fit(backend, backend.init(jax.random.PRNGKey(0)), steps=25, chunk=10)
+  assert progress.ticks == 25 and progress.run_ticks == 25  # The last chunk is cut to fit.
+  calls = []
+  carry, again = trainer.fit(backend, carry, steps=1000, chunk=5,
+                             stop=lambda: len(calls) >= 2,
+                             on_chunk=lambda c, e, p: calls.append(p))
+  assert again.run_ticks == 10 and again.ticks == 35
+  with pytest.raises(ValueError, match="exactly one"):
+    trainer.fit(backend, carry)
+  np.testing.assert_array_equal(np.asarray(carry.train.agent.q).shape, (1296, 25))
