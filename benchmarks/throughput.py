@@ -95,7 +95,7 @@ def main() -> None:
                  help="control ticks (20 steps each) timed")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--threads", type=common.positive_int, default=None)
-  p.add_argument("--physics-impl", nargs="+", choices=("auto", "warp", "jax"), default=["auto"],
+  p.add_argument("--physics-impl", nargs="+", choices=cli.PHYSICS_IMPLS, default=["auto"],
                  help="mjx backend: the MJX implementations to time, side by side")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))

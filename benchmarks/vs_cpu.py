@@ -21,7 +21,7 @@ def main() -> None:
   p.add_argument("--cpu-envs", type=common.positive_int, default=256)
   p.add_argument("--ticks", type=common.positive_int, default=50)
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
-  p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto")
+  p.add_argument("--physics-impl", choices=cli.PHYSICS_IMPLS, default="auto")
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)

@@ -64,7 +64,7 @@ def main() -> None:
   p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="cpu", choices=("mjx", "cpu"))
-  p.add_argument("--physics-impl", default="auto", choices=("auto", "warp", "jax"))
+  p.add_argument("--physics-impl", default="auto", choices=cli.PHYSICS_IMPLS)
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--terrain", default="mix", choices=TRAIN_TERRAINS,

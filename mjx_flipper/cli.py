@@ -11,6 +11,9 @@ class Parser(argparse.ArgumentParser):
     self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+# MJX implementations the mjx backend runs (`auto`: warp on a GPU, jax elsewhere).
+PHYSICS_IMPLS = ("auto", "warp", "jax")
+
 def positive_int(text: str) -> int:
   """argparse type: a count (envs, episodes, seeds, frames per second)."""
   try:

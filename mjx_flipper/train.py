@@ -42,7 +42,7 @@ def parser() -> argparse.ArgumentParser:
                  "the learning study's best (now step)")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
-  p.add_argument("--physics-impl", choices=("auto", "warp", "jax"), default="auto",
+  p.add_argument("--physics-impl", choices=cli.PHYSICS_IMPLS, default="auto",
                  help="mjx backend: MJX-Warp or MJX-JAX (auto: warp on a GPU, jax on a CPU)")
   p.add_argument("--threads", type=cli.positive_int, default=None, help="cpu backend threads")
   p.add_argument("--devices", type=cli.positive_int, default=None,
