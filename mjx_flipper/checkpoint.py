@@ -180,13 +180,16 @@ def latest_step(run_dir: Path) -> int | None:
       mgr.close()
 
 
-def restore(run_dir: Path, step: int | None = None):
-  """(train, env, physics, step) of the newest (or given) checkpoint under run_dir."""
+def restore(run_dir: Path, step: int | None = None, set_aside_damaged: bool = False):
+  """(train, env, physics, step) of the newest (or given) checkpoint under run_dir.
+
+  `set_aside_damaged` (a resume, which will write those steps again): newer checkpoints that
+  could not be read are renamed `<step>.damaged`, kept but out of orbax's way."""
   with _orbax_quiet():
-    return _restore(run_dir, step)
+    return _restore(run_dir, step, set_aside_damaged)
 
 
-def _restore(run_dir: Path, step: int | None):
+def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
   mgr = manager(run_dir)
   try:
     # Orbax keeps the newest two: a damaged newest one falls back to the intact older one.
@@ -204,13 +207,29 @@ def _restore(run_dir: Path, step: int | None):
         errors.append(f"checkpoint {k} is unreadable ({type(e).__name__})")
       else:
         if errors:
-          print(f"warning: {run_dir}: {errors[0]}; using checkpoint {k}", file=sys.stderr)
+          moved = _set_aside(run_dir, [b for b in steps if b > k]) if set_aside_damaged else ""
+          print(f"warning: {run_dir}: {errors[0]}; using checkpoint {k}{moved}", file=sys.stderr)
         return train, env, physics, k
     raise CheckpointError(f"{run_dir}: {errors[0]}")
   finally:
     # Orbax's async machinery outlives a failed restore and prints "Event loop is closed" at
     # exit unless the manager is closed here.
     mgr.close()
+
+
+def _set_aside(run_dir: Path, steps) -> str:
+  """Renames the checkpoint dirs of `steps` to `<step>.damaged` (never deleted); says where."""
+  names = []
+  for k in steps:
+    src = Path(run_dir) / "checkpoints" / str(k)
+    dst = src.with_name(f"{k}.damaged")
+    n = 2
+    while dst.exists():
+      dst, n = src.with_name(f"{k}.damaged{n}"), n + 1
+    if src.exists():
+      src.rename(dst)
+      names.append(f"checkpoints/{dst.name}")
+  return f" (the damaged one kept as {', '.join(names)})" if names else ""
 
 
 def run_dir_of(path: Path) -> Path:

@@ -308,11 +308,10 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
                        "by starting over; restore checkpoints/ or train into a new --out")
     print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
-  mgr = checkpoint.manager(out)
 
   if resume:
     try:
-      train, env, physics, tick = checkpoint.restore(out)
+      train, env, physics, tick = checkpoint.restore(out, set_aside_damaged=True)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}")
     runs.check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg)
@@ -330,6 +329,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       checkpoint.write_config(out, config)
       runs.truncate_csv(csv_path, 0)
 
+  mgr = checkpoint.manager(out)  # After the restore: it may have set damaged steps aside.
   from tqdm import tqdm
   done_eps = int(carry.train.counters.episodes)
   successes = list(np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=7,

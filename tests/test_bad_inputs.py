@@ -330,10 +330,11 @@ def test_scripts_refuse_bad_counts(tmp_path, script, args):
 # -- issue 25: no user file lost ---------------------------------------------------------------
 @pytest.fixture(scope="module")
 def checkpointed_run(tmp_path_factory):
-  """A finished run of 200 ticks with a checkpoint after every episode (orbax keeps two)."""
+  """A finished run of 200 ticks with a checkpoint after every episode (orbax keeps two).
+  On drops (one step down, the goal some 6 s away) episodes end within every 50-tick chunk."""
   out = tmp_path_factory.mktemp("ckpt") / "run"
   res = _run("mjx_flipper.train", "--backend", "cpu", "--num-envs", "2", "--state-spec", "tiny",
-             "--no-progress", "--steps", "200",
+             "--no-progress", "--steps", "200", "--terrain", "drops",
              "--checkpoint-every", "1", "--out", str(out))
   assert res.returncode == 0, res.stderr[-1500:]
   assert len([p for p in (out / "checkpoints").iterdir() if p.name.isdigit()]) == 2
@@ -362,7 +363,11 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_older_one(tmp_path, check
   res = _run("mjx_flipper.train", "--resume", str(run), "--no-progress")
   assert res.returncode == 0, res.stderr[-1500:]
   assert f"using checkpoint {steps[0]}" in res.stderr
+  assert f"kept as checkpoints/{steps[-1]}.damaged" in res.stderr
   assert "Traceback" not in res.stderr and "Event loop is closed" not in res.stderr
+  # The damaged checkpoint is kept, set aside; the redone one took its step.
+  assert (run / "checkpoints" / f"{steps[-1]}.damaged").is_dir()
+  assert (run / "checkpoints" / str(steps[-1])).is_dir()
   # Resumed from the older one, it redid the last ticks exactly: the same history.
   assert (run / "episodes.csv").read_bytes() == (checkpointed_run / "episodes.csv").read_bytes()
 
