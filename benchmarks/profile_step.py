@@ -83,7 +83,7 @@ def main() -> None:
   # move through the surfacevel shim, as in training.
   backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1, impl="jax")
   carry = backend.init(jax.random.PRNGKey(0))
-  ctrl = backend._ctrl(carry.env)
+  ctrl = backend.ctrl(carry.env)
   sv = backend.surfacevel
   data = stepper(backend.mx, False, cfg.substeps, 10, sv)(carry.geom_pos, carry.data, ctrl)
   rows, base = [], None

@@ -56,7 +56,7 @@ def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
 
 def physics_only(backend, carry, ticks) -> float:
   """Seconds per tick of the MJX physics alone (same worlds, flippers held)."""
-  ctrl = backend._ctrl(carry.env)
+  ctrl = backend.ctrl(carry.env)
 
   @jax.jit
   def run(data):

@@ -81,8 +81,8 @@ class Env:
   def _new_episode(self, key, episodes):
     """(data, geom_pos, task state, obs) of a fresh world on a stair drawn from `key`."""
     stair = randomize.sample_stairs(self.cfg, key, 1, episodes)
-    geom_pos = self.physics._geom_pos(stair)
-    data = self.physics._fresh_data(stair)
+    geom_pos = self.physics.geom_pos(stair)
+    data = self.physics.fresh_data(stair)
     model, in_axes = randomize.stair_model(self.physics.mx, geom_pos)
     data = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors at the start.
     meas, _ = self._measure(data)
@@ -121,7 +121,7 @@ class Env:
 
     def one_tick(carry):
       data, ts, _, ticks = carry
-      data = self.physics.physics(state.geom_pos, data, self.physics._ctrl(ts))
+      data = self.physics.physics(state.geom_pos, data, self.physics.ctrl(ts))
       meas, finite = self._measure(data)
       ts, tr = task.tick(cfg, ts, meas, finite)
       return data, ts, tr, ticks + 1

@@ -133,12 +133,13 @@ class MjxBackend:
     qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
     return qpos.at[:, 2].add(start_h)
 
-  def _geom_pos(self, stair: task.Stairs):
+  def geom_pos(self, stair: task.Stairs):
+    """Per-world geom positions (n, ngeom, 3): the model's, with each world's stair boxes."""
     boxes = randomize.box_centers(stair, self.cfg.world.n_boxes)
     pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
-  def _fresh_data(self, stair):
+  def fresh_data(self, stair):
     """Start states of the worlds on `stair` (n,): all of them, or one device's block."""
     if self.impl == "jax":
       n = stair.rise.shape[0]
@@ -163,12 +164,13 @@ class MjxBackend:
     train = learner.init_train_state(self.cfg, k_train)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
-    data = self._fresh_data(stair)
+    data = self.fresh_data(stair)
     env = task.init_env_state(stair, data.qpos[:, :3])
-    return self._typed(Carry(train, env, self._geom_pos(stair), data))
+    return self._typed(Carry(train, env, self.geom_pos(stair), data))
 
   # -- one tick -----------------------------------------------------------------------------
-  def _ctrl(self, env: task.EnvState):
+  def ctrl(self, env: task.EnvState):
+    """Actuator controls (n, nu) from each env's flipper targets (front, rear pairs)."""
     ids = self.ids
     front, rear = task.flipper_targets(env)
     ctrl = jnp.zeros((env.action.shape[0], self.model.nu), jnp.float32)
@@ -185,13 +187,13 @@ class MjxBackend:
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 
   def _tick(self, carry: Carry, _):
-    data = self.physics(carry.geom_pos, carry.data, self._ctrl(carry.env))
+    data = self.physics(carry.geom_pos, carry.data, self.ctrl(carry.env))
     finite = measure.healthy(data.qpos, data.qvel)
     meas = measure.from_sensordata(data.sensordata, self.ids)
     train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite,
                                                self.shard)
-    data = self._pick(reset, self._fresh_data(env.stair), data)
-    geom_pos = jnp.where(reset[:, None, None], self._geom_pos(env.stair), carry.geom_pos)
+    data = self._pick(reset, self.fresh_data(env.stair), data)
+    geom_pos = jnp.where(reset[:, None, None], self.geom_pos(env.stair), carry.geom_pos)
     return Carry(train, env, geom_pos, data), episodes
 
   def _scan(self, carry: Carry, n_ticks: int):
@@ -237,7 +239,7 @@ class MjxBackend:
     ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
     ctrl = ctrl.at[:, self.ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
     ctrl = ctrl.at[:, self.ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
-    geom_pos = self._geom_pos(stair)
+    geom_pos = self.geom_pos(stair)
 
     @jax.jit
     def run(data):
@@ -251,7 +253,7 @@ class MjxBackend:
       _, trace = jax.lax.scan(tick, data, None, length=n_ticks)
       return jnp.concatenate([start.sensordata[None], trace])
 
-    return run(self._fresh_data(stair))
+    return run(self.fresh_data(stair))
 
   # -- checkpoint ---------------------------------------------------------------------------
   PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "time", "qacc_warmstart")
@@ -261,7 +263,7 @@ class MjxBackend:
             **{f: getattr(carry.data, f) for f in self.PHYSICS_FIELDS}}
 
   def restore(self, train, env, physics: dict) -> Carry:
-    data = self._fresh_data(env.stair).replace(
+    data = self.fresh_data(env.stair).replace(
         **{f: jnp.asarray(physics[f]) for f in self.PHYSICS_FIELDS if f in physics})
     return self._typed(Carry(train, env, jnp.asarray(physics["geom_pos"]), data))
 

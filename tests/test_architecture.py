@@ -73,3 +73,12 @@ def test_no_module_shadows_a_builtin():
   # eval.py is only the `python -m mjx_flipper.eval` entry point; the library is evaluation.
   assert names & set(dir(builtins)) <= {"eval"}
   assert "def " not in (ROOT / "mjx_flipper" / "eval.py").read_text()
+
+
+def test_envs_and_benchmarks_use_no_private_backend_name():
+  """The functional env and the benchmarks drive the MJX backend through its public methods
+  (`geom_pos`, `fresh_data`, `ctrl`, `physics`), not its internals."""
+  import re
+  for path in [ROOT / "mjx_flipper" / "envs.py", *(ROOT / "benchmarks").glob("*.py")]:
+    text = path.read_text()
+    assert not re.findall(r"(?:physics|backend)\._[a-z]\w*\(", text), path.name

@@ -170,7 +170,7 @@ def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
   cfg = task.EnvConfig(**TINY)
   backend = mjx_backend.MjxBackend(cfg, 1)
   carry = backend.init(jax.random.PRNGKey(2))
-  ctrl = backend._ctrl(carry.env)
+  ctrl = backend.ctrl(carry.env)
   got = jax.jit(backend.physics)(carry.geom_pos, carry.data, ctrl)
   model, in_axes = randomize.stair_model(backend.mx, carry.geom_pos)
   every = lambda m, d, c: mjx_backend.step_tick(m, d.replace(ctrl=c), cfg.substeps, True,
