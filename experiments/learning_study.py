@@ -55,6 +55,8 @@ VARIANTS = {
     "step-side": lambda e: ["--state-spec", "step-side"],
     "step+epsilon": lambda e: ["--state-spec", "step", "--epsilon", "0.1"],
     "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "anneal"],
+    # The TD target: expected SARSA's mean over the exploring policy instead of the max.
+    "step+expected-SARSA": lambda e: ["--state-spec", "step", "--target", "expected"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")

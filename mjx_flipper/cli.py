@@ -133,6 +133,9 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   g.add_argument("--duplicates", choices=tabular.DUPLICATES, default=None,
                  help="envs sharing (s, a) in a tick: averaged (default) or as that many "
                  "updates in a row")
+  g.add_argument("--target", choices=tabular.TARGETS, default=None,
+                 help="TD target: max (Q-learning, the paper's) or expected (expected SARSA: "
+                 "the mean over the exploring policy)")
   g.add_argument("--goal-bonus", type=finite, default=None,
                  help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
 
@@ -141,7 +144,8 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
 VARIANT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
                  "alpha_end": ("q", "alpha_end"), "temperature_end": ("q", "temperature_end"),
                  "anneal_episodes": ("q", "anneal_episodes"), "epsilon": ("q", "epsilon"),
-                 "duplicates": ("q", "duplicates"), "goal_bonus": ("reward", "goal_bonus")}
+                 "duplicates": ("q", "duplicates"), "target": ("q", "target"),
+                 "goal_bonus": ("reward", "goal_bonus")}
 
 
 def variant_config(args, cfg):

@@ -156,3 +156,26 @@ def test_schedules_anneal_linearly_and_epsilon_floors_exploration():
 def test_transfer_is_eq_7():
   q_t, q_s = jnp.array([[1.0, 2.0]]), jnp.array([[4.0, -2.0]])
   np.testing.assert_allclose(tabular.transfer(q_t, q_s, 0.5), [[3.0, 1.0]])
+
+
+def test_expected_sarsa_bootstraps_on_the_exploring_policys_mean():
+  # One transition s=0, a=0 -> s'=1 with Q(1, .) = [1, 0]: Q-learning bootstraps on 1;
+  # expected SARSA at T 1 on sum pi Q = e / (e + 1) = 0.7311; with an epsilon floor of 0.5,
+  # pi = 0.5 * [0.7311, 0.2689] + 0.25 = [0.6155, 0.3845], so 0.6155.
+  q = jnp.array([[0.2, 0.0], [1.0, 0.0]])
+  s, a, s_next = jnp.array([0]), jnp.array([0]), jnp.array([1])
+  r, terminal, mask = jnp.array([0.5]), jnp.array([False]), jnp.array([True])
+  e = np.e / (np.e + 1)
+  for cfg, value in [(tabular.QConfig(target="max"), 1.0),
+                     (tabular.QConfig(target="expected", temperature=1.0), e),
+                     (tabular.QConfig(target="expected", temperature=1.0, epsilon=0.5),
+                      0.5 * e + 0.25)]:
+    new = tabular.learn(cfg, q, s, a, r, s_next, terminal, mask, jnp.array(0))
+    # Q(0, 0) += alpha (r + gamma V(s') - Q(0, 0)), alpha 0.1, gamma 0.9.
+    np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 + 0.9 * value - 0.2), rtol=1e-5)
+    np.testing.assert_array_equal(new[1], q[1])  # Only the visited pair moves.
+  # A terminal transition bootstraps on nothing under either target.
+  for target in tabular.TARGETS:
+    new = tabular.learn(tabular.QConfig(target=target), q, s, a, r, s_next,
+                        jnp.array([True]), mask, jnp.array(0))
+    np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 - 0.2), rtol=1e-6)

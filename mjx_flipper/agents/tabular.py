@@ -18,6 +18,11 @@ import jax.numpy as jnp
 from mjx_flipper import distributed
 
 DUPLICATES = ("mean", "sequential")
+# The bootstrap of the TD target: "max", Q-learning (eq. 1, the paper's); "expected", expected
+# SARSA (van Seijen et al. 2009): the mean of Q(s', .) under the behaviour policy itself
+# (eq. 2 at the current T, with the epsilon floor), which learns the value of the exploring
+# robot rather than of a greedy one, and with less variance than SARSA's sampled next action.
+TARGETS = ("max", "expected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +39,7 @@ class QConfig:
   # Envs that share (s, a) in one tick: "mean" moves Q as one transition would; "sequential"
   # as that many transitions applied one after another would (1 - (1 - alpha)^count).
   duplicates: str = "mean"
+  target: str = "max"  # See TARGETS.
 
   def describe(self) -> str:
     """One line for logs, e.g. "alpha 0.1, T 1.0 -> 0.05 over 200 episodes"."""
@@ -42,7 +48,8 @@ class QConfig:
             + (f" -> {self.temperature_end}" if self.temperature_end else "")
             + (f" over {self.anneal_episodes} episodes" if self.anneal_episodes else "")
             + (f", epsilon {self.epsilon}" if self.epsilon else "")
-            + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else ""))
+            + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else "")
+            + (", expected-SARSA target" if self.target == "expected" else ""))
 
   def annealed(self, start: float, end: float | None, episodes):
     if end is None or self.anneal_episodes <= 0:
@@ -90,10 +97,22 @@ def actions_from_noise(q_rows, temperature, gumbel):
   return jnp.argmax(q_rows / temperature + gumbel, axis=-1).astype(jnp.int32)
 
 
-def td_errors(q, s, a, r, s_next, terminal, gamma: float):
-  """delta = r + gamma * max_b Q(s', b) * (1 - terminal) - Q(s, a), all (n,)."""
-  bootstrap = jnp.where(terminal, 0.0, jnp.max(q[s_next], axis=-1))
+def td_errors(q, s, a, r, s_next, terminal, gamma: float, next_probs=None):
+  """delta = r + gamma * V(s') * (1 - terminal) - Q(s, a), all (n,): V(s') = max_b Q(s', b)
+  (Q-learning), or sum_b pi(b|s') Q(s', b) where `next_probs` (n, n_actions) gives pi
+  (expected SARSA)."""
+  rows = q[s_next]
+  value = jnp.max(rows, axis=-1) if next_probs is None else jnp.sum(next_probs * rows, -1)
+  bootstrap = jnp.where(terminal, 0.0, value)
   return r + gamma * bootstrap - q[s, a]
+
+
+def behaviour_probs(cfg: QConfig, q_rows, episodes):
+  """pi(a|s) (n, n_actions) of the exploring agent (`act`): eq. 2 at the current T, mixed
+  with the uniform choice of the epsilon floor."""
+  temperature = cfg.annealed(cfg.temperature, cfg.temperature_end, episodes)
+  p = boltzmann_probs(q_rows, temperature)
+  return (1.0 - cfg.epsilon) * p + cfg.epsilon / q_rows.shape[-1]
 
 
 def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
@@ -125,7 +144,8 @@ def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
   """The table after one tick's transitions (each (n,) on this shard), eq. 1 batched.
 
   `episodes`: completed episodes so far (drives the alpha schedule)."""
-  delta = td_errors(q, s, a, r, s_next, terminal, cfg.gamma)
+  probs = behaviour_probs(cfg, q[s_next], episodes) if cfg.target == "expected" else None
+  delta = td_errors(q, s, a, r, s_next, terminal, cfg.gamma, probs)
   g = shard.gather
   alpha = cfg.annealed(cfg.alpha, cfg.alpha_end, episodes)
   return apply_updates(q, g(s), g(a), g(delta), g(mask), alpha, cfg.duplicates)
