@@ -120,7 +120,13 @@ def main() -> None:
                      best_single_pose=f"{g['best_single_pose']} {g['best_single_pose_success']}",
                      oracle=g["oracle"], greedy_over_oracle=g["greedy_over_oracle"]))
     print(rows[-1], flush=True)
-  rows.sort(key=lambda r: -r["greedy"])
+  # A study extended by a later invocation keeps the variants scored before (on this suite).
+  ran = {r["variant"] for r in rows}
+  if (a.out / "study.csv").is_file():
+    with (a.out / "study.csv").open(newline="") as f:
+      rows += [r for r in csv.DictReader(f) if r["variant"] not in ran
+               and r.get("stairs") == str(len(suite_rows)) and r.get("terrain") == a.terrain]
+  rows.sort(key=lambda r: -float(r["greedy"]))
   with (a.out / "study.csv").open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()

@@ -72,3 +72,9 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
              "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "step",
              "--out", str(out))
   assert "fixed and scripted policies" not in res.stdout
+  # Extended by another variant: study.csv keeps the first one beside it.
+  _run("learning_study.py", "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
+       "--heldout-families", "drops", "--heldout-stairs", "2", "--variants", "tiny",
+       "--out", str(out))
+  rows = list(csv.DictReader((out / "study.csv").open()))
+  assert sorted(r["variant"] for r in rows) == ["step", "tiny"]
