@@ -43,8 +43,7 @@ def mean_ci95(values) -> tuple[float, float]:
 
 
 def md_table(rows: list[dict]) -> str:
-  cols = list(rows[0])
-  lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-  lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-  return "\n".join(lines) + "\n"
+  """`heldout.md_table`, ending in a newline."""
+  from mjx_flipper import heldout
+  return heldout.md_table(rows) + "\n"
 

@@ -215,10 +215,9 @@ def tables(runs: list[dict]):
 
 
 def _write_table(rows, out: Path, stem: str, title: str) -> str:
+  from mjx_flipper import heldout
   cols = list(rows[0])
-  md = [f"**{title}**", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-  md += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-  text = "\n".join(md) + "\n"
+  text = f"**{title}**\n\n" + heldout.md_table(rows) + "\n"
   (out / f"{stem}.md").write_text(text)
   with (out / f"{stem}.csv").open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=cols)

@@ -82,14 +82,10 @@ class FlipperStairsEnv(gymnasium.Env):
             "flippers": f32(m.flippers), "state": int(index)}
 
   def _stair(self) -> stairs_lib.Stair:
-    name = self.terrain
-    if name == "mix":
-      w = np.array(list(families.MIX.values()))
-      name = list(families.MIX)[int(self.np_random.choice(len(w), p=w / w.sum()))]
-    if name in families.FAMILIES:
-      return families.sample(name, self.np_random)  # A direction of the family's.
+    if self.terrain in families.NAMES:
+      return families.sample(self.terrain, self.np_random)  # A direction of the family's.
     direction = "climb" if self.np_random.random() < 0.5 else "descend"
-    return stairs_lib.preset(name, direction)
+    return stairs_lib.preset(self.terrain, direction)
 
   # -- Gymnasium API -------------------------------------------------------------------------
   def reset(self, *, seed=None, options=None):

@@ -361,6 +361,7 @@ def read_baselines(rows: list[Row], path: Path) -> list[dict] | None:
 
 
 def md_table(rows: list[dict]) -> str:
+  """A Markdown table of dict rows (columns: the first row's keys)."""
   cols = list(rows[0])
   md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
   return "\n".join(md + ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows])

@@ -49,12 +49,7 @@ def stair(name: str, direction: str = "climb", seed: int = 0,
   if name == "random":
     return stairs.random_stairs(np.random.default_rng(1000 + seed), direction)
   if name in families.NAMES:
-    rng = np.random.default_rng(1000 + seed)
-    if name == "mix":
-      fams = [f for f in families.MIX if direction in families.FAMILIES[f].directions]
-      w = np.array([families.MIX[f] for f in fams])
-      name = fams[int(rng.choice(len(fams), p=w / w.sum()))]
-    return families.sample(name, rng, direction)
+    return families.sample(name, np.random.default_rng(1000 + seed), direction)
   if name in NAMES:
     return stairs.preset(name, direction)
   raise ValueError(f"unknown terrain {name!r}; choose {', '.join(NAMES)}")

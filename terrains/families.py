@@ -76,8 +76,14 @@ def n_boxes(name: str) -> int:
 
 def sample(name: str, rng: np.random.Generator, direction: stairs_lib.Direction | None = None,
            n_boxes_: int | None = None) -> stairs_lib.Stair:
-  """One stair of family `name` (not "mix"), deterministic for `rng`; `direction` None draws
-  one of the family's. Raises ValueError for a direction the family does not have."""
+  """One stair of family `name`, deterministic for `rng`; `direction` None draws one of the
+  family's; "mix" first picks a member family by `MIX` (among those that go `direction`).
+  Raises ValueError for a direction the family does not have."""
+  if name == "mix":
+    members = [f for f in MIX if direction is None or direction in FAMILIES[f].directions]
+    w = np.array([MIX[f] for f in members])
+    return sample(members[int(rng.choice(len(members), p=w / w.sum()))], rng, direction,
+                  n_boxes_ or n_boxes("mix"))
   fam = FAMILIES[name]
   if direction is None:
     direction = fam.directions[int(rng.integers(len(fam.directions)))]
