@@ -18,7 +18,7 @@ from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import backends, spec, task
+from mjx_flipper import backends, mjx_backend, spec, task
 from mjx_flipper.agents import tabular
 
 
@@ -33,9 +33,10 @@ def _time(fn, *args):
   return first, time.perf_counter() - t0, out
 
 
-def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
+def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=None) -> dict:
   cfg = task.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
-  backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl)
+  backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl,
+                                  graph_mode=graph_mode)
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
@@ -47,7 +48,9 @@ def full_tick(backend_name, n, ticks, st, threads=None, impl=None) -> dict:
   jax.block_until_ready(carry.train.agent.q)
   steady = time.perf_counter() - t0
   steps = n * ticks * cfg.substeps
-  return dict(backend=backend_name, impl=getattr(backend, "impl", "c"), num_envs=n, compile_s=round(max(first - steady, 0), 1),
+  impl = getattr(backend, "impl", "c")
+  graph = (graph_mode or "default") if impl == "warp" else ""
+  return dict(backend=backend_name, impl=impl, graph=graph, num_envs=n, compile_s=round(max(first - steady, 0), 1),
               env_steps_per_s=round(steps / steady),
               decisions_per_s=round((int(carry.train.counters.decisions) - d0) / steady),
               episodes_per_s=round((int(carry.train.counters.episodes) - e0) / steady, 1),
@@ -97,6 +100,8 @@ def main() -> None:
   p.add_argument("--threads", type=common.positive_int, default=None)
   p.add_argument("--physics-impl", nargs="+", choices=cli.PHYSICS_IMPLS, default=["auto"],
                  help="mjx backend: the MJX implementations to time, side by side")
+  p.add_argument("--graph-mode", nargs="+", choices=mjx_backend.GRAPH_MODES, default=[None],
+                 help="warp: MJX-Warp's graph modes to time, side by side (default MJX's)")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
@@ -105,11 +110,13 @@ def main() -> None:
   outdir.check_appendable_or_exit(a.results)
   rows = []
   impls = a.physics_impl if a.backend == "mjx" else [None]
-  for impl, n in [(i, n) for i in impls for n in a.num_envs]:
+  runs = [(i, g, n) for i in impls for g in (a.graph_mode if i == "warp" else [None])
+          for n in a.num_envs]
+  for impl, graph, n in runs:
     try:
-      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl)
+      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl, graph)
     except Exception as e:  # Out of device memory ends the sweep, it is a result too.
-      print(f"{impl} num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
+      print(f"{impl} {graph or ''} num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
       continue
     if a.split and a.backend == "mjx":
       phys = physics_only(r["_backend"], r["_carry"], a.ticks)

@@ -20,12 +20,14 @@ def pick_impl(backend: str, impl: str | None) -> str | None:
   return mjx_backend.default_impl() if impl in (None, "auto") else impl
 
 
-def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None):
+def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None,
+                 graph_mode: str | None = None):
   """The backend object (`run`, `init`, `restore`, `physics_state`); SystemExit on bad sizes."""
   if backend == "mjx":
     from mjx_flipper import mjx_backend
     try:
-      return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl))
+      return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl),
+                                    graph_mode)
     except ValueError as e:
       raise SystemExit(f"error: {e}") from None
   from mjx_flipper import cpu_backend

@@ -29,6 +29,11 @@ from mjx_flipper import distributed, learner, measure, randomize, surfacevel, ta
 from terrains import stairs as stairs_lib
 
 IMPLS = ("jax", "warp")
+# How MJX-Warp captures CUDA graphs of its kernels inside the jitted tick: Warp captures and
+# replays one per buffer address set (`WARP`, MJX's default on a GPU), or captures with staging
+# buffers copied inside / outside the graph (`WARP_STAGED` / `_EX`); measured in
+# benchmarks/RESULTS.md. None: MJX's default (on the CPU, JAX's mode: the only one it runs).
+GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX")
 # Contacts and constraint rows a world may hold under Warp (hard caps: rows past `NJMAX` are
 # dropped). Random stairs make at most ~20 contacts (4 rows each) and 8 joint-limit rows.
 NACON_PER_WORLD = 32
@@ -78,13 +83,17 @@ class MjxBackend:
   name = "mjx"
 
   def __init__(self, cfg: task.EnvConfig, num_envs: int, devices: int | None = None,
-               impl: str | None = None):
+               impl: str | None = None, graph_mode: str | None = None):
     """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
-    `impl`: `warp` or `jax` (default `default_impl()`)."""
+    `impl`: `warp` or `jax` (default `default_impl()`). `graph_mode`: one of `GRAPH_MODES`
+    (warp only)."""
     self.cfg, self.n = cfg, num_envs
     self.impl = impl or default_impl()
     if self.impl not in IMPLS:
       raise ValueError(f"unknown physics impl {self.impl!r}; choose {' or '.join(IMPLS)}")
+    if graph_mode not in (None, *GRAPH_MODES):
+      raise ValueError(f"unknown warp graph mode {graph_mode!r}; choose "
+                       f"{' or '.join(GRAPH_MODES)}")
     devs = jax.devices()[:devices] if devices else jax.devices()
     if devices and len(devs) < devices:
       raise ValueError(f"--devices {devices}: JAX sees only {len(devs)} devices")
@@ -107,7 +116,9 @@ class MjxBackend:
       from mjx_flipper import cache
       cache.enable_warp_cache()  # Kernels built once per user and GPU, not once per run.
       warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
-      self.mx = mjx.put_model(self.model, device=local, impl="warp")
+      from mujoco.mjx.warp import types as warp_types
+      self.mx = mjx.put_model(self.model, device=local, impl="warp", graph_mode=graph_mode
+                              and getattr(warp_types.GraphMode, graph_mode))
       # Overflow warnings are a printf per world and step: slow on a GPU.
       self.mx = self.mx.tree_replace({"opt._impl.warn_overflow": 0})
       # Batched by vmap, as MJX-Warp wants: its contact buffer is pooled over the worlds.

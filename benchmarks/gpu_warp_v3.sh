@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Issue 29 on one GPU, after the warp-lang stage (../shared/gpu/README.md), in two short calls:
+#   bash benchmarks/gpu_warp_v3.sh OUTDIR cold   MJX-Warp's cold start: a training run's launch
+#        to the end of its first 50-tick chunk (4096 worlds), with a bare cache, then warm
+#   bash benchmarks/gpu_warp_v3.sh OUTDIR tp [sizes...]   full-tick throughput of warp (WARP
+#        and WARP_STAGED graph modes) and jax at 4096-65536 worlds (default sizes)
+# Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
+set -u
+out=$(realpath -m "${1:-benchmarks/out}")
+part=${2:-cold}; shift 2 || true
+sizes=${*:-4096 16384 32768 65536}
+mkdir -p "$out"
+export MJX_FLIPPER_CACHE=${MJX_FLIPPER_CACHE:-/tmp/mfc}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$out/gpu.txt"
+quiet() { grep -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+if [ "$part" = cold ]; then
+  for k in bare warm; do
+    s=$(date +%s%N)
+    timeout 200 python3 -m mjx_flipper.train --backend mjx --physics-impl warp --terrain mix \
+      --state-spec tuned --num-envs 4096 --steps 50 --heldout-every 0 --no-progress \
+      --out "/tmp/cold_$k" 2>&1 | quiet | tail -3
+    echo "cold_start,$k,$(( ($(date +%s%N) - s) / 1000000 )) ms" | tee -a "$out/cold_start.csv"
+  done
+else
+  cd "$(dirname "$0")"
+  timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \
+    --graph-mode WARP WARP_STAGED --num-envs $sizes --ticks 10 --state-spec tuned \
+    --out "$out/tp" 2>&1 | quiet
+fi
