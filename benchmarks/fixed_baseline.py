@@ -83,7 +83,7 @@ if __name__ == "__main__":
   p.add_argument("--every-pose", action="store_true",
                  help="each of the 25 poses on the --terrains (the held-out suite runs every "
                  "pose itself: python -m mjx_flipper.eval --envs heldout)")
-  p.add_argument("--terrains", nargs="+", choices=catalog.NAMES, default=None,
+  p.add_argument("--terrains", nargs="+", choices=catalog.names(), default=None,
                  help="with --every-pose: each pose on these named terrains, both directions")
   a = p.parse_args()
   if a.every_pose != bool(a.terrains):

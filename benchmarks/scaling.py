@@ -36,13 +36,14 @@ def main() -> None:
     backend = mjx_backend.MjxBackend(cfg, a.per_device * k, devices=k)
     carry = backend.init(jax.random.PRNGKey(0))
     carry, _ = backend.run(carry, a.ticks)  # Compile (the carry is donated: chain it).
-    jax.block_until_ready(carry.train.agent.q)
+    jax.block_until_ready(carry.train)
     t0 = time.perf_counter()
     carry, _ = backend.run(carry, a.ticks)
-    jax.block_until_ready(carry.train.agent.q)
+    jax.block_until_ready(carry.train)
     steady = time.perf_counter() - t0
     steps = a.per_device * k * a.ticks * cfg.substeps / steady
-    shards = [np.asarray(s.data) for s in carry.train.agent.q.addressable_shards]
+    table = backend.agent.table(carry.train.agent)
+    shards = [np.asarray(s.data) for s in table.addressable_shards]
     base = base or steps
     row = dict(devices=k, num_envs=a.per_device * k, env_steps_per_s=round(steps),
                speedup=round(steps / base, 2), efficiency_pct=round(100 * steps / base / k, 1),

@@ -40,12 +40,12 @@ def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=No
   carry = backend.init(jax.random.PRNGKey(0))
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
-  jax.block_until_ready(carry.train.agent.q)
+  jax.block_until_ready(carry.train)
   first = time.perf_counter() - t0
   d0, e0 = int(carry.train.counters.decisions), int(carry.train.counters.episodes)
   t0 = time.perf_counter()
   carry, _ = backend.run(carry, ticks)
-  jax.block_until_ready(carry.train.agent.q)
+  jax.block_until_ready(carry.train)
   steady = time.perf_counter() - t0
   steps = n * ticks * cfg.substeps
   impl = getattr(backend, "impl", "c")

@@ -69,21 +69,22 @@ def main() -> None:
   outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
   outdir.check_appendable_or_exit(a.results)
   outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
-  cfg = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec], schedule="mixed"))
-  probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl)
+  cfg, agent = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
+                                                    schedule="mixed"))
+  probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl, agent=agent)
   t0 = time.perf_counter()
   climbable = (_climbable(probe.rows, a.climbable_cache) if a.climbable_cache
                else heldout.climbable(probe.rows))
   print(f"held-out suite: {probe.n} stairs, {int(climbable.sum())} climbable "
         f"({time.perf_counter() - t0:.0f} s, C MuJoCo)", flush=True)
-  trainer = backends.make_backend(cfg, a.backend, a.num_envs, impl=a.physics_impl)
+  trainer = backends.make_backend(cfg, a.backend, a.num_envs, impl=a.physics_impl, agent=agent)
   carry = trainer.init(jax.random.PRNGKey(0))
   t_train, compile_s, rows, marks = 0.0, None, [], {}
   next_eval, ep1000 = a.eval_every, None
   while t_train < a.budget_s:
     t0 = time.perf_counter()
     carry, _ = trainer.run(carry, 50)
-    jax.block_until_ready(carry.train.agent.q)
+    jax.block_until_ready(carry.train)
     dt = time.perf_counter() - t0
     if compile_s is None:
       compile_s, first = dt, dt  # Refined below with a steady chunk.
@@ -95,7 +96,7 @@ def main() -> None:
       ep1000 = t_train
     if t_train >= next_eval or t_train >= a.budget_s:
       next_eval += a.eval_every
-      passed = probe.passed(carry.train.agent.q)
+      passed = probe.passed(agent.table(carry.train.agent))
       ok = float(passed.mean())
       ok_easy = float(passed[climbable].mean()) if climbable.any() else float("nan")
       row = dict(train_s=round(t_train, 1), train_s_no_compile=round(t_train - compile_s, 1),

@@ -56,7 +56,7 @@ VARIANTS = {
     "step+epsilon": lambda e: ["--state-spec", "step", "--epsilon", "0.1"],
     "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "anneal"],
     # The TD target: expected SARSA's mean over the exploring policy instead of the max.
-    "step+expected-SARSA": lambda e: ["--state-spec", "step", "--target", "expected"],
+    "step+expected-SARSA": lambda e: ["--state-spec", "step", "--algorithm", "expected-sarsa"],
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")

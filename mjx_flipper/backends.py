@@ -21,14 +21,15 @@ def pick_impl(backend: str, impl: str | None) -> str | None:
 
 
 def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None,
-                 graph_mode: str | None = None):
-  """The backend object (`run`, `init`, `restore`, `physics_state`); SystemExit on bad sizes."""
+                 graph_mode: str | None = None, agent=None):
+  """The backend object (`run`, `init`, `restore`, `physics_state`) that trains `agent`
+  (default: the paper's); SystemExit on bad sizes."""
   if backend == "mjx":
     from mjx_flipper import mjx_backend
     try:
       return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl),
-                                    graph_mode)
+                                    graph_mode, agent)
     except ValueError as e:
       raise SystemExit(f"error: {e}") from None
   from mjx_flipper import cpu_backend
-  return cpu_backend.CpuBackend(cfg, num_envs, threads)
+  return cpu_backend.CpuBackend(cfg, num_envs, threads, agent)

@@ -1,7 +1,8 @@
 """Orbax checkpoints of the whole training carry, with a JSON config beside them.
 
 Layout of a run directory:
-  config.json          what was trained (state spec, env, backend, envs, seed)
+  config.json          what was trained (env and state spec, agent name and config, backend,
+                       envs, seed)
   checkpoints/<tick>/  orbax checkpoints; the newest two are kept, written atomically (orbax
                        writes a temporary directory and renames it when complete), so a crash
                        or a full disk mid-save leaves the previous checkpoint intact.
@@ -21,16 +22,32 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import distributed, learner, schema, spec, task
-from mjx_flipper.agents import tabular
+from mjx_flipper import agents, distributed, schema, spec, task, train_tick
 
 
 class CheckpointError(ValueError):
   """A checkpoint that is missing, corrupt or from another configuration."""
 
 
-def config_dict(cfg: task.EnvConfig, **extra) -> dict:
-  return {"env": dataclasses.asdict(cfg), **extra}
+def config_dict(cfg: task.EnvConfig, agent, preset: str | None = None, **extra) -> dict:
+  """config.json's content: the env, the agent (name, `--agent` preset, config) and `extra`."""
+  return {"env": dataclasses.asdict(cfg), "agent": {**agents.as_dict(agent), "preset": preset},
+          **extra}
+
+
+def _migrate(d: dict) -> dict:
+  """A config.json written before the agent protocol, in today's layout: the table's settings
+  were `env.q` (with `target` "expected" for expected SARSA), the preset name was `agent`."""
+  env = d.get("env")
+  if isinstance(env, dict) and "q" in env and not isinstance(d.get("agent"), dict):
+    env = dict(env)
+    q = env.pop("q")
+    q = dict(q) if isinstance(q, dict) else q
+    target = q.pop("target", "max") if isinstance(q, dict) else "max"
+    name = "expected-sarsa" if target == "expected" else agents.DEFAULT
+    preset = d.get("agent") if isinstance(d.get("agent"), str) else None
+    d = {**d, "env": env, "agent": {"name": name, "preset": preset, "config": q}}
+  return d
 
 
 def env_config_from(d: dict) -> task.EnvConfig:
@@ -39,10 +56,30 @@ def env_config_from(d: dict) -> task.EnvConfig:
   _register_checks()
   if not isinstance(d, dict) or "env" not in d:
     raise schema.SchemaError("env: missing")
-  for section in ("state", "reward", "q", "world"):  # What every run has saved.
+  d = _migrate(d)
+  for section in ("state", "reward", "world"):  # What every run has saved.
     if isinstance(d["env"], dict) and section not in d["env"]:
       raise schema.SchemaError(f"env.{section}: missing")
   return schema.decode(task.EnvConfig, d["env"], "env")
+
+
+def agent_from(d: dict):
+  """The run's agent from its config dict (`agent.name`, `agent.config`), checked as strictly
+  as the env; SchemaError names the bad field."""
+  _register_checks()
+  d = _migrate(d)
+  section = d.get("agent")
+  if not isinstance(section, dict):
+    raise schema.SchemaError("agent: missing")
+  name = section.get("name")
+  if name not in agents.REGISTRY:
+    raise schema.SchemaError(f"agent.name: must be one of {', '.join(agents.names())}, got "
+                             f"{name!r}")
+  unknown = sorted(set(section) - {"name", "preset", "config"})
+  if unknown:
+    raise schema.SchemaError(f"agent.{unknown[0]}: unknown field")
+  config = schema.decode(agents.config_class(name), section.get("config", {}), "agent.config")
+  return agents.make(name, config)
 
 
 def _register_checks() -> None:
@@ -55,7 +92,8 @@ def _register_checks() -> None:
   from mjx_flipper import cli, randomize, robot
   flags = argparse.ArgumentParser(add_help=False)
   cli.add_variant_flags(flags)
-  owner = {"q": "QConfig", "reward": "RewardConfig"}
+  table_config = agents.config_class(agents.DEFAULT).__name__  # What the agent flags set.
+  owner = {"agent": table_config, "reward": "RewardConfig"}
   for action in flags._actions:
     if action.dest in cli.VARIANT_FLAGS and action.dest != "anneal_episodes":  # 0 = constant.
       section, field = cli.VARIANT_FLAGS[action.dest]
@@ -84,10 +122,11 @@ def _register_checks() -> None:
     if len(v) != 2 or not v[0] < v[1]:
       raise ValueError(f"expected [low, high] with low < high, got {list(v)}")
 
-  schema.register("QConfig", "anneal_episodes", at_least_zero)
-  schema.register("QConfig", "gamma", unit_interval_open)
+  schema.register(table_config, "anneal_episodes", at_least_zero)
+  schema.register(table_config, "gamma", unit_interval_open)
   schema.register("EnvConfig", "schedule", schema.one_of(randomize.SCHEDULES))
-  schema.register("EnvConfig", "terrain", schema.one_of(randomize.TERRAINS))
+  # Registered families are known when a config is read, not when the checks were made.
+  schema.register("EnvConfig", "terrain", lambda v: schema.one_of(randomize.terrains())(v))
   schema.register("StateSpec", "rangefinders", rangefinders)
   for field in ("horizontal_edges", "tilted_edges", "attitude_edges", "roll_edges",
                 "pitch_change_edges"):
@@ -96,19 +135,43 @@ def _register_checks() -> None:
   schema.register("RobotConfig", "flipper_range_deg", angle_range)
 
 
+def _leaf_name(path) -> str:
+  return ".".join(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k)))) for k in path)
+
+
 def _as_tree(train, env, physics) -> dict:
   env_d = env._asdict()
   env_d["stair"] = env.stair._asdict()
-  train_d = {"agent": train.agent._asdict(), "counters": train.counters._asdict()}
+  # The agent's state is opaque here: its leaves by path, whatever pytree the agent keeps.
+  agent_d = {_leaf_name(p): x for p, x in jax.tree_util.tree_flatten_with_path(train.agent)[0]}
+  train_d = {"agent": agent_d, "key": train.key, "counters": train.counters._asdict()}
   return {"train": train_d, "env": env_d, "physics": dict(physics)}
 
 
-def _from_tree(tree: dict):
+def _from_tree(tree: dict, template):
+  """(train, env, physics) from a restored tree; `template`: the run's agent state (its
+  structure; e.g. `jax.eval_shape` of the agent's init) to put the saved leaves back into."""
   env = dict(tree["env"])
   env["stair"] = task.Stairs(**env["stair"])
-  train = learner.TrainState(tabular.AgentState(**tree["train"]["agent"]),
-                             learner.Counters(**tree["train"]["counters"]))
+  saved, key = dict(tree["train"]["agent"]), tree["train"].get("key")
+  if key is None:  # Written before the agent protocol: the run's key sat in the agent's state.
+    key = saved.pop("key")
+  paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+  names = [_leaf_name(p) for p, _ in paths]
+  if sorted(names) != sorted(saved):
+    raise KeyError(f"agent state holds {sorted(saved)}, this agent keeps {sorted(names)}")
+  agent_state = jax.tree_util.tree_unflatten(treedef, [saved[k] for k in names])
+  train = train_tick.TrainState(agent_state, key,
+                                train_tick.Counters(**tree["train"]["counters"]))
   return train, task.EnvState(**env), tree["physics"]
+
+
+def _agent_template(run_dir: Path):
+  """The structure of the agent state a run's config.json says it trained."""
+  config = read_config(run_dir)
+  cfg, agent = env_config_from(config), agent_from(config)
+  return jax.eval_shape(lambda: agent.init(jax.random.PRNGKey(0), cfg.state.n_states,
+                                           spec.N_ACTIONS))
 
 
 @contextlib.contextmanager
@@ -151,7 +214,9 @@ def read_config(run_dir: Path) -> dict:
   if not isinstance(config, dict) or "env" not in config:
     raise CheckpointError(f"{path}: corrupt config (no 'env' section)")
   try:
+    config = _migrate(config)
     env_config_from(config)
+    agent_from(config)
   except schema.SchemaError as e:
     raise CheckpointError(f"{path}: bad field {e}") from None
   return config
@@ -190,6 +255,7 @@ def restore(run_dir: Path, step: int | None = None, set_aside_damaged: bool = Fa
 
 
 def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
+  template = _agent_template(run_dir)
   mgr = manager(run_dir)
   try:
     # Orbax keeps the newest two: a damaged newest one falls back to the intact older one.
@@ -200,7 +266,7 @@ def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
     for k in steps:
       try:
         tree = mgr.restore(k, args=ocp.args.StandardRestore())
-        train, env, physics = _from_tree(tree)
+        train, env, physics = _from_tree(tree, template)
       except (KeyError, TypeError) as e:
         errors.append(f"checkpoint {k} has another layout ({e})")
       except Exception as e:  # noqa: BLE001  Orbax raises many types for a damaged directory.
@@ -254,9 +320,10 @@ def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   if not path.exists():
     raise CheckpointError(f"{path}: no such checkpoint")
   run_dir = run_dir_of(path)
-  cfg = env_config_from(read_config(run_dir))
+  config = read_config(run_dir)
+  cfg, agent = env_config_from(config), agent_from(config)
   train, _, _, _ = restore(run_dir)
-  q = np.asarray(train.agent.q)
+  q = np.asarray(agent.table(train.agent))
   if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
     raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
   return q, cfg.state
@@ -267,8 +334,10 @@ def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   import jax.numpy as jnp
   run_dir = Path(run_dir)
   run_dir.mkdir(parents=True, exist_ok=True)
-  write_config(run_dir, config_dict(cfg, backend="table", num_envs=1, seed=0))
-  train = learner.init_train_state(cfg, jnp.zeros(2, jnp.uint32)).with_q(jnp.asarray(q))
+  agent = agents.make()
+  write_config(run_dir, config_dict(cfg, agent, backend="table", num_envs=1, seed=0))
+  train = train_tick.init_train_state(cfg, agent, jnp.zeros(2, jnp.uint32))
+  train = train_tick.with_table(agent, train, jnp.asarray(q))
   stair = task.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
                                                     jnp.int32)))
   env = task.init_env_state(stair, jnp.zeros((1, 3)))

@@ -7,6 +7,14 @@ import dataclasses
 
 
 class Parser(argparse.ArgumentParser):
+  """argparse with one-line errors; plug-ins (`plugins`) are imported first, so the agents and
+  terrains they register are among the flags' choices."""
+
+  def __init__(self, *args, **kwargs):
+    from mjx_flipper import plugins
+    plugins.load()
+    super().__init__(*args, **kwargs)
+
   def error(self, message):  # One clear line and exit 2, not the whole usage text.
     self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -113,10 +121,14 @@ def finite(text: str) -> float:
 
 def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   """The agent / reward variant flags of train, the learning study and time_to_skill."""
-  from mjx_flipper.agents import tabular  # Imports JAX: only the parsers that train need it.
+  from mjx_flipper import agents  # Imports JAX: only the parsers that train need it.
   g = parser.add_argument_group("agent and reward variants (default: the paper's; see "
                                 "experiments/learning_study.py)")
-  g.add_argument("--agent", choices=tuple(tabular.PRESETS), default="paper",
+  g.add_argument("--algorithm", choices=agents.names(), default=None,
+                 help=f"the learning agent (default {agents.DEFAULT}, the paper's); "
+                 "expected-sarsa: the TD target's bootstrap is the mean of Q(s', .) under the "
+                 "exploring policy")
+  g.add_argument("--agent", choices=tuple(agents.PRESETS), default="paper",
                  help="paper: alpha 0.1, T 0.2 throughout; tuned: the learning study's best (on "
                  "the terrain mix: the paper's); anneal: T 1.0 cooled to 0.05 over the first "
                  "200 episodes; the flags below override it")
@@ -130,32 +142,39 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   g.add_argument("--anneal-episodes", type=positive_int, default=None)
   g.add_argument("--epsilon", type=share, default=None,
                  help="share of decisions taken uniformly at random (paper 0)")
-  g.add_argument("--duplicates", choices=tabular.DUPLICATES, default=None,
+  g.add_argument("--duplicates", choices=agents.DUPLICATES, default=None,
                  help="envs sharing (s, a) in a tick: averaged (default) or as that many "
                  "updates in a row")
-  g.add_argument("--target", choices=tabular.TARGETS, default=None,
-                 help="TD target: max (Q-learning, the paper's) or expected (expected SARSA: "
-                 "the mean over the exploring policy)")
   g.add_argument("--goal-bonus", type=finite, default=None,
                  help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
 
 
-# Variant flags -> (section of config.json's env, field).
-VARIANT_FLAGS = {"alpha": ("q", "alpha"), "temperature": ("q", "temperature"),
-                 "alpha_end": ("q", "alpha_end"), "temperature_end": ("q", "temperature_end"),
-                 "anneal_episodes": ("q", "anneal_episodes"), "epsilon": ("q", "epsilon"),
-                 "duplicates": ("q", "duplicates"), "target": ("q", "target"),
+# Variant flags -> (section of config.json: the agent's config or the env's reward, field).
+VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperature"),
+                 "alpha_end": ("agent", "alpha_end"),
+                 "temperature_end": ("agent", "temperature_end"),
+                 "anneal_episodes": ("agent", "anneal_episodes"),
+                 "epsilon": ("agent", "epsilon"), "duplicates": ("agent", "duplicates"),
                  "goal_bonus": ("reward", "goal_bonus")}
 
 
 def variant_config(args, cfg):
-  """`cfg` with the `--agent` preset and the agent/reward variant flags that were given."""
+  """(`cfg` with the reward variant flags, the agent of `--algorithm` with the `--agent`
+  preset and the agent variant flags) for the flags that were given."""
   given = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
   if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
     raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
-  from mjx_flipper.agents import tabular
-  q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "q"}
+  from mjx_flipper import agents
+  q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "agent"}
   r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
-  agent = tabular.PRESETS[getattr(args, "agent", "paper")]
-  return dataclasses.replace(cfg, q=dataclasses.replace(agent, **q),
-                             reward=dataclasses.replace(cfg.reward, **r))
+  name = getattr(args, "algorithm", None) or agents.DEFAULT
+  config_cls, preset = agents.config_class(name), getattr(args, "agent", "paper")
+  fields = {f.name for f in dataclasses.fields(config_cls)}
+  bad = [f for f in given if VARIANT_FLAGS[f][0] == "agent" and VARIANT_FLAGS[f][1] not in fields]
+  if bad or (preset != "paper" and not isinstance(agents.PRESETS[preset], config_cls)):
+    flag = f"--{bad[0].replace('_', '-')}" if bad else f"--agent {preset}"
+    raise SystemExit(f"error: {flag} is not a setting of agent {name}")
+  base = agents.PRESETS[preset] if isinstance(agents.PRESETS[preset], config_cls) \
+      else config_cls()
+  agent = agents.make(name, dataclasses.replace(base, **q))
+  return dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, **r)), agent

@@ -1,9 +1,9 @@
-"""C MuJoCo physics on all CPU cores, behind the same learner as the MJX backend.
+"""C MuJoCo physics on all CPU cores, behind the same training tick as the MJX backend.
 
 Each env has its own compiled model (its stair built in, see `world.compile_with_stair`) and
 MjData. A tick steps every env `substeps` times on a thread pool: `mujoco.mj_step` releases
 the GIL, so the threads run in parallel. Observation, reward, termination, schedule and the
-Q-update are `learner.tick`, jitted once, exactly as on MJX.
+Q-update are `train_tick.tick`, jitted once, exactly as on MJX.
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_flipper import learner, measure, randomize, sim, task, world
+from mjx_flipper import agents, measure, randomize, sim, task, train_tick, world
 from terrains import stairs as stairs_lib
 
 
 class Carry(NamedTuple):
-  train: learner.TrainState
+  train: train_tick.TrainState
   env: task.EnvState
 
 
@@ -37,14 +37,18 @@ class CpuBackend:
 
   name = "cpu"
 
-  def __init__(self, cfg: task.EnvConfig, num_envs: int, threads: int | None = None):
+  def __init__(self, cfg: task.EnvConfig, num_envs: int, threads: int | None = None,
+               agent=None):
+    """`agent`: an agent of `mjx_flipper.agents` (default `agents.make()`, the paper's)."""
     self.cfg, self.n = cfg, num_envs
+    self.agent = agent = agent if agent is not None else agents.make()
     self.threads = threads or os.cpu_count() or 1
     self.pool = concurrent.futures.ThreadPoolExecutor(self.threads)
     self.ids = world.Ids.of(world.build_model(cfg.world))
     self.models: list[mujoco.MjModel] = [None] * num_envs
     self.datas: list[mujoco.MjData] = [None] * num_envs
-    self._tick = jax.jit(lambda t, e, m, f: learner.tick(cfg, t, e, m, f), donate_argnums=0)
+    self._tick = jax.jit(lambda t, e, m, f: train_tick.tick(cfg, agent, t, e, m, f),
+                         donate_argnums=0)
     self._targets = jax.jit(task.flipper_targets)
     self._belts = world.track_surfacevel(cfg.speed, 0.0, cfg.world.robot)
 
@@ -60,7 +64,7 @@ class CpuBackend:
   def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
-    train = learner.init_train_state(self.cfg, k_train)
+    train = train_tick.init_train_state(self.cfg, self.agent, k_train)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     stair = jax.device_get(stair)

@@ -20,7 +20,6 @@ import numpy as np
 from mjx_flipper import DRIVE_SPEED as SPEED
 from mjx_flipper import FIXED_BASELINE_DEG, outdir
 from terrains import catalog
-from terrains.catalog import NAMES as TERRAINS
 
 TURN = 0.6  # rad/s of a turn command (in place).
 COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
@@ -64,11 +63,11 @@ def parse_script(text: str) -> list[Segment]:
 
 def terrain(name: str, seed: int = 0):
   from mjx_flipper import evaluation
-  if name in TERRAINS:  # Climbed, or descended where that is all a family does (drops).
+  if name in catalog.names():  # Climbed, or descended where that is all a family does (drops).
     return evaluation.stair_for(name, catalog.directions(name)[0], seed)
   path = Path(name)
   if not path.exists():
-    raise ScriptError(f"--terrain {name!r}: not one of {', '.join(TERRAINS)} and no such file")
+    raise ScriptError(f"--terrain {name!r}: not one of {', '.join(catalog.names())} and no such file")
   return evaluation.lidar_stair("climb", path)  # A user's point cloud.
 
 
@@ -170,7 +169,7 @@ def main(argv=None) -> int:
   p = Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
   p.add_argument("--terrain", default="multi-step",
-                 help=f"{', '.join(TERRAINS)} or a point-cloud FILE (default multi-step)")
+                 help=f"{', '.join(catalog.names())} or a point-cloud FILE (default multi-step)")
   p.add_argument("--fixed", action="store_true", help="start with flippers fixed at 45 deg")
   p.add_argument("--script", default=None, help='headless operator, e.g. "forward 5s; left 1s"')
   p.add_argument("--script-file", type=Path, default=None)

@@ -28,20 +28,8 @@ from mujoco import mjx
 from mjx_flipper import measure, mjx_backend, randomize, spec, task
 
 
-class Observation(NamedTuple):
-  """What the robot senses at a decision (one world).
-
-  ranges: (12,) rangefinder distances, m (inf: no hit).  roll, pitch: deg.
-  moved_forward: bool, the base moved forward since the last decision (the GPS bit).
-  flippers: (4,) flipper angles, deg.  index: int32, the state index of `cfg.state`.
-  """
-
-  ranges: jax.Array
-  roll: jax.Array
-  pitch: jax.Array
-  moved_forward: jax.Array
-  flippers: jax.Array
-  index: jax.Array
+# What the robot senses at a decision: the task's, for one world here (no leading axis).
+Observation = task.Observation
 
 
 class State(NamedTuple):
@@ -115,7 +103,7 @@ class Env:
     cfg = self.cfg
     meas, _ = self._measure(state.data)
     start_x = meas.pos[:, 0]
-    start = task.Transition.start(state.task.state)
+    start = task.Transition.start(state.task.state, meas)
     action = jnp.asarray(action, jnp.int32).reshape(1)
     ts = task.decide(state.task, start, meas, action)
 

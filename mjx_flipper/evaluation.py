@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_flipper import metrics, outdir
-from terrains.catalog import NAMES as ENVS
+from terrains import catalog
 from terrains.catalog import directions as directions_of
 from terrains.families import FAMILIES
 from terrains.families import SUITE as SUITE_FAMILIES
@@ -47,8 +47,9 @@ def parser():
   p = Parser(prog="python -m mjx_flipper.eval", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None,
                  help="training output dir (default: the newest under runs/)")
-  p.add_argument("--envs", type=_csv_list(ENVS + ("heldout",)), default=None,
-                 help=f"comma list of {', '.join(ENVS)}, heldout (default: the paper's three)")
+  p.add_argument("--envs", type=_csv_list(catalog.names() + ("heldout",)), default=None,
+                 help=f"comma list of {', '.join(catalog.names())}, heldout (default: the "
+                 "paper's three)")
   p.add_argument("--heldout-stairs", type=positive_int, default=10,
                  help="heldout: stairs per (family, direction) cell (a stream training never "
                  "draws; 8 cells)")
@@ -197,7 +198,9 @@ def _fmt(v, failed):
 
 def tables(runs: list[dict]):
   """Table II rows (success counts) and Table III rows (E, V; failed in parentheses)."""
-  cells = sorted({(r["env"], r["direction"]) for r in runs}, key=lambda c: (ENVS.index(c[0]), c[1]))
+  order = catalog.names()
+  cells = sorted({(r["env"], r["direction"]) for r in runs},
+                 key=lambda c: (order.index(c[0]), c[1]))
   policies = [p for p in POLICIES if any(r["policy"] == p for r in runs)]
   t2, t3 = [], []
   for env, d in cells:

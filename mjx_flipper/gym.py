@@ -37,7 +37,8 @@ from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
 # A family draws a new stair each reset (`terrains.families`); a preset is the same stair.
-TERRAINS = (*families.NAMES, "single-step", "multi-step")
+def terrains() -> tuple[str, ...]:
+  return (*families.names(), "single-step", "multi-step")
 
 
 class FlipperStairsEnv(gymnasium.Env):
@@ -49,8 +50,8 @@ class FlipperStairsEnv(gymnasium.Env):
     if self.policy is not None:
       cfg = dataclasses.replace(cfg, state=self.policy.state_spec)
     self.cfg = cfg
-    if terrain not in TERRAINS:  # At make(), not at the first reset().
-      raise ValueError(f"terrain {terrain!r}: choose one of {', '.join(TERRAINS)}")
+    if terrain not in terrains():  # At make(), not at the first reset().
+      raise ValueError(f"terrain {terrain!r}: choose one of {', '.join(terrains())}")
     self.terrain = terrain
     self.render_mode = render_mode
     if render_mode == "rgb_array":
@@ -82,7 +83,7 @@ class FlipperStairsEnv(gymnasium.Env):
             "flippers": f32(m.flippers), "state": int(index)}
 
   def _stair(self) -> stairs_lib.Stair:
-    if self.terrain in families.NAMES:
+    if self.terrain in families.names():
       return families.sample(self.terrain, self.np_random)  # A direction of the family's.
     direction = "climb" if self.np_random.random() < 0.5 else "descend"
     return stairs_lib.preset(self.terrain, direction)
@@ -114,7 +115,7 @@ class FlipperStairsEnv(gymnasium.Env):
       raise ValueError(f"action {action} is not in Discrete({spec.N_ACTIONS})")
     meas, _ = self._meas()
     start_x = float(meas.pos[0, 0])
-    start = task.Transition.start(self._task.state)
+    start = task.Transition.start(self._task.state, meas)
     ts = task.jit_decide(self._task, start, meas, jnp.array([action], jnp.int32))
     front, rear = (float(x) for x in spec.action_angles(jnp.asarray(action)))
     cs = self._sim
@@ -167,10 +168,8 @@ class TablePolicy:
     self.greedy, self.rng = greedy, np.random.default_rng(seed)
 
   def __call__(self, obs: dict) -> int:
-    from mjx_flipper import policy
-    from mjx_flipper.agents import tabular
-    return policy.pick_action(self.q[int(obs["state"])], self.greedy, self.rng,
-                              tabular.QConfig().temperature)
+    from mjx_flipper import agents
+    return agents.pick_action(self.q[int(obs["state"])], self.greedy, self.rng)
 
 
 gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",

@@ -68,7 +68,7 @@ def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES) -> list[Row]:
   """The suite's rows: `n_per_cell` stairs of each (family, direction) cell."""
   rows = []
   for family, direction in cells(names):
-    rng = np.random.default_rng([HELDOUT_STREAM, seed, families_lib.NAMES.index(family),
+    rng = np.random.default_rng([HELDOUT_STREAM, seed, list(families_lib.FAMILIES).index(family),
                                  ("climb", "descend").index(direction)])
     for _ in range(n_per_cell):
       s = families_lib.sample(family, rng, direction)
@@ -403,7 +403,7 @@ class Probe:
   learning off: the learning curve `train` logs to heldout.csv."""
 
   def __init__(self, cfg, backend_name: str, n_per_cell: int, seed: int = 0,
-               threads=None, impl=None):
+               threads=None, impl=None, agent=None):
     import dataclasses
 
     from mjx_flipper import backends, randomize
@@ -411,7 +411,8 @@ class Probe:
     self.n = len(self.rows)
     self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed")
     self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows])
-    self.backend = backends.make_backend(self.cfg, backend_name, self.n, threads, 1, impl)
+    self.backend = backends.make_backend(self.cfg, backend_name, self.n, threads, 1, impl,
+                                         agent=agent)
 
   def success(self, q) -> float:
     """Share of the held-out stairs whose first episode under greedy `q` succeeded."""
@@ -421,11 +422,15 @@ class Probe:
     """(n,) bool: whether each held-out stair's first episode under greedy `q` succeeded."""
     import jax
     import jax.numpy as jnp
+
+    from mjx_flipper import train_tick
+    agent = self.backend.agent
     carry = self.backend.init(jax.random.PRNGKey(0), self.stairs)
     # A copy: the backends donate their carry, which must not take the training table.
-    q = jax.device_put(jnp.array(q, copy=True), carry.train.agent.q.sharding) \
-        if hasattr(carry.train.agent.q, "sharding") else jnp.array(q, copy=True)
-    carry = carry._replace(train=carry.train.with_q(q))
+    old = agent.table(carry.train.agent)
+    q = jax.device_put(jnp.array(q, copy=True), old.sharding) \
+        if hasattr(old, "sharding") else jnp.array(q, copy=True)
+    carry = carry._replace(train=train_tick.with_table(agent, carry.train, q))
     first = np.full(self.n, -1)
     limit = int(self.cfg.episode_time / self.cfg.control_dt) + 2
     ticks = 0

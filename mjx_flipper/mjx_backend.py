@@ -25,7 +25,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from mujoco import mjx
 
-from mjx_flipper import distributed, learner, measure, randomize, surfacevel, task, world
+from mjx_flipper import agents, distributed, measure, randomize, surfacevel, task, train_tick, world
 from terrains import stairs as stairs_lib
 
 IMPLS = ("jax", "warp")
@@ -53,7 +53,7 @@ def _warp_pooled(path) -> bool:
 
 
 class Carry(NamedTuple):
-  train: learner.TrainState
+  train: train_tick.TrainState
   env: task.EnvState
   geom_pos: jax.Array  # (n, ngeom, 3) per-env geometry (stair boxes differ)
   data: mjx.Data  # batched (n, ...)
@@ -61,7 +61,7 @@ class Carry(NamedTuple):
 
 def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: bool = False,
               geom_surfacevel: jax.Array | None = None):
-  """One world's control tick: `substeps` MJX steps. The learner reads the sensors after the
+  """One world's control tick: `substeps` MJX steps. The agent reads the sensors after the
   last one only, so the others skip them (the rangefinders cast 12 rays at every geom).
 
   `geom_surfacevel` (ngeom, 6): the JAX impl's belt speeds (`surfacevel.step`); Warp reads
@@ -83,11 +83,13 @@ class MjxBackend:
   name = "mjx"
 
   def __init__(self, cfg: task.EnvConfig, num_envs: int, devices: int | None = None,
-               impl: str | None = None, graph_mode: str | None = None):
-    """`devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
+               impl: str | None = None, graph_mode: str | None = None, agent=None):
+    """`agent`: an agent of `mjx_flipper.agents` (default `agents.make()`, the paper's).
+    `devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
     `impl`: `warp` or `jax` (default `default_impl()`). `graph_mode`: one of `GRAPH_MODES`
     (warp only)."""
     self.cfg, self.n = cfg, num_envs
+    self.agent = agent if agent is not None else agents.make()
     self.impl = impl or default_impl()
     if self.impl not in IMPLS:
       raise ValueError(f"unknown physics impl {self.impl!r}; choose {' or '.join(IMPLS)}")
@@ -172,7 +174,7 @@ class MjxBackend:
   def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
-    train = learner.init_train_state(self.cfg, k_train)
+    train = train_tick.init_train_state(self.cfg, self.agent, k_train)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     data = self.fresh_data(stair)
@@ -201,8 +203,8 @@ class MjxBackend:
     data = self.physics(carry.geom_pos, carry.data, self.ctrl(carry.env))
     finite = measure.healthy(data.qpos, data.qvel)
     meas = measure.from_sensordata(data.sensordata, self.ids)
-    train, env, episodes, reset = learner.tick(self.cfg, carry.train, carry.env, meas, finite,
-                                               self.shard)
+    train, env, episodes, reset = train_tick.tick(self.cfg, self.agent, carry.train, carry.env,
+                                                  meas, finite, self.shard)
     data = self._pick(reset, self.fresh_data(env.stair), data)
     geom_pos = jnp.where(reset[:, None, None], self.geom_pos(env.stair), carry.geom_pos)
     return Carry(train, env, geom_pos, data), episodes
@@ -211,7 +213,7 @@ class MjxBackend:
     scan = lambda c: jax.lax.scan(self._tick, c, None, length=n_ticks)
     if self.mesh is None:
       return scan(carry)
-    # Each device steps its block of envs; the learner all-gathers the Q-update lists.
+    # Each device steps its block of envs; the agent all-gathers its update lists.
     return jax.shard_map(scan, mesh=self.mesh, in_specs=(self._specs(carry),),
                          out_specs=(self._specs(carry), P(None, "envs")), check_vma=False)(carry)
 

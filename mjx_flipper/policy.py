@@ -14,8 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import measure, sim, spec, task
-from mjx_flipper.agents import tabular
+from mjx_flipper import agents, measure, sim, spec, task
 
 
 @dataclasses.dataclass
@@ -27,6 +26,7 @@ class TableController:
   seed: int = 0
   speed: float = mjx_flipper.DRIVE_SPEED
   yaw_rate: float = 0.0
+  temperature: float | None = None  # Of eq. 2 where not greedy (None: the paper's T).
 
   def __post_init__(self):
     self.rng = np.random.default_rng(self.seed)
@@ -36,7 +36,7 @@ class TableController:
     self.decisions: list[tuple[float, int, int]] = []  # (t, state, action)
 
   def pick(self, s: int) -> int:
-    return pick_action(self.q[s], self.greedy, self.rng, self.cfg.q.temperature)
+    return agents.pick_action(self.q[s], self.greedy, self.rng, self.temperature)
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
     batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
@@ -55,16 +55,6 @@ class TableController:
         self.front, self.rear = float(f), float(r)
       self.task = ts
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
-
-
-def pick_action(row, greedy: bool, rng: np.random.Generator, temperature: float) -> int:
-  """The action for one Q row (25,): highest Q (ties: the first, as training's greedy mode)
-  or a sample of eq. 2 at `temperature`."""
-  row = np.asarray(row)
-  if greedy:
-    return int(np.argmax(row))
-  p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), temperature))
-  return int(rng.choice(len(row), p=p / p.sum()))
 
 
 _NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.

@@ -19,8 +19,13 @@ from terrains import families
 from terrains import stairs as stairs_lib
 
 SCHEDULES = ("paper", "mixed", "climb", "descend")
-# A family draws a new stair per episode; a named stair is the same every episode.
-TERRAINS = (*families.NAMES, "single-step", "multi-step", "lidar")
+PRESET_TERRAINS = ("single-step", "multi-step", "lidar")
+
+
+def terrains() -> tuple[str, ...]:
+  """Training terrains: a family draws a new stair per episode (registered ones too); a named
+  stair is the same every episode."""
+  return (*families.names(), *PRESET_TERRAINS)
 
 
 def _family_draw(name: str, key, n: int):
@@ -51,7 +56,7 @@ def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stair
   """New stairs for n envs: the terrain's geometry and the schedule's direction (a family
   that goes one way only, `steps` up and `drops` down, keeps its own)."""
   k_geom, k_dir = jax.random.split(key)
-  if cfg.terrain in families.NAMES:
+  if cfg.terrain in families.names():
     n_steps, rise, tread, forced = _family_draw(cfg.terrain, k_geom, n)
   else:
     steps, r, t = terrain_steps(cfg.terrain, cfg.world.n_boxes)
@@ -92,7 +97,7 @@ def terrain_steps(terrain: str, n_boxes: int) -> tuple[int, float, float]:
 
 def n_boxes_for(terrain: str) -> int:
   """Boxes the world needs for a training terrain."""
-  if terrain in families.NAMES:
+  if terrain in families.names():
     return families.n_boxes(terrain)
   if terrain in ("single-step", "multi-step"):
     return stairs_lib.RANDOM_STEPS

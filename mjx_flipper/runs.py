@@ -135,16 +135,22 @@ def check_run_files(run: Path) -> None:
                        f"is not {header!r}); move it away to resume")
 
 
-def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg) -> None:
+def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg,
+                             agent) -> None:
   """Refuses a checkpoint that config.json does not describe (edited, or another run's)."""
+  import jax
   held = int(np.shape(env.action)[0])
   if held != num_envs:
     raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "
                      f"{tick} holds {held} envs; not this run's checkpoint")
-  want = (cfg.state.n_states, spec_lib.N_ACTIONS)
-  if tuple(np.shape(train.agent.q)) != want:
-    raise SystemExit(f"error: {out / 'config.json'}: its state spec needs a {want[0]:,} x "
-                     f"{want[1]} table, checkpoint {tick} holds {np.shape(train.agent.q)}")
+  want = jax.eval_shape(lambda: agent.init(jax.random.PRNGKey(0), cfg.state.n_states,
+                                           spec_lib.N_ACTIONS))
+  for (path, w), h in zip(jax.tree_util.tree_flatten_with_path(want)[0],
+                          jax.tree.leaves(train.agent)):
+    if tuple(w.shape) != tuple(np.shape(h)):
+      raise SystemExit(f"error: {out / 'config.json'}: its state spec needs the agent's "
+                       f"{jax.tree_util.keystr(path)} of shape {tuple(w.shape)}, checkpoint "
+                       f"{tick} holds {tuple(np.shape(h))}")
 
 
 def history(out: Path) -> str:

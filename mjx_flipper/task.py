@@ -5,8 +5,9 @@ Each control tick, every env's sensors are read; an env *decides* when its base 
 (goal, tip-over, time limit, or a non-finite state). `tick` is the task's side of a control
 tick (observation, reward eqs. 3-5, termination), `decide` starts the next transition with the
 agent's action, `reset` starts a new episode on a new stair, `episodes_of` records the ones
-that ended. The tabular trainer (`learner`), the functional env (`envs`), the Gymnasium env
-(`gym`) and the C controller (`policy`) all run these functions, so the MDP exists once.
+that ended. The trainer's tick (`train_tick`, any agent of `agents`), the functional env
+(`envs`), the Gymnasium env (`gym`) and the C controller (`policy`) all run these functions, so
+the MDP exists once. The task knows no agent: an agent sees `Observation`s and `Transition`s.
 
 Everything here is written for a batch of n envs (leading axis) and is jittable.
 """
@@ -21,19 +22,17 @@ import jax.numpy as jnp
 
 import mjx_flipper
 from mjx_flipper import measure, reward, spec, world
-from mjx_flipper.agents import tabular
 
 CLIMB, DESCEND = 0, 1
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-  """Task settings shared by both backends (seconds, metres, degrees), and the tabular agent's
-  (`q`, `learn`, `greedy`), which a run's config.json records beside them."""
+  """Task settings shared by both backends (seconds, metres, degrees), and how the agent is
+  run (`learn`, `greedy`); the agent's own settings live with it (`agents`)."""
 
   state: spec.StateSpec = spec.StateSpec()
   reward: reward.RewardConfig = reward.RewardConfig()
-  q: tabular.QConfig = tabular.QConfig()
   world: world.WorldConfig = world.WorldConfig()
   control_dt: float = 0.1  # One control tick.
   decision_distance: float = 0.3  # Decide each time the base moved this far ...
@@ -94,13 +93,30 @@ class Episodes(NamedTuple):
   time: jax.Array
 
 
+class Observation(NamedTuple):
+  """What the robot senses now (leading axis n, or none for one world): the continuous
+  features and their state index in the run's `spec.StateSpec`.
+
+  ranges: (n, 12) rangefinder distances, m (inf: no hit).  roll, pitch: (n,) deg.
+  moved_forward: (n,) bool, the base moved forward since the last decision (the GPS bit).
+  flippers: (n, 4) flipper angles, deg.  index: (n,) int32 state index.
+  """
+
+  ranges: jax.Array
+  roll: jax.Array
+  pitch: jax.Array
+  moved_forward: jax.Array
+  flippers: jax.Array
+  index: jax.Array
+
+
 class Transition(NamedTuple):
   """What one control tick did to each env's episode (leading axis n); see `tick`."""
 
   decide: jax.Array  # bool: the env takes a new decision now
   learn: jax.Array  # bool: ... and closes a transition to learn from (not its first, finite)
   first: jax.Array  # bool: no decision yet this episode
-  s_next: jax.Array  # int32 state index now
+  obs: Observation  # what the env senses now (the next state of a closing transition)
   reward: jax.Array  # eqs. 3-5 of the transition that closes (valid where `learn`)
   terminal: jax.Array  # bool: goal or tip-over (no bootstrap); the time limit truncates
   done: jax.Array  # bool: the episode ended (goal, tip-over, time limit, bad state)
@@ -108,11 +124,18 @@ class Transition(NamedTuple):
   tipped: jax.Array
   bad: jax.Array  # bool: NaN/inf or exploded physics state
 
+  @property
+  def s_next(self):
+    """(n,) int32: the state index now."""
+    return self.obs.index
+
   @staticmethod
-  def start(state) -> Transition:
-    """A decision taken now in state `state` (n,) int32, closing nothing (the envs' step)."""
+  def start(state, meas: measure.Measurement) -> Transition:
+    """A decision taken now in state `state` (n,) int32 on the reading `meas`, closing nothing
+    (the envs' step)."""
     no = jnp.zeros(state.shape, bool)
-    return Transition(~no, no, no, state, jnp.zeros(state.shape), no, no, no, no, no)
+    obs = Observation(meas.ranges, meas.roll, meas.pitch, no, meas.flippers, state)
+    return Transition(~no, no, no, obs, jnp.zeros(state.shape), no, no, no, no, no)
 
 
 def goal_x(stair: Stairs):
@@ -179,11 +202,12 @@ def tick(cfg: EnvConfig, env: EnvState, meas: measure.Measurement, finite
                    safe(meas.pitch) - jnp.where(settled, settle_pitch, safe(meas.pitch)))
   r = r + jnp.where(success, rcfg.goal_bonus, 0.0)
   learn = decide & ~first & finite
+  obs = Observation(meas.ranges, meas.roll, meas.pitch, moved_forward, meas.flippers, s_next)
   env = env._replace(settle_pitch=settle_pitch, settled=settled, since_decision=since,
                      episode_time=ep_time,
                      episode_return=env.episode_return + jnp.where(learn, r, 0.0),
                      decisions=env.decisions + learn.astype(jnp.int32))
-  return env, Transition(decide, learn, first, s_next, r, success | tipped, done, success,
+  return env, Transition(decide, learn, first, obs, r, success | tipped, done, success,
                          tipped, done & ~finite)
 
 

@@ -32,7 +32,7 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--seed", type=cli.seed, default=0)
   p.add_argument("--schedule", choices=randomize.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
-  p.add_argument("--terrain", choices=randomize.TERRAINS, default="random",
+  p.add_argument("--terrain", choices=randomize.terrains(), default="random",
                  help="a terrain family drawn anew each episode (random: the paper's stairs; "
                  "steps, ledges, drops, kerbs, building; mix: all of them, for a table to deploy; "
                  "README 'Terrain families'), a preset stair, or the LiDAR stair")
@@ -128,7 +128,8 @@ def _check_saved_run(saved: dict, path: Path) -> None:
       raise SystemExit(f"error: {path}: bad field {field}: missing")
   for action in parser()._actions:
     v = saved.get(action.dest)
-    if v is None or action.dest in ("resume", "out", "init_from", "help"):
+    # The agent section is checked by `checkpoint.agent_from` (read_config).
+    if v is None or action.dest in ("resume", "out", "init_from", "help", "agent", "algorithm"):
       continue
     try:
       if action.choices is not None:
@@ -156,7 +157,10 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
       same = given == was
     elif flag in cli.VARIANT_FLAGS:
       section, field = cli.VARIANT_FLAGS[flag]
-      was = saved["env"][section].get(field)
+      was = (saved["agent"]["config"] if section == "agent" else saved["env"][section]).get(field)
+      same = given == was
+    elif flag in ("agent", "algorithm"):
+      was = saved["agent"].get("preset" if flag == "agent" else "name")
       same = given == was
     elif flag == "physics_impl":
       was, given = saved.get("physics_impl"), pick_impl(saved.get("backend"), given)
@@ -198,20 +202,20 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     _check_saved_run(saved, args.resume / "config.json")
     runs.check_run_files(args.resume)
     _check_resume_flags(args, explicit, saved)
-    cfg = checkpoint.env_config_from(saved)
+    cfg, agent = checkpoint.env_config_from(saved), checkpoint.agent_from(saved)
     args.backend, args.num_envs = saved.get("backend", args.backend), saved["num_envs"]
     args.seed = saved.get("seed", args.seed)
     args.physics_impl = saved.get("physics_impl") or "auto"
     args.devices = saved.get("devices", args.devices)
     args.state_spec = saved.get("state_spec", "(from checkpoint)")
-    args.agent = saved.get("agent", "paper")
+    args.agent = saved["agent"].get("preset") or "paper"
     if not {"episodes", "steps"} & explicit:  # Where the run was going, unless told anew.
       args.episodes = saved.get("episodes") or args.episodes
       args.steps = saved.get("steps")
     if "checkpoint_every" not in explicit:
       args.checkpoint_every = saved.get("checkpoint_every") or args.checkpoint_every
   else:
-    cfg = cli.variant_config(args, task.EnvConfig(
+    cfg, agent = cli.variant_config(args, task.EnvConfig(
         state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule, terrain=args.terrain,
         world=world.WorldConfig(n_boxes=randomize.n_boxes_for(args.terrain))))
   backend_name = pick_backend(args.backend)
@@ -228,22 +232,22 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
     if source_spec != cfg.state:
       raise SystemExit(f"error: {args.init_from} has another state spec; cannot transfer")
   config = saved or checkpoint.config_dict(
-      cfg, backend=backend_name, num_envs=args.num_envs, seed=args.seed, physics_impl=impl,
-      devices=args.devices, num_processes=args.num_processes, state_spec=args.state_spec,
-      agent=args.agent,
-      episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
+      cfg, agent, args.agent, backend=backend_name, num_envs=args.num_envs, seed=args.seed,
+      physics_impl=impl, devices=args.devices, num_processes=args.num_processes,
+      state_spec=args.state_spec, episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
       threads=args.threads,
       init_from=str(args.init_from.resolve()) if args.init_from else None,
       transfer_rate=args.transfer_rate if args.init_from else None)
   print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
-  print(f"agent {args.agent}: {cfg.q.describe()}"
+  print(f"agent {agent.name}, {args.agent} preset: {agent.config.describe()}"
         + (f"; goal bonus {cfg.reward.goal_bonus} (not the paper's reward)"
            if cfg.reward.goal_bonus else ""))
   if jax.process_count() > 1 and backend_name != "mjx":
     raise SystemExit("error: multi-host training needs --backend mjx")
-  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl)
+  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl,
+                         agent=agent)
 
   created = False
   if args.resume:
@@ -297,7 +301,7 @@ class _StopOnCtrlC:
 def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   import jax
 
-  from mjx_flipper import checkpoint
+  from mjx_flipper import checkpoint, train_tick
   csv_path = out / "episodes.csv"
   resume = args.resume is not None and checkpoint.latest_step(out) is not None
   if args.resume and not resume:
@@ -314,16 +318,16 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
       train, env, physics, tick = checkpoint.restore(out, set_aside_damaged=True)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}")
-    runs.check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg)
+    runs.check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg, backend.agent)
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
     runs.truncate_csv(csv_path, int(train.counters.episodes))
   else:
     carry = backend.init(jax.random.PRNGKey(args.seed))
     if q_source is not None:
-      from mjx_flipper.agents import tabular
-      q = tabular.transfer(carry.train.agent.q, jax.numpy.asarray(q_source), args.transfer_rate)
-      carry = carry._replace(train=carry.train.with_q(q))
+      train = train_tick.transfer(backend.agent, carry.train, jax.numpy.asarray(q_source),
+                                  args.transfer_rate)
+      carry = carry._replace(train=train)
       print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
     if primary:
       checkpoint.write_config(out, config)
@@ -342,7 +346,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
   if args.heldout_every > 0 and primary:
     from mjx_flipper import heldout
     probe = heldout.Probe(cfg, backend.name, args.heldout_stairs, threads=args.threads,
-                          impl=getattr(backend, "impl", None))
+                          impl=getattr(backend, "impl", None), agent=backend.agent)
     next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
     heldout_csv = out / "heldout.csv"
     if not resume:
@@ -367,7 +371,7 @@ def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
                     steps_s=f"{rate:,.0f}")
     if probe is not None and progress.episodes >= state["next_probe"]:
       bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
-      share = probe.success(carry.train.agent.q)
+      share = probe.success(backend.agent.table(carry.train.agent))
       bar.set_description(None)
       with heldout_csv.open("a") as f:
         f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")

@@ -17,7 +17,12 @@ from terrains import families, stairs
 # `lidar` and `reconstruct` are imported where used: they import mujoco, which must not be
 # loaded before mjx_flipper picks the OpenGL backend (mjx_flipper.gl, at its import).
 
-NAMES = ("single-step", "multi-step", "lidar", *families.NAMES)
+PRESETS = ("single-step", "multi-step", "lidar")
+
+
+def names() -> tuple[str, ...]:
+  """Every terrain by name: the paper's three and the families (registered ones too)."""
+  return (*PRESETS, *families.names())
 PAPER = ("single-step", "multi-step", "lidar")  # The paper's evaluation terrains.
 
 _LIDAR: dict = {}
@@ -48,10 +53,10 @@ def stair(name: str, direction: str = "climb", seed: int = 0,
     return lidar_stair(direction, cloud)
   if name == "random":
     return stairs.random_stairs(np.random.default_rng(1000 + seed), direction)
-  if name in families.NAMES:
+  if name in families.names():
     return families.sample(name, np.random.default_rng(1000 + seed), direction)
-  if name in NAMES:
+  if name in PRESETS:
     return stairs.preset(name, direction)
-  raise ValueError(f"unknown terrain {name!r}; choose {', '.join(NAMES)}")
+  raise ValueError(f"unknown terrain {name!r}; choose {', '.join(names())}")
 
 

@@ -18,6 +18,9 @@ its `random` stairs, kept for the reproduction.
             deployed
 
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
+A new family is one `register` call (`register("ramps-ish", Family(...))`, from a script or a
+plug-in module named in `$MJX_FLIPPER_PLUGINS`): train, eval, drive and the Gym env then take
+its name.
 """
 
 from __future__ import annotations
@@ -62,10 +65,25 @@ FAMILIES: dict[str, Family] = {
 # where flat flippers beat raised ones. Weights sum to 1.
 MIX: dict[str, float] = {"steps": 0.25, "ledges": 0.1, "kerbs": 0.2, "building": 0.2,
                          "drops": 0.1, "random": 0.15}
-NAMES = (*FAMILIES, "mix")
 SUITE = tuple(MIX)  # The held-out suite's families.
 
-MAX_STEPS = max(f.steps[1] for f in FAMILIES.values())
+
+def register(name: str, family: Family) -> None:
+  """Adds a terrain family under `name` (a new name: a family is never redefined)."""
+  if name in names() or not name or not isinstance(family, Family):
+    raise ValueError(f"terrain family {name!r}: a new name and a Family are needed")
+  lo, hi = family.steps
+  if not (1 <= lo <= hi and 0 <= family.rise[0] <= family.rise[1]
+          and 0 < family.tread[0] <= family.tread[1] and family.directions
+          and set(family.directions) <= set(stairs_lib.DIRECTIONS)):
+    raise ValueError(f"terrain family {name!r}: steps, rise, tread need 1 <= low <= high "
+                     f"(tread > 0), directions from {stairs_lib.DIRECTIONS}")
+  FAMILIES[name] = family
+
+
+def names() -> tuple[str, ...]:
+  """Every family's name and "mix" (registered ones too)."""
+  return (*FAMILIES, "mix")
 
 
 def n_boxes(name: str) -> int:

@@ -35,7 +35,7 @@ def test_terrains_import_nothing_from_mjx_flipper():
 
 def test_the_task_knows_no_backend_and_the_agent_no_task():
   graph = _imports()
-  backends = {"mjx_flipper.learner", "mjx_flipper.mjx_backend", "mjx_flipper.cpu_backend",
+  backends = {"mjx_flipper.train_tick", "mjx_flipper.mjx_backend", "mjx_flipper.cpu_backend",
               "mjx_flipper.envs", "mjx_flipper.gym"}
   assert graph["mjx_flipper.task"] & backends == set()
   assert graph["mjx_flipper.randomize"] & backends == set()
@@ -82,3 +82,18 @@ def test_envs_and_benchmarks_use_no_private_backend_name():
   for path in [ROOT / "mjx_flipper" / "envs.py", *(ROOT / "benchmarks").glob("*.py")]:
     text = path.read_text()
     assert not re.findall(r"(?:physics|backend)\._[a-z]\w*\(", text), path.name
+
+
+def test_the_task_imports_no_agent_and_only_agents_name_the_table_agent():
+  """An agent is a plug-in: the task imports none, and outside `agents/` no library module
+  names the table agent or reaches into its state (`agents` registers it; the rest goes
+  through the protocol)."""
+  import re
+  graph = _imports()
+  assert not {d for d in graph["mjx_flipper.task"] if d.startswith("mjx_flipper.agents")}
+  for path in (ROOT / "mjx_flipper").rglob("*.py"):
+    if "agents" in path.relative_to(ROOT).parts:
+      continue
+    text = path.read_text()
+    found = re.findall(r"\btabular\.\w+|import tabular|QConfig|\.agent\.q\b", text)
+    assert not found, (path.name, found)

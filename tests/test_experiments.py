@@ -46,10 +46,11 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   seen = set()
   for name, flags in learning_study.VARIANTS.items():
     args = train.parser().parse_args(flags(400))
-    cfg = cli.variant_config(args, task.EnvConfig())
-    seen.add((args.state_spec, cfg.q, cfg.reward))
+    cfg, agent = cli.variant_config(args, task.EnvConfig())
+    seen.add((args.state_spec, agent, cfg.reward))
     if name == "tiny+T-anneal":
-      assert (cfg.q.temperature, cfg.q.temperature_end, cfg.q.anneal_episodes) == (1.0, 0.05, 200)
+      q = agent.config
+      assert (q.temperature, q.temperature_end, q.anneal_episodes) == (1.0, 0.05, 200)
     if name == "tiny+goal-bonus":
       assert cfg.reward.goal_bonus == 10 and not learning_study.PAPER_REWARD[name]
   assert len(seen) == len(learning_study.VARIANTS)  # No two variants train alike.

@@ -2,11 +2,12 @@
 
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import reward, spec
+from mjx_flipper import agents, reward, spec, task, train_tick
 from mjx_flipper.agents import tabular
 
 
@@ -153,29 +154,48 @@ def test_schedules_anneal_linearly_and_epsilon_floors_exploration():
   assert np.mean(np.asarray(eps) != 3) == pytest.approx(0.5 * 24 / 25, abs=0.03)
 
 
+def _transition(s_next, r, terminal, mask):
+  """A task transition closing in states `s_next` (n,) with rewards `r` where `mask`."""
+  n = s_next.shape[0]
+  no = jnp.zeros(n, bool)
+  obs = task.Observation(jnp.zeros((n, 12)), jnp.zeros(n), jnp.zeros(n), no, jnp.zeros((n, 4)),
+                         s_next)
+  return task.Transition(mask, mask, no, obs, r, terminal, terminal, no, no, no)
+
+
 def test_transfer_is_eq_7():
-  q_t, q_s = jnp.array([[1.0, 2.0]]), jnp.array([[4.0, -2.0]])
-  np.testing.assert_allclose(tabular.transfer(q_t, q_s, 0.5), [[3.0, 1.0]])
+  agent = agents.make()
+  train = train_tick.init_train_state(task.EnvConfig(state=spec.TINY), agent,
+                                      jax.random.PRNGKey(0))
+  train = train_tick.with_table(agent, train, jnp.ones((spec.TINY.n_states, 25)))
+  q_s = jnp.full((spec.TINY.n_states, 25), 4.0)
+  np.testing.assert_allclose(agent.table(train_tick.transfer(agent, train, q_s, 0.5).agent), 3.0)
 
 
 def test_expected_sarsa_bootstraps_on_the_exploring_policys_mean():
   # One transition s=0, a=0 -> s'=1 with Q(1, .) = [1, 0]: Q-learning bootstraps on 1;
   # expected SARSA at T 1 on sum pi Q = e / (e + 1) = 0.7311; with an epsilon floor of 0.5,
-  # pi = 0.5 * [0.7311, 0.2689] + 0.25 = [0.6155, 0.3845], so 0.6155.
+  # pi = 0.5 * [0.7311, 0.2689] + 0.25 = [0.6155, 0.3845], so 0.6155. Both agents through the
+  # agent protocol, as the trainer's tick calls them.
   q = jnp.array([[0.2, 0.0], [1.0, 0.0]])
   s, a, s_next = jnp.array([0]), jnp.array([0]), jnp.array([1])
   r, terminal, mask = jnp.array([0.5]), jnp.array([False]), jnp.array([True])
   e = np.e / (np.e + 1)
-  for cfg, value in [(tabular.QConfig(target="max"), 1.0),
-                     (tabular.QConfig(target="expected", temperature=1.0), e),
-                     (tabular.QConfig(target="expected", temperature=1.0, epsilon=0.5),
-                      0.5 * e + 0.25)]:
-    new = tabular.learn(cfg, q, s, a, r, s_next, terminal, mask, jnp.array(0))
+  for agent, value in [(agents.make("q-learning"), 1.0),
+                       (agents.make("expected-sarsa", tabular.QConfig(temperature=1.0)), e),
+                       (agents.make("expected-sarsa",
+                                    tabular.QConfig(temperature=1.0, epsilon=0.5)),
+                        0.5 * e + 0.25)]:
+    state = agent.with_table(agent.init(jax.random.PRNGKey(0), 2, 2), q)
+    new = agent.table(agent.learn(state, s, a, _transition(s_next, r, terminal, mask),
+                                  jnp.array(0)))
     # Q(0, 0) += alpha (r + gamma V(s') - Q(0, 0)), alpha 0.1, gamma 0.9.
     np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 + 0.9 * value - 0.2), rtol=1e-5)
     np.testing.assert_array_equal(new[1], q[1])  # Only the visited pair moves.
   # A terminal transition bootstraps on nothing under either target.
-  for target in tabular.TARGETS:
-    new = tabular.learn(tabular.QConfig(target=target), q, s, a, r, s_next,
-                        jnp.array([True]), mask, jnp.array(0))
+  for name in agents.names():
+    agent = agents.make(name)
+    state = agent.with_table(agent.init(jax.random.PRNGKey(0), 2, 2), q)
+    tr = _transition(s_next, r, jnp.array([True]), mask)
+    new = agent.table(agent.learn(state, s, a, tr, jnp.array(0)))
     np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 - 0.2), rtol=1e-6)

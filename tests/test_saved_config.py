@@ -66,11 +66,13 @@ def _refused(run_main, run, *words):
     (("env", "schedule"), "sideways", "env.schedule"),
     (("env", "world", "robot", "friction"), "slippery", "env.world.robot.friction"),
     (("env", "world", "robot", "timestep"), 0, "env.world.robot.timestep"),
-    (("env", "q", "alpha"), 5, "env.q.alpha"), (("env", "q", "temperature"), 0, "temperature"),
+    (("agent", "config", "alpha"), 5, "agent.config.alpha"),
+    (("agent", "config", "temperature"), 0, "temperature"),
+    (("agent", "name"), "dqn", "agent.name"), (("agent", "wobble"), 1, "agent.wobble"),
     (("env", "episode_time"), -1, "env.episode_time"),
     (("env", "state", "rangefinders"), [0, 99], "env.state.rangefinders"),
     (("env", "state", "rangefinders"), [0, 2, 1], "state spec"),  # Larger than the table.
-    (("env", "learn"), "yes", "env.learn"), (("env", "q", "wobble"), 1, "env.q.wobble"),
+    (("env", "learn"), "yes", "env.learn"), (("agent", "config", "wobble"), 1, "agent.config.wobble"),
 ])
 def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
   _edit(copy, path, value)
@@ -165,3 +167,19 @@ def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
   tick = next(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
   assert checkpoint.run_dir_of(run_dir / "config.json") == run_dir
   assert checkpoint.run_dir_of(tick) == run_dir
+
+
+def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
+  """Runs saved before agents were plug-ins kept the table's settings in `env.q` (expected
+  SARSA as `target`) and the preset's name in `agent`: they load as today's layout."""
+  from mjx_flipper import checkpoint
+  cfg = json.loads((copy / "config.json").read_text())
+  q = cfg.pop("agent")["config"]
+  cfg["env"]["q"] = {**q, "target": "expected", "alpha": 0.2}
+  cfg["agent"] = "anneal"
+  (copy / "config.json").write_text(json.dumps(cfg))
+  agent = checkpoint.agent_from(checkpoint.read_config(copy))
+  assert agent.name == "expected-sarsa" and agent.config.alpha == 0.2
+  rc, out, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
+  assert rc == 0, err
+  assert "expected-sarsa, anneal preset" in out

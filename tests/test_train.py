@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, cpu_backend, randomize, runs, spec, task, train
+from mjx_flipper import agents, checkpoint, cpu_backend, randomize, runs, spec, task, train
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
@@ -143,7 +143,7 @@ def test_both_backends_learn_tables_of_the_same_spec():
   visited = {k: set(np.flatnonzero(np.any(q != 0, axis=1)).tolist()) for k, q in tables.items()}
   assert visited["cpu"] & visited["mjx"], visited
   for q in tables.values():
-    assert np.all(np.isfinite(q)) and np.abs(q).max() <= 50.05 / (1 - cfg.q.gamma)
+    assert np.all(np.isfinite(q)) and np.abs(q).max() <= 50.05 / (1 - agents.make().config.gamma)
 
 
 def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_reads():

@@ -1,1 +1,81 @@
-"""Learners that act in the task (`mjx_flipper.task`); `tabular` is the paper's."""
+"""Agents that act and learn in the task (`mjx_flipper.task`): a small protocol and a registry.
+
+An agent is a frozen (hashable) object, a static argument of the jitted training tick, with
+pure functions over its own state, a pytree the trainer carries and checkpoints without
+looking inside:
+
+  state = agent.init(key, n_states, n_actions)
+  actions = agent.act(state, obs, key, episodes, greedy, shard)      # (n,) int32
+  state = agent.learn(state, s, a, transition, episodes, shard)      # one tick's batch
+  table = agent.table(state)      # the exported policy: (n_states, n_actions) action values
+  state = agent.with_table(state, table)                             # a transfer start
+
+`obs` is the task's `Observation` (continuous features and the state index, leading axis n);
+`transition` the task's `Transition` (its `obs`, reward, terminal, learn mask); `s`, `a` the
+state index and action at each env's last decision. `episodes` (int32) drives schedules.
+Evaluation, drive and the Gym env run what `table` exports through `agents.policy`.
+
+A new agent is a module here with a class like `tabular.QLearning` and one `register` line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from mjx_flipper.agents import tabular
+
+# name -> (agent class, its config dataclass). The config is what config.json records.
+REGISTRY: dict[str, tuple[Callable, type]] = {}
+
+
+def register(name: str, agent_cls, config_cls) -> None:
+  REGISTRY[name] = (agent_cls, config_cls)
+
+
+register(tabular.QLearning.name, tabular.QLearning, tabular.QConfig)
+register(tabular.ExpectedSarsa.name, tabular.ExpectedSarsa, tabular.QConfig)
+
+DEFAULT = tabular.QLearning.name
+# Named settings of the table agents' config (`train --agent`) and its choices.
+PRESETS = tabular.PRESETS
+DUPLICATES = tabular.DUPLICATES
+
+
+def names() -> tuple[str, ...]:
+  return tuple(REGISTRY)
+
+
+def make(name: str = DEFAULT, config=None):
+  """The agent `name` with `config` (its config dataclass; default: its defaults)."""
+  if name not in REGISTRY:
+    raise ValueError(f"unknown agent {name!r}; choose one of {', '.join(REGISTRY)}")
+  agent_cls, config_cls = REGISTRY[name]
+  return agent_cls(config if config is not None else config_cls())
+
+
+def config_class(name: str) -> type:
+  return REGISTRY[name][1]
+
+
+def describe(agent) -> str:
+  return f"{agent.name} ({agent.config.describe()})"
+
+
+def as_dict(agent) -> dict:
+  """config.json's `agent` section: the agent's name and its config."""
+  return {"name": agent.name, "config": dataclasses.asdict(agent.config)}
+
+
+def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int:
+  """The exported policy's action from one row of its table (n_actions,): the highest value
+  (ties: the first, as training's greedy mode) or a sample of eq. 2 at `temperature` (default
+  the paper's T) from the NumPy Generator `rng`. The one policy rule of eval, drive and Gym."""
+  import jax.numpy as jnp
+  import numpy as np
+  row = np.asarray(row)
+  if greedy:
+    return int(np.argmax(row))
+  t = tabular.QConfig().temperature if temperature is None else temperature
+  p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), t))
+  return int(rng.choice(len(row), p=p / p.sum()))

@@ -1,7 +1,8 @@
-"""The paper's agent: tabular Q-learning with Boltzmann action selection (eqs. 1-2, 7).
+"""The paper's agent: tabular Q-learning with Boltzmann action selection (eqs. 1-2, 7), and
+expected SARSA on the same table; both behind the agent protocol (`mjx_flipper.agents`).
 
 Batched over envs: `learn` applies one tick's TD updates as a single scatter, `act` picks
-each deciding env's next action, `transfer` starts a table from another (eq. 7). The state
+each deciding env's next action (eq. 7's transfer is `train_tick.transfer`). The state
 index comes from a `spec.StateSpec`; the task that produces transitions is `mjx_flipper.task`.
 Defaults are the paper's; the schedule fields (`*_end`, `anneal_episodes`, `epsilon`,
 `duplicates`) are the variants `experiments/learning_study.py` compares.
@@ -18,11 +19,6 @@ import jax.numpy as jnp
 from mjx_flipper import distributed
 
 DUPLICATES = ("mean", "sequential")
-# The bootstrap of the TD target: "max", Q-learning (eq. 1, the paper's); "expected", expected
-# SARSA (van Seijen et al. 2009): the mean of Q(s', .) under the behaviour policy itself
-# (eq. 2 at the current T, with the epsilon floor), which learns the value of the exploring
-# robot rather than of a greedy one, and with less variance than SARSA's sampled next action.
-TARGETS = ("max", "expected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +35,6 @@ class QConfig:
   # Envs that share (s, a) in one tick: "mean" moves Q as one transition would; "sequential"
   # as that many transitions applied one after another would (1 - (1 - alpha)^count).
   duplicates: str = "mean"
-  target: str = "max"  # See TARGETS.
 
   def describe(self) -> str:
     """One line for logs, e.g. "alpha 0.1, T 1.0 -> 0.05 over 200 episodes"."""
@@ -48,8 +43,7 @@ class QConfig:
             + (f" -> {self.temperature_end}" if self.temperature_end else "")
             + (f" over {self.anneal_episodes} episodes" if self.anneal_episodes else "")
             + (f", epsilon {self.epsilon}" if self.epsilon else "")
-            + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else "")
-            + (", expected-SARSA target" if self.target == "expected" else ""))
+            + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else ""))
 
   def annealed(self, start: float, end: float | None, episodes):
     if end is None or self.anneal_episodes <= 0:
@@ -73,12 +67,11 @@ PRESETS = {
 class AgentState(NamedTuple):
   """What the agent carries between ticks."""
 
-  q: jax.Array  # (n_states, 25) float32
-  key: jax.Array
+  q: jax.Array  # (n_states, n_actions) float32
 
 
-def init(n_states: int, n_actions: int, key) -> AgentState:
-  return AgentState(jnp.zeros((n_states, n_actions), jnp.float32), key)
+def init(n_states: int, n_actions: int) -> AgentState:
+  return AgentState(jnp.zeros((n_states, n_actions), jnp.float32))
 
 
 def boltzmann_probs(q_row, temperature: float):
@@ -140,11 +133,12 @@ def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
 
 
 def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
-          shard: distributed.Shard = distributed.Shard()):
-  """The table after one tick's transitions (each (n,) on this shard), eq. 1 batched.
+          shard: distributed.Shard = distributed.Shard(), expected: bool = False):
+  """The table after one tick's transitions (each (n,) on this shard), eq. 1 batched
+  (`expected`: expected SARSA's target instead of the max).
 
   `episodes`: completed episodes so far (drives the alpha schedule)."""
-  probs = behaviour_probs(cfg, q[s_next], episodes) if cfg.target == "expected" else None
+  probs = behaviour_probs(cfg, q[s_next], episodes) if expected else None
   delta = td_errors(q, s, a, r, s_next, terminal, cfg.gamma, probs)
   g = shard.gather
   alpha = cfg.annealed(cfg.alpha, cfg.alpha_end, episodes)
@@ -172,6 +166,41 @@ def act(cfg: QConfig, q, s, key, episodes, greedy: bool = False,
   return actions
 
 
-def transfer(q_target, q_source, tau: float):
-  """Eq. 7: Q_t + tau * Q_s, the start of training on a new terrain from a learned table."""
-  return q_target + tau * q_source
+@dataclasses.dataclass(frozen=True)
+class QLearning:
+  """The paper's agent behind the agent protocol (`mjx_flipper.agents`): a table of Q over
+  the state index, learned by eq. 1, acting by eq. 2."""
+
+  config: QConfig = QConfig()
+  name = "q-learning"  # Class attributes, not fields: the registry's key.
+  expected = False
+
+  def init(self, key, n_states: int, n_actions: int) -> AgentState:
+    del key  # A zero table; the exploration noise comes with each `act`.
+    return init(n_states, n_actions)
+
+  def act(self, state: AgentState, obs, key, episodes, greedy: bool = False,
+          shard: distributed.Shard = distributed.Shard()):
+    return act(self.config, state.q, obs.index, key, episodes, greedy, shard)
+
+  def learn(self, state: AgentState, s, a, tr, episodes,
+            shard: distributed.Shard = distributed.Shard()) -> AgentState:
+    return AgentState(learn(self.config, state.q, s, a, tr.reward, tr.obs.index, tr.terminal,
+                            tr.learn, episodes, shard, self.expected))
+
+  def table(self, state: AgentState):
+    return state.q
+
+  def with_table(self, state: AgentState, q) -> AgentState:
+    return state._replace(q=q)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpectedSarsa(QLearning):
+  """Expected SARSA (van Seijen et al. 2009) on the same table: the TD target's bootstrap is
+  the mean of Q(s', .) under the exploring policy itself (eq. 2 at the current T, with the
+  epsilon floor), which learns the value of the exploring robot rather than of a greedy one,
+  with less variance than SARSA's sampled next action."""
+
+  name = "expected-sarsa"
+  expected = True

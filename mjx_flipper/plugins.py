@@ -1,0 +1,28 @@
+"""Plug-in modules: importable names in `$MJX_FLIPPER_PLUGINS` (comma-separated), imported
+before a command builds its flags. A module that registers an agent (`agents.register`) or a
+terrain family (`terrains.families.register`) makes its name a choice of train, eval, drive
+and the experiments, and lets config.json files that name it load.
+
+  MJX_FLIPPER_PLUGINS=my_terrains python -m mjx_flipper.train --terrain my-kerbs ...
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+
+ENV = "MJX_FLIPPER_PLUGINS"
+_loaded: set[str] = set()
+
+
+def load() -> None:
+  """Imports each plug-in once; one that fails is a one-line SystemExit naming it."""
+  for name in (x.strip() for x in os.environ.get(ENV, "").split(",")):
+    if not name or name in _loaded:
+      continue
+    try:
+      importlib.import_module(name)
+    except Exception as e:  # noqa: BLE001  Whatever the module raised, the user's line is one.
+      raise SystemExit(f"error: ${ENV}: cannot import {name!r} ({type(e).__name__}: {e})") \
+          from None
+    _loaded.add(name)

@@ -1,0 +1,129 @@
+"""Agents and terrain families as plug-ins: one module registers them, and the trainer, the
+CLI, config.json and the checkpoints take them without a line changed elsewhere (issue 28)."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_flipper import cpu_backend, randomize, spec, task, trainer, world
+from terrains import families
+
+# A plug-in as a user writes one: a terrain family and an agent that holds one pose and never
+# learns (its state a dict, not the table agent's NamedTuple: the trainer must not care).
+PLUGIN = textwrap.dedent('''
+    import dataclasses
+    import jax.numpy as jnp
+    from mjx_flipper import agents
+    from terrains import families
+
+    families.register("toy-kerbs", families.Family((2, 2), (0.06, 0.06), (0.40, 0.40),
+                                                   ("climb",)))
+
+    @dataclasses.dataclass(frozen=True)
+    class HoldConfig:
+      action: int = 7
+
+      def describe(self):
+        return f"holds action {self.action}"
+
+    @dataclasses.dataclass(frozen=True)
+    class Hold:
+      config: HoldConfig = HoldConfig()
+      name = "hold"
+
+      def init(self, key, n_states, n_actions):
+        return {"values": jnp.zeros((n_states, n_actions)).at[:, self.config.action].set(1.0)}
+
+      def act(self, state, obs, key, episodes, greedy=False, shard=None):
+        return jnp.full(obs.index.shape, self.config.action, jnp.int32)
+
+      def learn(self, state, s, a, tr, episodes, shard=None):
+        return state
+
+      def table(self, state):
+        return state["values"]
+
+      def with_table(self, state, q):
+        return {"values": q}
+
+    agents.register("hold", Hold, HoldConfig)
+''')
+
+
+def test_a_registered_family_trains_on_the_cpu_backend():
+  name = "test-flat-kerbs"
+  families.register(name, families.Family((2, 2), (0.05, 0.05), (0.35, 0.35), ("climb",)))
+  try:
+    assert name in randomize.terrains()
+    cfg = task.EnvConfig(state=spec.TINY, terrain=name, schedule="mixed", episode_time=4.0,
+                         world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
+    backend = cpu_backend.CpuBackend(cfg, 2, threads=2)
+    carry, progress = trainer.fit(backend, backend.init(jax.random.PRNGKey(0)), episodes=2,
+                                  chunk=20)
+    assert progress.episodes >= 2
+    stair = carry.env.stair  # The stairs drawn for the next episodes: the family's own.
+    np.testing.assert_array_equal(stair.n_steps, 2)
+    np.testing.assert_allclose(stair.rise, 0.05, atol=1e-6)
+    np.testing.assert_array_equal(stair.direction, task.CLIMB)
+  finally:
+    families.FAMILIES.pop(name)
+  with pytest.raises(ValueError, match="new name"):
+    families.register("kerbs", families.FAMILIES["kerbs"])
+
+
+def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
+  (tmp_path / "toy_plugin.py").write_text(PLUGIN)
+  env = {**os.environ, "MJX_FLIPPER_PLUGINS": "toy_plugin",
+         "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+  run = tmp_path / "run"
+  r = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
+                      "--terrain", "toy-kerbs", "--algorithm", "hold", "--state-spec", "tiny",
+                      "--num-envs", "2", "--episodes", "2", "--heldout-every", "0",
+                      "--no-progress", "--out", str(run)],
+                     capture_output=True, text=True, env=env, timeout=600)
+  assert r.returncode == 0, r.stderr
+  config = json.loads((run / "config.json").read_text())
+  assert config["agent"]["name"] == "hold" and config["agent"]["config"] == {"action": 7}
+  assert config["env"]["terrain"] == "toy-kerbs"
+  # Every decision took the held action: the episodes log says the agent, not tabular, acted.
+  sys.path.insert(0, str(tmp_path))
+  try:
+    import toy_plugin  # noqa: F401  Registers, as the CLI's plug-in loader did.
+    from mjx_flipper import checkpoint
+    table, st = checkpoint.load_q_table(run)
+    assert st == spec.TINY and np.all(np.argmax(table, axis=1) == 7)
+    train, env_state, _, _ = checkpoint.restore(run)
+    assert isinstance(train.agent, dict) and set(train.agent) == {"values"}
+    assert np.all(np.asarray(env_state.action)[np.asarray(env_state.action) >= 0] == 7)
+  finally:
+    sys.path.remove(str(tmp_path))
+    families.FAMILIES.pop("toy-kerbs", None)
+    from mjx_flipper import agents
+    agents.REGISTRY.pop("hold", None)
+  # Without the plug-in the run's agent is unknown: a one-line error, not a traceback.
+  bad = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--resume", str(run)],
+                       capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "MJX_FLIPPER_PLUGINS": ""})
+  assert bad.returncode != 0 and "Traceback" not in bad.stderr
+  assert "agent.name" in bad.stderr or "toy-kerbs" in bad.stderr, bad.stderr
+  missing = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--episodes", "1"],
+                           capture_output=True, text=True, timeout=300,
+                           env={**os.environ, "MJX_FLIPPER_PLUGINS": "no_such_plugin_here"})
+  assert missing.returncode != 0 and "no_such_plugin_here" in missing.stderr
+  assert "Traceback" not in missing.stderr
+
+
+def test_the_cli_agent_flags_build_the_registered_agent():
+  from mjx_flipper import agents, cli, train
+  args = train.parser().parse_args(["--algorithm", "expected-sarsa", "--alpha", "0.3"])
+  cfg, agent = cli.variant_config(args, task.EnvConfig())
+  assert agent.name == "expected-sarsa" and agent.config.alpha == 0.3
+  assert dataclasses.fields(cfg) and not hasattr(cfg, "q")  # The task holds no agent config.
+  assert agents.make().name == agents.DEFAULT == "q-learning"
