@@ -49,8 +49,10 @@ def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=No
   steady = time.perf_counter() - t0
   steps = n * ticks * cfg.substeps
   impl = getattr(backend, "impl", "c")
-  graph = (graph_mode or "default") if impl == "warp" else ""
-  return dict(backend=backend_name, impl=impl, graph=graph, num_envs=n, compile_s=round(max(first - steady, 0), 1),
+  # The graph column on MJX rows only (all of a sweep's rows share one CSV header).
+  graph = {"graph": (graph_mode or "default") if impl == "warp" else ""} \
+      if backend_name == "mjx" else {}
+  return dict(backend=backend_name, impl=impl, **graph, num_envs=n, compile_s=round(max(first - steady, 0), 1),
               env_steps_per_s=round(steps / steady),
               decisions_per_s=round((int(carry.train.counters.decisions) - d0) / steady),
               episodes_per_s=round((int(carry.train.counters.episodes) - e0) / steady, 1),

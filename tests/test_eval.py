@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper import evaluation as eval_lib
-from mjx_flipper import metrics, mjx_backend, policy, randomize, sim, spec, task
+from mjx_flipper import metrics, mjx_backend, policy, randomize, sim, spec, task, train_tick
 from terrains import stairs
 
 
@@ -132,8 +132,8 @@ def _mjx_decisions(q, stair: stairs.Stair, max_ticks=200):
   backend = mjx_backend.MjxBackend(cfg, 1)
   first = randomize.stairs_of([stair])
   carry = backend.init(jax.random.PRNGKey(0), first)
-  carry = carry._replace(train=carry.train.with_q(jax.device_put(jnp.asarray(q),
-                                                                     jax.devices()[0])))
+  table = jax.device_put(jnp.asarray(q), jax.devices()[0])
+  carry = carry._replace(train=train_tick.with_table(backend.agent, carry.train, table))
   actions = []
   for _ in range(max_ticks):
     carry, ep = backend.run(carry, 1)

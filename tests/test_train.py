@@ -81,7 +81,7 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
   assert res.returncode == 0, res.stderr
   a, b = checkpoint.restore(straight)[0], checkpoint.restore(split)[0]
   np.testing.assert_array_equal(np.asarray(a.agent.q), np.asarray(b.agent.q))
-  np.testing.assert_array_equal(np.asarray(a.agent.key), np.asarray(b.agent.key))
+  np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
   assert [int(x) for x in a.counters] == [int(x) for x in b.counters]
   assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
 
