@@ -152,7 +152,10 @@ def _from_tree(tree: dict, template):
   """(train, env, physics) from a restored tree; `template`: the run's agent state (its
   structure; e.g. `jax.eval_shape` of the agent's init) to put the saved leaves back into."""
   env = dict(tree["env"])
-  env["stair"] = task.Stairs(**env["stair"])
+  # Checkpoints from before terrain kinds hold stairs only: kind 0, no rubble seed.
+  stair = {"kind": np.zeros_like(env["stair"]["n_steps"]),
+           "seed": np.zeros_like(env["stair"]["n_steps"]), **env["stair"]}
+  env["stair"] = task.Stairs(**stair)
   saved, key = dict(tree["train"]["agent"]), tree["train"].get("key")
   if key is None:  # Written before the agent protocol: the run's key sat in the agent's state.
     key = saved.pop("key")
@@ -339,7 +342,7 @@ def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   train = train_tick.init_train_state(cfg, agent, jnp.zeros(2, jnp.uint32))
   train = train_tick.with_table(agent, train, jnp.asarray(q))
   stair = task.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
-                                                    jnp.int32)))
+                                                    jnp.int32, jnp.int32, jnp.int32)))
   env = task.init_env_state(stair, jnp.zeros((1, 3)))
   save(manager(run_dir), 0, train, env, {})
 

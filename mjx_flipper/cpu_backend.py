@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from mjx_flipper import agents, measure, randomize, sim, task, train_tick, world
+from terrains import shapes
 from terrains import stairs as stairs_lib
 
 
@@ -28,8 +29,9 @@ class Carry(NamedTuple):
 
 def _stair(stair: task.Stairs, i: int, n_boxes: int) -> stairs_lib.Stair:
   direction = "climb" if int(stair.direction[i]) == task.CLIMB else "descend"
-  return stairs_lib.stairs(int(stair.n_steps[i]), float(stair.rise[i]), float(stair.tread[i]),
-                           direction, n_boxes=n_boxes)
+  return stairs_lib.terrain(shapes.KINDS[int(stair.kind[i])], int(stair.n_steps[i]),
+                            float(stair.rise[i]), float(stair.tread[i]), direction,
+                            seed=int(stair.seed[i]), n_boxes=n_boxes)
 
 
 class CpuBackend:

@@ -71,7 +71,8 @@ class Env:
     stair = randomize.sample_stairs(self.cfg, key, 1, episodes)
     geom_pos = self.physics.geom_pos(stair)
     data = self.physics.fresh_data(stair)
-    model, in_axes = randomize.stair_model(self.physics.mx, geom_pos)
+    model, in_axes = randomize.stair_model(self.physics.mx, geom_pos,
+                                           self.physics.geom_quat(stair))
     data = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors at the start.
     meas, _ = self._measure(data)
     ts = task.init_env_state(stair, meas.pos)
@@ -109,7 +110,8 @@ class Env:
 
     def one_tick(carry):
       data, ts, _, ticks = carry
-      data = self.physics.physics(state.geom_pos, data, self.physics.ctrl(ts))
+      data = self.physics.physics(state.geom_pos, data, self.physics.ctrl(ts),
+                                  self.physics.geom_quat(ts.stair))
       meas, finite = self._measure(data)
       ts, tr = task.tick(cfg, ts, meas, finite)
       return data, ts, tr, ticks + 1

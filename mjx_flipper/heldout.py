@@ -46,17 +46,18 @@ POSES = tuple(f"{f:g}/{r:g}" for f, r in itertools.product(spec.FLIPPER_ANGLES,
 BASELINES = POSES + ("fixed45", "scripted", "sequence")
 TABLE_POLICIES = ("untrained", "greedy", "best_of_K")
 SMOOTHNESS = POSES + ("greedy",)  # The policies whose E and V of omega are kept.
-ROW_FIELDS = ("family", "direction", "n_steps", "rise", "tread")
+ROW_FIELDS = ("family", "direction", "n_steps", "rise", "tread", "seed")
 
 
 class Row(NamedTuple):
-  """One held-out stair."""
+  """One held-out stair (or gap, ramp, rubble lane: `seed` places rubble)."""
 
   family: str
   direction: str
   n_steps: int
   rise: float
   tread: float
+  seed: int = 0
 
 
 def cells(names=SUITE_FAMILIES) -> list[tuple[str, str]]:
@@ -72,7 +73,8 @@ def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES) -> list[Row]:
                                  ("climb", "descend").index(direction)])
     for _ in range(n_per_cell):
       s = families_lib.sample(family, rng, direction)
-      rows.append(Row(family, direction, s.n_steps, round(s.rise, 4), round(s.tread, 4)))
+      rows.append(Row(family, direction, s.n_steps, round(s.rise, 4), round(s.tread, 4),
+                      s.seed))
   return rows
 
 
@@ -87,8 +89,9 @@ def probe_families(terrain: str) -> tuple[str, ...]:
 def stair_of(row: Row):
   """The `terrains.stairs.Stair` of a suite row."""
   from terrains import stairs as stairs_lib
-  return stairs_lib.stairs(row.n_steps, row.rise, row.tread, row.direction,
-                           n_boxes=families_lib.n_boxes(row.family))
+  return stairs_lib.terrain(families_lib.FAMILIES[row.family].kind, row.n_steps, row.rise,
+                            row.tread, row.direction, row.seed,
+                            n_boxes=families_lib.n_boxes(row.family))
 
 
 def _scripted(direction: str):
@@ -320,7 +323,7 @@ def _read_csv(path: Path, what: str) -> list[dict]:
   def typed(k, v):
     if k in ("family", "direction"):
       return v
-    if k == "n_steps":
+    if k in ("n_steps", "seed"):
       return int(v)
     if k in ("rise", "tread") or k.endswith((":E", ":V")):
       return float(v)
@@ -330,9 +333,10 @@ def _read_csv(path: Path, what: str) -> list[dict]:
   try:
     with Path(path).open(newline="") as f:
       rows = list(csv.DictReader(f))
-    if not rows or any(k not in rows[0] for k in ROW_FIELDS):
+    if not rows or any(k not in rows[0] for k in ROW_FIELDS if k != "seed"):
       raise ValueError(f"no rows with the columns {', '.join(ROW_FIELDS)}")
-    return [{k: typed(k, v) for k, v in r.items()} for r in rows]
+    # Files written before terrain kinds hold stairs only: no seed column, seed 0.
+    return [{"seed": 0, **{k: typed(k, v) for k, v in r.items()}} for r in rows]
   except (OSError, ValueError, TypeError, csv.Error) as e:
     raise SystemExit(f"error: cannot read {what} {path}: {e}") from None
 

@@ -26,6 +26,7 @@ from jax.sharding import PartitionSpec as P
 from mujoco import mjx
 
 from mjx_flipper import agents, distributed, measure, randomize, surfacevel, task, train_tick, world
+from terrains import shapes
 from terrains import stairs as stairs_lib
 
 IMPLS = ("jax", "warp")
@@ -108,6 +109,7 @@ class MjxBackend:
     self.mesh = jax.sharding.Mesh(np.array(devs), ("envs",)) if len(devs) > 1 else None
     self.shard = distributed.Shard("envs" if self.mesh else None)
     self.model = world.build_model(cfg.world)
+    self.turns_boxes = randomize.turns_boxes(cfg.terrain)
     self.ids = world.Ids.of(self.model)
     self.model.geom_surfacevel[self.ids.track_geoms] = world.track_surfacevel(
         cfg.speed, 0.0, cfg.world.robot)
@@ -139,7 +141,7 @@ class MjxBackend:
   def _start_qpos(self, stair: task.Stairs):
     """qpos (n, nq) that sets each robot on its start landing (see `world.start_pose`)."""
     rc = self.rcfg
-    start_h = jnp.where(stair.direction == task.DESCEND, stair.n_steps * stair.rise, 0.0)
+    start_h = task.start_height(stair)
     base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), rc)  # Pose on flat ground.
     qpos = jnp.broadcast_to(jnp.asarray(self.model.qpos0, jnp.float32),
                             (stair.rise.shape[0], self.model.nq))
@@ -152,6 +154,15 @@ class MjxBackend:
     pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
+  def geom_quat(self, stair: task.Stairs):
+    """Per-world geom orientations (n, ngeom, 4) where the terrain turns boxes (ramps,
+    rubble; `randomize.turns_boxes`), else None: the model's own, unbatched."""
+    if not self.turns_boxes:
+      return None
+    quats = randomize.box_poses(stair, self.cfg.world.n_boxes)[1]
+    q = jnp.broadcast_to(self.mx.geom_quat, (stair.rise.shape[0],) + self.mx.geom_quat.shape)
+    return q.at[:, self.ids.box_geoms].set(quats.astype(q.dtype))
+
   def fresh_data(self, stair):
     """Start states of the worlds on `stair` (n,): all of them, or one device's block."""
     if self.impl == "jax":
@@ -160,8 +171,14 @@ class MjxBackend:
       return data.replace(qpos=self._start_qpos(stair))
     data = self.template.replace(qpos=self._start_qpos(stair))
     # World-body geoms are static under Warp: their poses are data, written here.
-    boxes = randomize.box_centers(stair, self.cfg.world.n_boxes).astype(data.geom_xpos.dtype)
-    return data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(boxes))
+    boxes, quats = randomize.box_poses(stair, self.cfg.world.n_boxes)
+    data = data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(
+        boxes.astype(data.geom_xpos.dtype)))
+    if not self.turns_boxes:
+      return data
+    mats = randomize.quat_to_mat(quats).astype(data.geom_xmat.dtype)
+    return data.replace(geom_xmat=data.geom_xmat.at[:, self.ids.box_geoms].set(
+        mats.reshape(data.geom_xmat[:, self.ids.box_geoms].shape)))
 
   def _pick(self, reset, fresh: mjx.Data, data: mjx.Data) -> mjx.Data:
     """`fresh` where `reset` (n,), else `data`; Warp's pooled contact buffer stays as it is."""
@@ -171,8 +188,18 @@ class MjxBackend:
       return jnp.where(reset.reshape((-1,) + (1,) * (x.ndim - 1)), f, x)
     return jax.tree_util.tree_map_with_path(pick, fresh, data)
 
+  def _check_kinds(self, stair: task.Stairs) -> None:
+    """Refuses given terrains with turned boxes (ramps, rubble) in a backend built for a
+    training terrain without any: its worlds do not batch orientations."""
+    turned = np.isin(np.asarray(stair.kind), (shapes.RAMP, shapes.RUBBLE))
+    if turned.any() and not self.turns_boxes:
+      raise ValueError("ramps and rubble need a backend whose EnvConfig.terrain holds them "
+                       "(randomize.turns_boxes)")
+
   def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
+    if stair is not None:
+      self._check_kinds(stair)
     k_train, k_stair = jax.random.split(key)
     train = train_tick.init_train_state(self.cfg, self.agent, k_train)
     if stair is None:
@@ -190,9 +217,10 @@ class MjxBackend:
     ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
     return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
 
-  def physics(self, geom_pos, data: mjx.Data, ctrl):
-    """Steps every world `substeps` times with its own stair; returns the batched data."""
-    model, in_axes = randomize.stair_model(self.mx, geom_pos)
+  def physics(self, geom_pos, data: mjx.Data, ctrl, geom_quat=None):
+    """Steps every world `substeps` times with its own terrain (`geom_pos`, and `geom_quat`
+    where it turns boxes); returns the batched data."""
+    model, in_axes = randomize.stair_model(self.mx, geom_pos, geom_quat)
 
     def one_world(m, d, c):
       return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, geom_surfacevel=self.surfacevel)
@@ -200,7 +228,8 @@ class MjxBackend:
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 
   def _tick(self, carry: Carry, _):
-    data = self.physics(carry.geom_pos, carry.data, self.ctrl(carry.env))
+    data = self.physics(carry.geom_pos, carry.data, self.ctrl(carry.env),
+                        self.geom_quat(carry.env.stair) if self.impl == "jax" else None)
     finite = measure.healthy(data.qpos, data.qvel)
     meas = measure.from_sensordata(data.sensordata, self.ids)
     train, env, episodes, reset = train_tick.tick(self.cfg, self.agent, carry.train, carry.env,
@@ -252,15 +281,17 @@ class MjxBackend:
     ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
     ctrl = ctrl.at[:, self.ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
     ctrl = ctrl.at[:, self.ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
+    self._check_kinds(stair)
     geom_pos = self.geom_pos(stair)
+    geom_quat = self.geom_quat(stair) if self.impl == "jax" else None
 
     @jax.jit
     def run(data):
-      model, in_axes = randomize.stair_model(self.mx, geom_pos)
+      model, in_axes = randomize.stair_model(self.mx, geom_pos, geom_quat)
       start = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors, no motion.
 
       def tick(d, _):
-        d = self.physics(geom_pos, d, ctrl)
+        d = self.physics(geom_pos, d, ctrl, geom_quat)
         return d, d.sensordata
 
       _, trace = jax.lax.scan(tick, data, None, length=n_ticks)

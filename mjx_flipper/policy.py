@@ -58,4 +58,4 @@ class TableController:
 
 
 _NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
-                       jnp.array([task.CLIMB]))
+                       jnp.array([task.CLIMB]), jnp.array([0]), jnp.array([0]))

@@ -1,9 +1,9 @@
 """Randomized worlds: which stair each env gets, and the batched MJX model that holds them.
 
 `sample_stairs` draws the terrain's geometry and the schedule's direction (Table I blocks,
-mixed, or one direction); `box_centers` turns stairs into box positions; `stair_model` makes
-one MJX model with a per-env `geom_pos` and the vmap `in_axes` that batch it, so one compiled
-model serves every stair. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
+mixed, or one direction); `box_poses` turns terrains into box positions and orientations;
+`stair_model` makes one MJX model with a per-env `geom_pos` (and `geom_quat`) and the vmap
+`in_axes` that batch it, so one compiled model serves every terrain. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
 into the same per-env arrays.
 """
 
@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_flipper import task
-from terrains import families
+from terrains import families, shapes
 from terrains import stairs as stairs_lib
 
 SCHEDULES = ("paper", "mixed", "climb", "descend")
@@ -29,11 +29,12 @@ def terrains() -> tuple[str, ...]:
 
 
 def _family_draw(name: str, key, n: int):
-  """(n_steps, rise, tread, forced direction: -1 the schedule's, else CLIMB / DESCEND) (n,)
-  of family `name`, or of the mix (each env picks a member family by `families.MIX`)."""
+  """(n_steps, rise, tread, forced direction: -1 the schedule's, else CLIMB / DESCEND, kind,
+  seed) (n,) of family `name`, or of the mix (each env picks a member by `families.MIX`)."""
   members = tuple(families.MIX) if name == "mix" else (name,)
   fams = [families.FAMILIES[m] for m in members]
   k_fam, k_steps, k_rise, k_tread = jax.random.split(key, 4)
+  k_seed = jax.random.fold_in(key, 1)  # Apart from the four draws stair runs always made.
   table = lambda f: jnp.asarray([f(fam) for fam in fams], jnp.float32)
   if len(fams) > 1:
     weights = jnp.asarray([families.MIX[m] for m in members])
@@ -47,9 +48,15 @@ def _family_draw(name: str, key, n: int):
   uniform = lambda k, lo, hi: lo + jax.random.uniform(k, (n,)) * (hi - lo)
   rise = uniform(k_rise, pick(lambda f: f.rise[0]), pick(lambda f: f.rise[1]))
   tread = uniform(k_tread, pick(lambda f: f.tread[0]), pick(lambda f: f.tread[1]))
+  # A ramp draws its angle uniformly (the same uniform as the tread): run = rise / tan(angle).
+  slope = jnp.deg2rad(uniform(k_tread, pick(lambda f: (f.slope_deg or (45, 45))[0]),
+                              pick(lambda f: (f.slope_deg or (45, 45))[1])))
+  tread = jnp.where(pick(lambda f: f.slope_deg is not None) > 0, rise / jnp.tan(slope), tread)
   forced = pick(lambda f: -1 if len(f.directions) > 1 else
                 (task.CLIMB if f.directions[0] == "climb" else task.DESCEND)).astype(jnp.int32)
-  return n_steps, rise, tread, forced
+  kind = pick(lambda f: shapes.KINDS.index(f.kind)).astype(jnp.int32)
+  seed = jax.random.randint(k_seed, (n,), 0, 2 ** 31 - 1, jnp.int32)
+  return n_steps, rise, tread, forced, kind, seed
 
 
 def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stairs:
@@ -57,12 +64,13 @@ def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stair
   that goes one way only, `steps` up and `drops` down, keeps its own)."""
   k_geom, k_dir = jax.random.split(key)
   if cfg.terrain in families.names():
-    n_steps, rise, tread, forced = _family_draw(cfg.terrain, k_geom, n)
+    n_steps, rise, tread, forced, kind, seed = _family_draw(cfg.terrain, k_geom, n)
   else:
     steps, r, t = terrain_steps(cfg.terrain, cfg.world.n_boxes)
     n_steps = jnp.full((n,), steps, jnp.int32)
     rise, tread = jnp.full((n,), r), jnp.full((n,), t)
     forced = jnp.full((n,), -1, jnp.int32)
+    kind = seed = jnp.zeros((n,), jnp.int32)  # A named stair: a stair, no rubble.
   if cfg.schedule == "paper":  # Table I: blocks of climbs, then descents, alternating.
     direction = jnp.full((n,), (episodes_done // cfg.block_episodes) % 2, jnp.int32)
   elif cfg.schedule == "mixed":
@@ -71,7 +79,8 @@ def sample_stairs(cfg: task.EnvConfig, key, n: int, episodes_done) -> task.Stair
     direction = jnp.full((n,), task.CLIMB if cfg.schedule == "climb" else task.DESCEND,
                          jnp.int32)
   direction = jnp.where(forced >= 0, forced, direction)
-  return task.Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction)
+  return task.Stairs(n_steps, rise.astype(jnp.float32), tread.astype(jnp.float32), direction,
+                     kind, seed)
 
 
 def stairs_of(stairs: Sequence[stairs_lib.Stair]) -> task.Stairs:
@@ -81,7 +90,9 @@ def stairs_of(stairs: Sequence[stairs_lib.Stair]) -> task.Stairs:
       jnp.asarray([float(s.rise) for s in stairs], jnp.float32),
       jnp.asarray([float(s.tread) for s in stairs], jnp.float32),
       jnp.asarray([task.CLIMB if s.direction == "climb" else task.DESCEND for s in stairs],
-                  jnp.int32))
+                  jnp.int32),
+      jnp.asarray([shapes.KINDS.index(s.kind) for s in stairs], jnp.int32),
+      jnp.asarray([s.seed for s in stairs], jnp.int32))
 
 
 def terrain_steps(terrain: str, n_boxes: int) -> tuple[int, float, float]:
@@ -104,21 +115,40 @@ def n_boxes_for(terrain: str) -> int:
   return max(stairs_lib.RANDOM_STEPS, terrain_steps(terrain, stairs_lib.RANDOM_STEPS)[0])
 
 
+def box_poses(stair: task.Stairs, n_boxes: int):
+  """Box centres (n, n_boxes, 3) and quaternions (n, n_boxes, 4) of each env's terrain, as
+  `terrains.stairs.Stair.box_centers` / `box_quats` (one formula: `terrains.shapes`)."""
+  return shapes.box_poses(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
+                          stair.direction, stair.seed, n_boxes)
+
+
 def box_centers(stair: task.Stairs, n_boxes: int):
-  """Stair box centres (n, n_boxes, 3), as `terrains.stairs.Stair.box_centers` in JAX."""
-  box = jnp.arange(n_boxes)[None, :]
-  i = jnp.minimum(box, stair.n_steps[:, None] - 1)
-  edges = i * stair.tread[:, None]
-  climb = stair.direction[:, None] == task.CLIMB
-  tops = jnp.where(climb, (i + 1), stair.n_steps[:, None] - i) * stair.rise[:, None]
-  x = edges + jnp.where(climb, 0.5, -0.5) * stairs_lib.BOX_LENGTH
-  centers = jnp.stack([x, jnp.zeros_like(x), tops - stairs_lib.BOX_HEIGHT / 2], axis=-1)
-  parked = (box >= stair.n_steps[:, None])[..., None]  # One box per step, as in C.
-  return jnp.where(parked, jnp.asarray(stairs_lib.PARKED_BOX, centers.dtype), centers)
+  """Box centres (n, n_boxes, 3): `box_poses`' first half."""
+  return box_poses(stair, n_boxes)[0]
 
 
-def stair_model(mx, geom_pos):
-  """The batched MJX model for per-env `geom_pos` (n, ngeom, 3) and its vmap `in_axes`."""
-  in_axes = jax.tree.map(lambda _: None, mx)
-  in_axes = in_axes.tree_replace({"geom_pos": 0})
-  return mx.tree_replace({"geom_pos": geom_pos}), in_axes
+def quat_to_mat(q):
+  """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), MuJoCo's (w, x, y, z)."""
+  w, x, y, z = (q[..., i] for i in range(4))
+  return jnp.stack([
+      jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+      jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+      jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def turns_boxes(terrain: str) -> bool:
+  """Whether a training terrain holds boxes that are not upright (ramps, rubble): only then
+  do the MJX worlds batch `geom_quat` (a stair-only run compiles what it always did)."""
+  if terrain not in families.names():
+    return False
+  members = tuple(families.MIX) if terrain == "mix" else (terrain,)
+  return any(families.FAMILIES[m].kind in ("ramp", "rubble") for m in members)
+
+
+def stair_model(mx, geom_pos, geom_quat=None):
+  """The batched MJX model for per-env `geom_pos` (n, ngeom, 3) (and `geom_quat` (n, ngeom,
+  4), where a terrain turns its boxes) and its vmap `in_axes`."""
+  batched = {"geom_pos": geom_pos} if geom_quat is None else {"geom_pos": geom_pos,
+                                                              "geom_quat": geom_quat}
+  in_axes = jax.tree.map(lambda _: None, mx).tree_replace({k: 0 for k in batched})
+  return mx.tree_replace(batched), in_axes

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 import mjx_flipper
 from mjx_flipper import measure, reward, spec, world
+from terrains import shapes
 
 CLIMB, DESCEND = 0, 1
 
@@ -53,12 +54,17 @@ class EnvConfig:
 
 
 class Stairs(NamedTuple):
-  """Per-env stair parameters (n,): step count, rise, tread (m), direction (0 climb)."""
+  """Per-env terrain parameters (n,): step count, rise, tread (m), direction (0 climb), and the
+  terrain's kind (`terrains.shapes.KINDS`: 0 a stair) and rubble seed. A gap, a ramp or rubble
+  reads count / rise / tread as `terrains.shapes` says (a ditch's depth and width, a slope's
+  height and run, ridges' number, top height and spacing)."""
 
   n_steps: jax.Array
   rise: jax.Array
   tread: jax.Array
   direction: jax.Array
+  kind: jax.Array
+  seed: jax.Array
 
 
 class EnvState(NamedTuple):
@@ -139,7 +145,14 @@ class Transition(NamedTuple):
 
 
 def goal_x(stair: Stairs):
-  return world.goal_x((stair.n_steps - 1) * stair.tread)
+  return world.goal_x(shapes.last_edge(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
+                                       stair.direction, stair.seed))
+
+
+def start_height(stair: Stairs):
+  """(n,) height of each env's start landing, m."""
+  return shapes.start_height(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
+                             stair.direction)
 
 
 def init_env_state(stair: Stairs, pos) -> EnvState:

@@ -1,8 +1,9 @@
 """A robot on a stair: the one MuJoCo model that C MuJoCo and MJX both step.
 
-The terrain is a floor plane plus `n_boxes` stair boxes (`terrains.stairs`); a stair is put into
-MJX by writing the boxes' `geom_pos` per env (`randomize.box_centers`), never by recompiling;
-C MuJoCo compiles one model per stair (`compile_with_stair`).
+The terrain is a floor plane plus `n_boxes` boxes (`terrains.stairs`, `terrains.shapes`); a
+terrain is put into MJX by writing the boxes' `geom_pos` / `geom_quat` per env
+(`randomize.box_poses`), never by recompiling; C MuJoCo compiles one model per terrain
+(`compile_with_stair`).
 """
 
 from __future__ import annotations
@@ -125,8 +126,9 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
   if stair.n_boxes != cfg.n_boxes:
     raise ValueError(f"stair has {stair.n_boxes} boxes, world has {cfg.n_boxes}")
   spec = build_spec(cfg)
-  for i, pos in enumerate(stair.box_centers()):
+  for i, (pos, quat) in enumerate(zip(stair.box_centers(), stair.box_quats())):
     spec.geom(box_name(i)).pos = pos
+    spec.geom(box_name(i)).quat = quat
   return spec.compile()
 
 

@@ -1,7 +1,8 @@
 """Terrain families: the distributions of stairs that train and evaluate a table.
 
-Every family is a distribution over regular stairs (steps, rise, tread, direction), so one
-compiled world serves them all (`terrains.stairs`: only box positions change). A rescue robot
+Every family is a distribution over terrains of one kind (`terrains.shapes`: stairs, gaps,
+ramps, rubble; steps, rise, tread, direction), so one compiled world serves them all: only the
+boxes' positions and orientations change. A rescue robot
 meets kerbs, single ledges, building stairs and drop-offs; the paper trained and evaluated on
 its `random` stairs, kept for the reproduction.
 
@@ -14,8 +15,12 @@ its `random` stairs, kept for the reproduction.
   ledges    one step up, rise U(0.30, 0.40) m: above the reach of every fixed pose but one
             (20/-40 climbs to about 0.35 m) and within the scripted flipper sequence's
             (0.41 m): the band where flipper control decides
-  mix       all of the above in `MIX` proportions: the default for a table meant to be
-            deployed
+  mix       the stair families above in `MIX` proportions: the default for a table meant to
+            be deployed
+  gaps      a ditch 0.10-0.40 m wide, 0.25-0.35 m deep, between two platforms (forward only)
+  ramps     a slope of 10-35 deg, 0.30-0.50 m high, up to a landing or down from one
+  rubble    4-8 ridges across the lane, 0.03 m to 0.08-0.15 m high, 0.35-0.70 m apart
+            (45 deg faces; forward only)
 
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
 A new family is one `register` call (`register("ramps-ish", Family(...))`, from a script or a
@@ -44,6 +49,8 @@ class Family:
   rise: tuple[float, float]
   tread: tuple[float, float]
   directions: tuple[stairs_lib.Direction, ...] = stairs_lib.DIRECTIONS
+  kind: str = "stair"  # `terrains.shapes.KINDS`: how steps / rise / tread become boxes.
+  slope_deg: tuple[float, float] | None = None  # A ramp's angle, uniform; tread = rise / tan.
 
 
 FAMILIES: dict[str, Family] = {
@@ -54,6 +61,10 @@ FAMILIES: dict[str, Family] = {
     "random": Family((stairs_lib.RANDOM_STEPS,) * 2, stairs_lib.RANDOM_RISE,
                      stairs_lib.RANDOM_TREAD),
     "ledges": Family((1, 1), (0.30, 0.40), (SINGLE_STEP_TREAD,) * 2, ("climb",)),
+    # Not stairs (issue 28): boxes turned or spaced apart (`terrains.shapes`).
+    "gaps": Family((1, 1), (0.25, 0.35), (0.10, 0.40), ("climb",), kind="gap"),
+    "ramps": Family((1, 1), (0.30, 0.50), (0.0, 0.0), kind="ramp", slope_deg=(10.0, 35.0)),
+    "rubble": Family((4, 8), (0.08, 0.15), (0.35, 0.70), ("climb",), kind="rubble"),
 }
 # The deployable mix, close to the held-out suite's nine (family, direction) cells (steps 1,
 # ledges 1, drops 1, kerbs 2, building 2, random 2), with drops and random weighted down
@@ -73,8 +84,11 @@ def register(name: str, family: Family) -> None:
   if name in names() or not name or not isinstance(family, Family):
     raise ValueError(f"terrain family {name!r}: a new name and a Family are needed")
   lo, hi = family.steps
+  from terrains import shapes
+  if family.kind not in shapes.KINDS:
+    raise ValueError(f"terrain family {name!r}: kind must be one of {', '.join(shapes.KINDS)}")
   if not (1 <= lo <= hi and 0 <= family.rise[0] <= family.rise[1]
-          and 0 < family.tread[0] <= family.tread[1] and family.directions
+          and (0 < family.tread[0] <= family.tread[1] or family.slope_deg) and family.directions
           and set(family.directions) <= set(stairs_lib.DIRECTIONS)):
     raise ValueError(f"terrain family {name!r}: steps, rise, tread need 1 <= low <= high "
                      f"(tread > 0), directions from {stairs_lib.DIRECTIONS}")
@@ -110,5 +124,9 @@ def sample(name: str, rng: np.random.Generator, direction: stairs_lib.Direction 
   steps = int(rng.integers(fam.steps[0], fam.steps[1] + 1))
   rise = float(rng.uniform(*fam.rise))
   tread = float(rng.uniform(*fam.tread))
-  return stairs_lib.stairs(steps, rise, tread, direction,
-                           n_boxes=n_boxes_ or n_boxes(name))
+  if fam.slope_deg is not None:
+    tread = rise / float(np.tan(np.deg2rad(rng.uniform(*fam.slope_deg))))
+  if fam.kind == "stair":
+    return stairs_lib.stairs(steps, rise, tread, direction, n_boxes=n_boxes_ or n_boxes(name))
+  return stairs_lib.terrain(fam.kind, steps, rise, tread, direction,
+                            seed=int(rng.integers(2 ** 31 - 1)), n_boxes=n_boxes_ or n_boxes(name))

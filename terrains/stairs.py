@@ -18,16 +18,14 @@ from typing import Literal
 
 import numpy as np
 
+from terrains import shapes
+
 Direction = Literal["climb", "descend"]
 DIRECTIONS: tuple[Direction, ...] = ("climb", "descend")
 
-BOX_LENGTH = 4.0  # Long enough to hold the start landing and the goal landing.
-BOX_WIDTH = 3.0
-BOX_HEIGHT = 3.0  # Reaches below the floor for every top height used here (<= 2.1 m).
-
-# Where boxes a stair does not use wait: far behind the start and below the floor, out of every
-# contact and every rangefinder's reach.
-PARKED_BOX = (-100.0, 0.0, -10.0 - BOX_HEIGHT / 2)
+# The boxes every terrain is made of, and where unused ones wait (`terrains.shapes`).
+BOX_LENGTH, BOX_WIDTH, BOX_HEIGHT = shapes.BOX_LENGTH, shapes.BOX_WIDTH, shapes.BOX_HEIGHT
+PARKED_BOX = shapes.PARKED_BOX
 
 # Paper's training distribution (method section): rise U(0, 0.3) m, tread U(0.15, 0.2) m.
 RANDOM_RISE = (0.0, 0.3)
@@ -59,6 +57,11 @@ class Stair:
   direction: Direction
   rise: float = 0.0
   tread: float = 0.0
+  # Another terrain kind (`terrains.shapes`: gap, ramp, rubble) placed by the same boxes:
+  # `count` its steps / ridges, `seed` its rubble; `edges` / `tops` are then unused zeros.
+  kind: str = "stair"
+  count: int = 0
+  seed: int = 0
 
   @property
   def n_boxes(self) -> int:
@@ -66,26 +69,54 @@ class Stair:
 
   @property
   def n_steps(self) -> int:
-    """Distinct steps (boxes past the last step repeat it)."""
+    """Distinct steps (boxes past the last step repeat it); a ridge count for rubble, 1 for a
+    gap or a ramp."""
+    if self.kind != "stair":
+      return self.count
     return int(np.sum(np.diff(self.edges) > 0)) + 1
+
+  def _shape(self, fn, *extra):
+    args = [np.asarray([v]) for v in (shapes.KINDS.index(self.kind), self.count, self.rise,
+                                      self.tread, 0 if self.direction == "climb" else 1)]
+    return fn(np, *args, *extra)
 
   @property
   def start_height(self) -> float:
     """Height of the start landing."""
+    if self.kind != "stair":
+        return float(self._shape(shapes.start_height)[0])
     return float(self.tops[0]) if self.direction == "descend" else 0.0
 
   @property
   def goal_height(self) -> float:
+    if self.kind in ("gap", "ramp"):
+      return float(self.rise) if self.direction == "climb" else 0.0
+    if self.kind != "stair":
+      return 0.0
     return float(self.tops[-1]) if self.direction == "climb" else 0.0
 
   @property
   def last_edge(self) -> float:
+    if self.kind != "stair":
+        return float(self._shape(shapes.last_edge, np.asarray([self.seed]))[0])
     return float(self.edges[-1])
+
+  def box_quats(self) -> np.ndarray:
+    """Orientations of the boxes (n_boxes, 4), MuJoCo's (w, x, y, z); a stair's are upright."""
+    if self.kind == "stair":
+      return np.tile([1.0, 0.0, 0.0, 0.0], (self.n_boxes, 1))
+    return np.asarray(self._poses()[1], float)
+
+  def _poses(self):
+    centers, quats = self._shape(shapes.box_poses, np.asarray([self.seed]), self.n_boxes)
+    return centers[0], quats[0]
 
   def box_centers(self) -> np.ndarray:
     """Centres of the boxes (n_boxes, 3), for `geom_pos`: one box per step; the boxes past the
     last step are parked far from the robot (stacked copies of the last box generated every
     contact once per copy, which flipped borderline outcomes)."""
+    if self.kind != "stair":
+      return np.asarray(self._poses()[0], float)
     offset = BOX_LENGTH / 2 if self.direction == "climb" else -BOX_LENGTH / 2
     centers = np.stack(
         [self.edges + offset, np.zeros_like(self.edges), self.tops - BOX_HEIGHT / 2], axis=1)
@@ -94,6 +125,9 @@ class Stair:
 
   def height_at(self, x: np.ndarray | float) -> np.ndarray:
     """Terrain height under x (the highest box covering x, or the floor)."""
+    if self.kind != "stair":
+        return shapes.height_at(np, shapes.KINDS.index(self.kind), self.count, self.rise,
+                              self.tread, 0 if self.direction == "climb" else 1, self.seed, x)
     x = np.asarray(x, dtype=float)[..., None]
     if self.direction == "climb":
       covers = (x >= self.edges) & (x <= self.edges + BOX_LENGTH)
@@ -119,6 +153,21 @@ def stairs(n_steps: int, rise: float, tread: float, direction: Direction = "clim
   edges = i * tread
   tops = (i + 1) * rise if direction == "climb" else (n_steps - i) * rise
   return Stair(edges.astype(float), tops.astype(float), direction, float(rise), float(tread))
+
+
+def terrain(kind: str, count: int, rise: float, tread: float, direction: Direction = "climb",
+            seed: int = 0, n_boxes: int = RANDOM_STEPS) -> Stair:
+  """A terrain of any kind of `terrains.shapes` (a stair: `stairs(count, rise, tread, ...)`)."""
+  if kind == "stair":
+    return stairs(count, rise, tread, direction, n_boxes=n_boxes)
+  if kind not in shapes.KINDS:
+    raise ValueError(f"unknown terrain kind {kind!r}; choose one of {', '.join(shapes.KINDS)}")
+  if not 1 <= count <= n_boxes or rise < 0 or tread <= 0 or direction not in DIRECTIONS:
+    raise ValueError(f"{kind}: need 1 <= count <= {n_boxes}, rise >= 0, tread > 0 and a "
+                     f"direction of {DIRECTIONS}; got {count}, {rise}, {tread}, {direction!r}")
+  zeros = np.zeros(n_boxes)
+  return Stair(zeros, zeros.copy(), direction, float(rise), float(tread), kind, int(count),
+               int(seed))
 
 
 def random_stairs(rng: np.random.Generator, direction: Direction, n_boxes: int = RANDOM_STEPS,

@@ -14,7 +14,7 @@ def _hand_built():
   """Two envs between decisions, and what their sensors read after a tick."""
   n = 2
   stair = task.Stairs(jnp.array([5, 5]), jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]),
-                         jnp.array([task.CLIMB, task.CLIMB]))
+                      jnp.array([task.CLIMB, task.CLIMB]), jnp.zeros(2, int), jnp.zeros(2, int))
   env = task.init_env_state(stair, jnp.array([[0.0, 0.0, 0.13]] * n))
   env = env._replace(action=jnp.array([spec.action_of(0.0, 0.0)] * n, jnp.int32),
                      state=jnp.array([3, 4], jnp.int32), settled=jnp.ones(n, bool),

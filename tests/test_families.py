@@ -15,7 +15,7 @@ def _draw(terrain: str, schedule: str = "mixed"):
   cfg = task.EnvConfig(terrain=terrain, schedule=schedule,
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(terrain)))
   s = randomize.sample_stairs(cfg, jax.random.PRNGKey(3), N, 0)
-  return cfg, tuple(np.asarray(x) for x in s)
+  return cfg, tuple(np.asarray(x) for x in s)[:4]  # (n_steps, rise, tread, direction)
 
 
 @pytest.mark.parametrize("name", list(families.FAMILIES))
@@ -25,7 +25,12 @@ def test_jax_draws_stay_in_the_family_and_cover_its_step_counts(name):
   assert set(np.unique(n_steps)) == set(range(fam.steps[0], fam.steps[1] + 1))
   assert fam.rise[0] <= rise.min() and rise.max() <= fam.rise[1]
   assert fam.rise[0] + 0.9 * (fam.rise[1] - fam.rise[0]) < rise.max()  # The range is used.
-  assert fam.tread[0] <= tread.min() + 1e-6 and tread.max() <= fam.tread[1] + 1e-6
+  if fam.slope_deg is None:
+    assert fam.tread[0] <= tread.min() + 1e-6 and tread.max() <= fam.tread[1] + 1e-6
+  else:  # A ramp: its run follows from a uniform angle.
+    angle = np.rad2deg(np.arctan2(rise, tread))
+    assert fam.slope_deg[0] - 1e-3 <= angle.min() and angle.max() <= fam.slope_deg[1] + 1e-3
+    assert np.mean(angle < np.mean(fam.slope_deg)) == pytest.approx(0.5, abs=0.05)
   names = {task.CLIMB: "climb", task.DESCEND: "descend"}
   assert {names[int(d)] for d in np.unique(direction)} == set(fam.directions)
 
@@ -58,14 +63,38 @@ def test_the_mix_draws_its_families_in_the_documented_proportions():
 
 def test_jax_box_centres_are_the_numpy_stairs():
   cfg, (n_steps, rise, tread, direction) = _draw("mix")
+  zero = np.zeros_like(n_steps)
   centers = np.asarray(randomize.box_centers(
-      task.Stairs(*(jax.numpy.asarray(x) for x in (n_steps, rise, tread, direction))),
+      task.Stairs(*(jax.numpy.asarray(x) for x in (n_steps, rise, tread, direction, zero, zero))),
       cfg.world.n_boxes))
   for i in np.flatnonzero(n_steps == 10)[:3].tolist() + np.flatnonzero(n_steps == 1)[:3].tolist():
     s = stairs.stairs(int(n_steps[i]), float(rise[i]), float(tread[i]),
                       "climb" if direction[i] == task.CLIMB else "descend",
                       n_boxes=cfg.world.n_boxes)
     np.testing.assert_allclose(centers[i], s.box_centers(), atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble"])
+def test_jax_box_poses_are_the_numpy_terrains_of_every_kind(name):
+  """The MJX worlds' boxes (positions and orientations) are the C worlds' (`shapes`, one
+  formula), and each sits where its kind says: the ridge tops, the ramp's slope, the gap."""
+  from mjx_flipper import cpu_backend
+  cfg = task.EnvConfig(terrain=name, schedule="mixed",
+                       world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
+  drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(5), 64, 0)
+  centers, quats = (np.asarray(x) for x in randomize.box_poses(drawn, cfg.world.n_boxes))
+  for i in range(0, 64, 9):
+    s = cpu_backend._stair(jax.device_get(drawn), i, cfg.world.n_boxes)
+    assert s.kind == families.FAMILIES[name].kind
+    np.testing.assert_allclose(centers[i], s.box_centers(), atol=2e-5)
+    np.testing.assert_allclose(quats[i], s.box_quats(), atol=1e-6)
+    x = np.linspace(-1.0, s.last_edge + 1.0, 50)
+    h = s.height_at(x)
+    assert 0.0 <= h.min() and h.max() <= s.rise + 1e-6
+    if s.kind == "gap":
+      assert h[x < 0].min() == pytest.approx(s.rise) and h[(x > 0.01) & (x < s.tread - 0.01)].max() == 0
+    if s.kind == "rubble":
+      assert s.n_steps >= 4 and 0.03 <= h.max() <= s.rise + 1e-6
 
 
 def test_numpy_draws_and_catalog_names():
@@ -128,3 +157,44 @@ def test_drive_opens_every_terrain_family():
   assert drive.terrain("drops").direction == "descend"
   assert drive.terrain("building", seed=2).n_steps >= 5
   assert drive.terrain("ledges").rise >= 0.30
+
+
+def _ride(stair, front, rear, seconds=30.0):
+  """(reached the goal, base positions (n, 3)) of the robot holding (front, rear) on `stair`."""
+  from mjx_flipper import sim
+  cs = sim.CpuSim(stair, world.WorldConfig(n_boxes=stair.n_boxes))
+  tr = cs.run(sim.fixed(front, rear), seconds, 0.1, stop=cs.reached_goal)
+  return cs.reached_goal(cs.measurement()), tr.pos
+
+
+def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it():
+  """Physics of the new kinds (C MuJoCo; the outcomes MJX matches in test_mjx_parity): a 20
+  deg ramp is climbed flat (the base rises by the ramp's height); a 0.7 m ditch is bridged
+  with flat flippers (the base never drops into it) but not with both pairs pointing down
+  (the front tips catch in the ditch and the robot stalls on the near side; the same from
+  0.66 to 0.74 m wide and 0.28 to 0.32 m deep); a 42 deg ramp needs the rear flippers down,
+  flat ones do not get up it (the same from 40 to 43 deg; flat ones climb 38 deg)."""
+  ramp = stairs.terrain("ramp", 1, 0.40, 0.40 / np.tan(np.deg2rad(20)), "climb", n_boxes=5)
+  ok, pos = _ride(ramp, 0.0, 0.0)
+  assert ok and pos[-1, 2] - pos[0, 2] > 0.40 - 0.02
+  gap = stairs.terrain("gap", 1, 0.30, 0.70, "climb", n_boxes=5)
+  ok, pos = _ride(gap, 0.0, 0.0)
+  assert ok and pos[:, 2].min() > pos[0, 2] - 0.05  # Over the ditch, never in it.
+  ok, pos = _ride(gap, -40.0, -40.0)
+  assert not ok and pos[:, 0].max() < gap.tread  # Never across.
+  steep = stairs.terrain("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", n_boxes=5)
+  assert _ride(steep, 0.0, -40.0)[0] and not _ride(steep, 0.0, 0.0)[0]
+
+
+@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble"])
+def test_every_new_family_trains_on_the_cpu_backend(name):
+  from mjx_flipper import cpu_backend, spec, trainer
+  cfg = task.EnvConfig(state=spec.TINY, terrain=name, schedule="mixed",
+                       world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
+  backend = cpu_backend.CpuBackend(cfg, 2, threads=2)
+  carry, progress = trainer.fit(backend, backend.init(jax.random.PRNGKey(1)), episodes=2,
+                                chunk=50)
+  assert progress.episodes >= 2 and int(carry.train.counters.decisions) > 0
+  kind = families.FAMILIES[name].kind
+  from terrains import shapes
+  assert (np.asarray(carry.env.stair.kind) == shapes.KINDS.index(kind)).all()

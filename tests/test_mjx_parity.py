@@ -95,3 +95,38 @@ def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
         f"{ {o: c_out.count(o) for o in set(c_out)} }")
   assert agree >= 0.95 * len(rows)
   assert len(set(c_out)) > 1  # The set holds both passes and failures, or it tests little.
+
+
+# (kind, count, rise, tread, direction, seed, front, rear): gaps, ramps and rubble where the
+# pose decides (C MuJoCo: tests/test_families.py) and where it does not.
+KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 0.0),
+              ("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, -40.0),
+              ("gap", 1, 0.30, 0.70, "climb", 0, -40.0, -40.0),
+              ("gap", 1, 0.30, 0.70, "climb", 0, 0.0, 0.0),
+              ("rubble", 8, 0.20, 0.35, "climb", 1, -40.0, -40.0),
+              ("rubble", 8, 0.20, 0.35, "climb", 1, 0.0, 0.0),
+              ("ramp", 1, 0.45, 0.45, "descend", 0, 0.0, 0.0),
+              ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0)]
+
+
+@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+def test_mjx_and_c_agree_on_gaps_ramps_and_rubble(impl):
+  """Turned and spaced boxes (`terrains.shapes`) are the same worlds in MJX as in C: every
+  outcome agrees, and the base heights after 2 s within 2 cm."""
+  cfg = task.EnvConfig(terrain="ramps", world=world.WorldConfig(n_boxes=8))
+  terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
+  backend = mjx_backend.MjxBackend(cfg, len(terrains), devices=1, impl=impl)
+  trace = np.asarray(backend.rollout_fixed(randomize.stairs_of(terrains),
+                                           [p[6] for p in KIND_PAIRS], [p[7] for p in KIND_PAIRS],
+                                           int(EPISODE_S / CFG.control_dt)))
+  meas = measure.from_sensordata(trace, backend.ids)
+  c_out = []
+  for k, (s, p) in enumerate(zip(terrains, KIND_PAIRS)):
+    reached = bool(np.any(meas.pos[:, k, 0] > world.goal_x(s.last_edge)))
+    cs = sim.CpuSim(s, world.WorldConfig(n_boxes=8))
+    tr = cs.run(sim.fixed(p[6], p[7], CFG.speed), EPISODE_S, CFG.control_dt,
+                stop=cs.reached_goal)
+    c_out.append(cs.reached_goal(cs.measurement()))
+    assert reached == c_out[-1], p
+    np.testing.assert_allclose(meas.pos[20, k, 2], tr.pos[20, 2], atol=0.02)
+  assert set(c_out) == {True, False}
