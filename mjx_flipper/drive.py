@@ -62,7 +62,7 @@ def parse_script(text: str) -> list[Segment]:
 
 
 def terrain(name: str, seed: int = 0):
-  from mjx_flipper import evaluation
+  from mjx_flipper import eval as evaluation
   if name in catalog.names():  # Climbed, or descended where that is all a family does (drops).
     return evaluation.stair_for(name, catalog.directions(name)[0], seed)
   path = Path(name)
@@ -163,7 +163,7 @@ def main(argv=None) -> int:
   from mjx_flipper import video
   if not video.backend_ready(sys.argv if argv is None else argv, "--record"):
     return 2
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   from mjx_flipper import policy
   from mjx_flipper.cli import Parser, positive_int
   p = Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])

@@ -70,9 +70,13 @@ def test_no_import_loops():
 def test_no_module_shadows_a_builtin():
   import builtins
   names = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")}
-  # eval.py is only the `python -m mjx_flipper.eval` entry point; the library is evaluation.
+  # `mjx_flipper.eval` is the evaluation library and its CLI (`python -m mjx_flipper.eval`):
+  # it is only ever imported under another name, so no module loses the builtin `eval`.
   assert names & set(dir(builtins)) <= {"eval"}
-  assert "def " not in (ROOT / "mjx_flipper" / "eval.py").read_text()
+  import re
+  for path in [*ROOT.glob("*/*.py"), *ROOT.glob("*/*/*.py")]:
+    text = path.read_text()
+    assert not re.search(r"import eval\s*$|import eval\s*,|import eval\s*#", text, re.M), path
 
 
 def test_envs_and_benchmarks_use_no_private_backend_name():

@@ -25,7 +25,7 @@ def test_parse_script():
 
 
 def test_scripted_operator_drives_over_the_multi_step_stair_with_auto_flippers(rule_run):
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   q, st = eval_lib.load_table(rule_run)
   ctl = policy.TableController(q, st)
   stair = drive.terrain("multi-step")
@@ -84,7 +84,7 @@ def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
 
 @pytest.mark.parametrize("fps", [1, 8, 20, 200])
 def test_a_script_runs_for_its_own_durations_at_any_frame_rate(fps):
-  from mjx_flipper import evaluation
+  from mjx_flipper import eval as evaluation
   stair = evaluation.stair_for("multi-step", "climb", 0)
   cs, frames = drive.run_script(stair, drive.parse_script("forward 1.5s; left 0.5s"), None,
                                 None, fps)

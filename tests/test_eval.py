@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import evaluation as eval_lib
+from mjx_flipper import eval as eval_lib
 from mjx_flipper import metrics, mjx_backend, policy, randomize, sim, spec, task, train_tick
 from terrains import stairs
 

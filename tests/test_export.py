@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, evaluation, spec, task
+from mjx_flipper import checkpoint, spec, task
+from mjx_flipper import eval as evaluation
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 

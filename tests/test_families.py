@@ -111,7 +111,7 @@ def test_numpy_draws_and_catalog_names():
   assert catalog.stair("mix", "climb", seed=4).direction == "climb"
   a, b = catalog.stair("building", "climb", seed=1), catalog.stair("building", "climb", seed=1)
   np.testing.assert_array_equal(a.box_centers(), b.box_centers())
-  from mjx_flipper import evaluation
+  from mjx_flipper import eval as evaluation
   assert evaluation.cells(["steps", "kerbs"], ("climb", "descend")) == [
       ("steps", "climb"), ("kerbs", "climb"), ("kerbs", "descend")]
 
@@ -198,3 +198,21 @@ def test_every_new_family_trains_on_the_cpu_backend(name):
   kind = families.FAMILIES[name].kind
   from terrains import shapes
   assert (np.asarray(carry.env.stair.kind) == shapes.KINDS.index(kind)).all()
+
+
+def test_the_drive_viewer_and_the_gym_env_open_the_new_families():
+  import gymnasium
+
+  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
+  from mjx_flipper import drive, sim
+  ramp = drive.terrain("ramps")
+  assert ramp.kind == "ramp"
+  cs, _ = drive.run_script(ramp, drive.parse_script("forward 14s"), sim.fixed(45.0, 45.0))
+  m = cs.measurement()
+  up = ramp.direction == "climb"
+  assert cs.reached_goal(m) and (m.pos[2] > ramp.rise if up else m.pos[2] < ramp.rise)
+  env = gymnasium.make("FlipperStairs-v0", terrain="gaps")
+  obs, info = env.reset(seed=0)
+  assert 0.10 <= info["stair_tread"] <= 0.40  # The ditch's width.
+  assert env.unwrapped._sim.measurement().pos[2] > info["stair_rise"]  # On the near platform.
+  env.close()

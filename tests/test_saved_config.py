@@ -130,7 +130,8 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
   import numpy as np
 
   import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
-  from mjx_flipper import checkpoint, drive, evaluation
+  from mjx_flipper import checkpoint, drive
+  from mjx_flipper import eval as evaluation
   good, fields = policy
   bad = tmp_path / "bad.npz"
   if change == "truncated":
@@ -154,7 +155,8 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
 
 
 def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
-  from mjx_flipper import drive, evaluation
+  from mjx_flipper import drive
+  from mjx_flipper import eval as evaluation
   f = run_dir / "episodes.csv"
   for main, args in ((evaluation.main, ("--envs", "single-step", "--out", tmp_path / "e")),
                      (drive.main, ("--script", "forward 1s")),
