@@ -16,6 +16,7 @@ Two implementations of MJX step the worlds (`IMPLS`):
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import jax
@@ -78,6 +79,28 @@ def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: b
   return step(m, d)
 
 
+# "1": build MuJoCo Warp's kernel modules in parallel up front (`preload_warp_kernels`); "0":
+# on first use, one after another (Warp's own way).
+PRELOAD_ENV, PRELOAD_DEFAULT = "MJX_FLIPPER_WARP_PRELOAD", "0"
+
+
+def preload_warp_kernels() -> None:
+  """Builds (or loads from the kernel cache) MuJoCo Warp's kernel modules on all host cores at
+  once, before the first tick would build them one after another: most of a bare machine's
+  cold start (benchmarks/RESULTS.md, issue 29). Kernels MuJoCo Warp makes per model are
+  still built on first use."""
+  import sys
+
+  import warp
+  from mujoco.mjx import third_party
+  try:
+    warp.load_module(f"{third_party.__name__}.mujoco_warp", device="cuda", recursive=True,
+                     max_workers=os.cpu_count() or 1)
+  except Exception as e:  # noqa: BLE001  A speed-up only: first use builds them as ever.
+    print(f"warning: preloading Warp kernels failed ({type(e).__name__}: {e}); they are "
+          "built on first use", file=sys.stderr)
+
+
 class MjxBackend:
   """Steps n worlds with MJX; `run` advances `n_ticks` control ticks in one jitted scan."""
 
@@ -120,6 +143,8 @@ class MjxBackend:
       from mjx_flipper import cache
       cache.enable_warp_cache()  # Kernels built once per user and GPU, not once per run.
       warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
+      if local.platform == "gpu" and os.environ.get(PRELOAD_ENV, PRELOAD_DEFAULT) != "0":
+        preload_warp_kernels()
       from mujoco.mjx.warp import types as warp_types
       self.mx = mjx.put_model(self.model, device=local, impl="warp", graph_mode=graph_mode
                               and getattr(warp_types.GraphMode, graph_mode))

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Issue 29: a bare machine's launch to the first training chunk with MuJoCo Warp's kernel
+# modules preloaded in parallel (the default) and without (MJX_FLIPPER_WARP_PRELOAD=0), each
+# from an empty cache, then warm. After the warp stage of ../shared/gpu/README.md:
+#   bash benchmarks/gpu_cold_preload.sh OUTDIR
+set -u
+out=$(realpath -m "${1:-benchmarks/out}")
+mkdir -p "$out"
+quiet() { grep -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+run() {  # name, cache dir, preload 0/1
+  s=$(date +%s%N)
+  MJX_FLIPPER_CACHE=$2 MJX_FLIPPER_WARP_PRELOAD=$3 timeout 200 python3 -m mjx_flipper.train \
+    --backend mjx --physics-impl warp --terrain mix --state-spec tuned --num-envs 4096 \
+    --steps 50 --heldout-every 0 --no-progress --out "/tmp/cold_$1" 2>&1 | quiet | tail -1
+  echo "$1,preload=$3,$(( ($(date +%s%N) - s) / 1000000 )) ms" | tee -a "$out/cold_preload.csv"
+}
+run bare_preload /tmp/c1 1
+run warm_preload /tmp/c1 1
+run bare_serial /tmp/c2 0
