@@ -130,3 +130,27 @@ def test_mjx_and_c_agree_on_gaps_ramps_and_rubble(impl):
     assert reached == c_out[-1], p
     np.testing.assert_allclose(meas.pos[20, k, 2], tr.pos[20, 2], atol=0.02)
   assert set(c_out) == {True, False}
+
+
+def test_the_mjx_trainer_learns_on_ramps_with_turned_boxes():
+  """The batched trainer's tick on a terrain that turns boxes: each world's ramp in the model
+  it steps (geom_quat per world), robots that climb it, a table that learns."""
+  import jax
+
+  from mjx_flipper import spec
+  from terrains import shapes
+  cfg = task.EnvConfig(state=spec.TINY, terrain="ramps", schedule="climb",
+                       world=world.WorldConfig(n_boxes=randomize.n_boxes_for("ramps")))
+  backend = mjx_backend.MjxBackend(cfg, 2, devices=1, impl="jax")
+  carry = backend.init(jax.random.PRNGKey(0))
+  quat = np.asarray(backend.geom_quat(carry.env.stair))[:, backend.ids.box_geoms[0]]
+  assert backend.turns_boxes and not np.allclose(quat, [1, 0, 0, 0])  # The slope is turned.
+  rise = np.asarray(carry.env.stair.rise)
+  z0 = np.asarray(carry.data.qpos[:, 2])
+  carry, episodes = backend.run(carry, 150)  # 15 s: a ramp at 0.3 m/s is 2-3 m long.
+  assert (np.asarray(carry.env.stair.kind) == shapes.RAMP).all()
+  done = np.asarray(episodes.done)
+  assert done.any() and np.asarray(episodes.success)[done].any()
+  assert np.count_nonzero(np.asarray(backend.agent.table(carry.train.agent))) > 0
+  assert np.all(np.isfinite(np.asarray(carry.data.qpos)))
+  assert rise.min() >= 0.30 and z0.max() < 0.3  # Started at the foot, below the landing.
