@@ -21,7 +21,7 @@ import numpy as np
 
 
 def _run_stair(stair, policy_name, table) -> dict:
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   r = eval_lib.run_cell("grid", stair.direction, policy_name, 0, table, stair=stair)
   return dict(success=int(r["success"]), mean_omega=round(r["E"], 3))
 
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
                  help="table to map (default: train a short one into --out)")
   p.add_argument("--out", type=Path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   table = None
   if a.checkpoint is not None:  # A bad table is refused before --out is made.
     try:

@@ -71,7 +71,7 @@ def main(argv=None) -> int:
   seeds = a.seeds or (2 if a.quick else 5)
   episodes = a.episodes or (60 if a.quick else 1000)
   num_envs = a.num_envs or (8 if a.quick else 64)
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   run_dirs, runs = [], []
   for s in range(seeds):
     d = _shared.train_run(a.out / f"seed{s}", s, episodes, num_envs,

@@ -35,7 +35,7 @@ def main(argv=None) -> int:
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
   outdir.claim_or_exit(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
-  from mjx_flipper import evaluation as eval_lib
+  from mjx_flipper import eval as eval_lib
   q = a.quick
   base = ["--backend", a.backend, "--schedule", "mixed"]
   paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, base)
