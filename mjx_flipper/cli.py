@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from mjx_flipper import plugins
+
 
 class Parser(argparse.ArgumentParser):
   """argparse with one-line errors; plug-ins (`plugins`) are imported first, so the agents and
   terrains they register are among the flags' choices."""
 
   def __init__(self, *args, **kwargs):
-    from mjx_flipper import plugins
     plugins.load()
     super().__init__(*args, **kwargs)
 
@@ -164,7 +165,7 @@ def variant_config(args, cfg):
   given = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
   if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
     raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
-  from mjx_flipper import agents
+  from mjx_flipper import agents  # Imports JAX: only the commands that train need it.
   q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "agent"}
   r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
   name = getattr(args, "algorithm", None) or agents.DEFAULT

@@ -17,6 +17,7 @@ Two implementations of MJX step the worlds (`IMPLS`):
 from __future__ import annotations
 
 import os
+import sys
 from typing import NamedTuple
 
 import jax
@@ -89,8 +90,6 @@ def preload_warp_kernels() -> None:
   once, before the first tick would build them one after another: most of a bare machine's
   cold start (benchmarks/RESULTS.md, issue 29). Kernels MuJoCo Warp makes per model are
   still built on first use."""
-  import sys
-
   import warp
   from mujoco.mjx import third_party
   try:

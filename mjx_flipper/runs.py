@@ -14,6 +14,7 @@ import csv
 import datetime
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from mjx_flipper import spec as spec_lib
@@ -138,7 +139,6 @@ def check_run_files(run: Path) -> None:
 def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg,
                              agent) -> None:
   """Refuses a checkpoint that config.json does not describe (edited, or another run's)."""
-  import jax
   held = int(np.shape(env.action)[0])
   if held != num_envs:
     raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "

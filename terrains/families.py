@@ -34,6 +34,7 @@ import dataclasses
 
 import numpy as np
 
+from terrains import shapes
 from terrains import stairs as stairs_lib
 
 # A single step's tread is the length of its top landing; only its rise matters.
@@ -84,7 +85,6 @@ def register(name: str, family: Family) -> None:
   if name in names() or not name or not isinstance(family, Family):
     raise ValueError(f"terrain family {name!r}: a new name and a Family are needed")
   lo, hi = family.steps
-  from terrains import shapes
   if family.kind not in shapes.KINDS:
     raise ValueError(f"terrain family {name!r}: kind must be one of {', '.join(shapes.KINDS)}")
   if not (1 <= lo <= hi and 0 <= family.rise[0] <= family.rise[1]

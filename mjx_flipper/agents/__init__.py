@@ -23,6 +23,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import jax.numpy as jnp
+import numpy as np
+
 from mjx_flipper.agents import tabular
 
 # name -> (agent class, its config dataclass). The config is what config.json records.
@@ -71,8 +74,6 @@ def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int
   """The exported policy's action from one row of its table (n_actions,): the highest value
   (ties: the first, as training's greedy mode) or a sample of eq. 2 at `temperature` (default
   the paper's T) from the NumPy Generator `rng`. The one policy rule of eval, drive and Gym."""
-  import jax.numpy as jnp
-  import numpy as np
   row = np.asarray(row)
   if greedy:
     return int(np.argmax(row))
