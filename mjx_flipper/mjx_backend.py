@@ -235,11 +235,14 @@ class MjxBackend:
   # -- one tick -----------------------------------------------------------------------------
   def ctrl(self, env: task.EnvState):
     """Actuator controls (n, nu) from each env's flipper targets (front, rear pairs)."""
+    return self._flipper_ctrl(*task.flipper_targets(env))
+
+  def _flipper_ctrl(self, front_deg, rear_deg):
+    """Actuator controls (n, nu) holding front / rear flipper angles (n,) deg."""
     ids = self.ids
-    front, rear = task.flipper_targets(env)
-    ctrl = jnp.zeros((env.action.shape[0], self.model.nu), jnp.float32)
-    ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
-    return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
+    ctrl = jnp.zeros((front_deg.shape[0], self.model.nu), jnp.float32)
+    ctrl = ctrl.at[:, ids.front_flipper_actuators].set(jnp.deg2rad(front_deg)[:, None])
+    return ctrl.at[:, ids.rear_flipper_actuators].set(jnp.deg2rad(rear_deg)[:, None])
 
   def physics(self, geom_pos, data: mjx.Data, ctrl, geom_quat=None):
     """Steps every world `substeps` times with its own terrain (`geom_pos`, and `geom_quat`
@@ -302,9 +305,7 @@ class MjxBackend:
     """
     front = jnp.broadcast_to(jnp.asarray(front_deg, jnp.float32), (self.n,))
     rear = jnp.broadcast_to(jnp.asarray(rear_deg, jnp.float32), (self.n,))
-    ctrl = jnp.zeros((self.n, self.model.nu), jnp.float32)
-    ctrl = ctrl.at[:, self.ids.front_flipper_actuators].set(jnp.deg2rad(front)[:, None])
-    ctrl = ctrl.at[:, self.ids.rear_flipper_actuators].set(jnp.deg2rad(rear)[:, None])
+    ctrl = self._flipper_ctrl(front, rear)
     self._check_kinds(stair)
     geom_pos = self.geom_pos(stair)
     geom_quat = self.geom_quat(stair) if self.impl == "jax" else None

@@ -61,10 +61,6 @@ def config_class(name: str) -> type:
   return REGISTRY[name][1]
 
 
-def describe(agent) -> str:
-  return f"{agent.name} ({agent.config.describe()})"
-
-
 def as_dict(agent) -> dict:
   """config.json's `agent` section: the agent's name and its config."""
   return {"name": agent.name, "config": dataclasses.asdict(agent.config)}
