@@ -2,7 +2,9 @@
 # Issue 29: a bare machine's launch to the first training chunk with MuJoCo Warp's kernel
 # modules preloaded in parallel (the default) and without (MJX_FLIPPER_WARP_PRELOAD=0), each
 # from an empty cache, then warm. After the warp stage of ../shared/gpu/README.md:
-#   bash benchmarks/gpu_cold_preload.sh OUTDIR
+#   bash benchmarks/gpu_cold_preload.sh OUTDIR [ROW ...]
+# ROWs (default all, in this order): bare_preload warm_preload bare_serial; name a few to keep
+# one device call short (the caches live in /tmp, so later calls on a warm machine may go on).
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 mkdir -p "$out"
@@ -14,6 +16,14 @@ run() {  # name, cache dir, preload 0/1
     --steps 50 --heldout-every 0 --no-progress --out "/tmp/cold_$1" 2>&1 | quiet | tail -1
   echo "$1,preload=$3,$(( ($(date +%s%N) - s) / 1000000 )) ms" | tee -a "$out/cold_preload.csv"
 }
-run bare_preload /tmp/c1 1
-run warm_preload /tmp/c1 1
-run bare_serial /tmp/c2 0
+shift
+rows=${*:-bare_preload warm_preload bare_serial}
+nvidia-smi --query-gpu=name --format=csv,noheader | sed 's/^/gpu: /' | tee -a "$out/cold_preload.csv"
+for r in $rows; do
+  case $r in
+    bare_preload) run bare_preload /tmp/c1 1 ;;
+    warm_preload) run warm_preload /tmp/c1 1 ;;
+    bare_serial) run bare_serial /tmp/c2 0 ;;
+    *) echo "unknown row $r" >&2; exit 2 ;;
+  esac
+done
