@@ -14,20 +14,24 @@ from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count 
 from mjx_flipper.cli import num_envs as env_count  # noqa: E402,F401  Worlds at once.
 
 
-def train_run(out: Path, seed: int, episodes: int, num_envs: int, extra=()) -> Path:
-  """Trains into `out`, or reuses the finished run there, or resumes an interrupted one
-  (never deletes it: train refuses a dir that is not one of its runs)."""
-  from mjx_flipper import train
+def train_run(out: Path, seed: int, episodes: int, num_envs: int, heldout_every: int = 200,
+              heldout_stairs: int = 8, **config) -> Path:
+  """Trains into `out` (`training_run.start`; `config`: `training_run.new_config`'s keywords,
+  train's flags), or reuses the finished run there, or resumes an interrupted one (never
+  deletes it: a dir that is not one of its runs is refused)."""
+  from mjx_flipper import training_run
   if (out / "learning_curve.png").is_file():  # Written last: the run finished.
     return out  # Reuse it: experiments can be rerun after an interruption.
+  options = training_run.Options(episodes=episodes, heldout_every=heldout_every,
+                                 heldout_stairs=heldout_stairs, progress=False)
   if (out / "config.json").is_file():  # Interrupted: continue from its last checkpoint.
-    args = ["--resume", str(out), "--episodes", str(episodes), "--no-progress"]
+    summary = training_run.resume(out, options)
   else:
-    args = ["--num-envs", str(num_envs), "--episodes", str(episodes), "--seed", str(seed),
-            "--out", str(out), "--no-progress", *extra]
-  rc = train.main(args)
-  if rc != 0:
-    raise SystemExit(f"training {out} failed ({rc})")
+    summary = training_run.start(out, training_run.new_config(
+        num_envs=num_envs, seed=seed, options=options, **config), options)
+  if summary.interrupted:
+    raise SystemExit(f"training {out} interrupted; run the experiment again to continue it")
+  print(summary.line())
   return out
 
 

@@ -87,7 +87,7 @@ def main(argv=None) -> int:
   outdir.claim_or_exit(a.out, "experiments/generalization_map")
   if table is None:
     table = eval_lib.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
-                                                  8 if a.quick else 64, ["--schedule", "mixed"]))
+                                                  8 if a.quick else 64, schedule="mixed"))
   rises = list(np.round(np.linspace(0.0, 0.35, 3 if a.quick else 8), 3))
   treads = list(np.round(np.linspace(0.12, 0.35, 3 if a.quick else 8), 3))
   cells = [(r, t, d, pol, table) for r in rises for t in treads for d in ("climb", "descend")

@@ -26,37 +26,38 @@ from pathlib import Path
 import _shared
 from mjx_flipper import cli, outdir  # noqa: E402
 
-# name -> extra train flags for a run of `episodes` episodes. All but the goal-bonus variant
+# name -> the run's settings (`training_run.new_config`'s keywords: train's flags) for a run
+# of `episodes` episodes. All but the goal-bonus variant
 # keep the paper's reward (eqs. 3-5); all train on the mixed schedule.
 VARIANTS = {
-    "paper": lambda e: ["--state-spec", "paper"],
+    "paper": lambda e: dict(state_spec="paper"),
     # The tiny layout (front-left horizontal and 30 deg down rays, the paper's bins): the
     # `tuned` spec of the physics v2 study, with its agent and reward variants.
-    "tiny": lambda e: ["--state-spec", "tiny"],
+    "tiny": lambda e: dict(state_spec="tiny"),
     # Exploration: hot start cooled to near-greedy (`--agent anneal`: T 1.0 -> 0.05 over 200
     # episodes, the first half of a --quick run); an epsilon floor.
-    "tiny+T-anneal": lambda e: ["--state-spec", "tiny", "--agent", "anneal"],
-    "tiny+epsilon": lambda e: ["--state-spec", "tiny", "--epsilon", "0.1"],
+    "tiny+T-anneal": lambda e: dict(state_spec="tiny", preset="anneal"),
+    "tiny+epsilon": lambda e: dict(state_spec="tiny", epsilon=0.1),
     # Learning rate: large early, small late.
-    "tiny+alpha-decay": lambda e: ["--state-spec", "tiny", "--alpha", "0.3", "--alpha-end",
-                                   "0.02", "--anneal-episodes", str(e // 2)],
+    "tiny+alpha-decay": lambda e: dict(state_spec="tiny", alpha=0.3, alpha_end=0.02,
+                                   anneal_episodes=e // 2),
     # Batch update: duplicates as that many sequential updates instead of one averaged one.
-    "tiny+sequential": lambda e: ["--state-spec", "tiny", "--duplicates", "sequential"],
+    "tiny+sequential": lambda e: dict(state_spec="tiny", duplicates="sequential"),
     # Not paper-faithful: a reward for reaching the goal.
-    "tiny+goal-bonus": lambda e: ["--state-spec", "tiny", "--goal-bonus", "10"],
+    "tiny+goal-bonus": lambda e: dict(state_spec="tiny", goal_bonus=10.0),
     # State features beyond the paper's: the pitch change over the last decision interval,
     # the flipper pose held since the last decision.
-    "tiny+pitch-rate": lambda e: ["--state-spec", "tiny-pitch-rate"],
-    "tiny+last-action": lambda e: ["--state-spec", "tiny-last-action"],
+    "tiny+pitch-rate": lambda e: dict(state_spec="tiny-pitch-rate"),
+    "tiny+last-action": lambda e: dict(state_spec="tiny-last-action"),
     # A state that sees a step (`spec.STEP`: down-ray edges at a step top, a face and a drop,
     # finer pitch; the study's winner, `--state-spec tuned`) alone, with the side ray, and
     # with the exploration variants.
-    "step": lambda e: ["--state-spec", "step"],
-    "step-side": lambda e: ["--state-spec", "step-side"],
-    "step+epsilon": lambda e: ["--state-spec", "step", "--epsilon", "0.1"],
-    "step+T-anneal": lambda e: ["--state-spec", "step", "--agent", "anneal"],
+    "step": lambda e: dict(state_spec="step"),
+    "step-side": lambda e: dict(state_spec="step-side"),
+    "step+epsilon": lambda e: dict(state_spec="step", epsilon=0.1),
+    "step+T-anneal": lambda e: dict(state_spec="step", preset="anneal"),
     # The TD target: expected SARSA's mean over the exploring policy instead of the max.
-    "step+expected-SARSA": lambda e: ["--state-spec", "step", "--algorithm", "expected-sarsa"],
+    "step+expected-SARSA": lambda e: dict(state_spec="step", algorithm="expected-sarsa"),
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")
@@ -95,11 +96,9 @@ def main() -> None:
   for name in a.variants:
     t0 = time.perf_counter()
     wall_file = a.out / name / "train_wall_s.txt"
-    run = _shared.train_run(a.out / name, 0, episodes, envs,
-                            ["--backend", a.backend, "--physics-impl", a.physics_impl,
-                             "--schedule", "mixed", "--terrain", a.terrain,
-                             "--heldout-every", str(max(1, episodes // 4)),
-                             "--heldout-stairs", "1", *VARIANTS[name](episodes)])
+    run = _shared.train_run(a.out / name, 0, episodes, envs, max(1, episodes // 4), 1,
+                            backend=a.backend, physics_impl=a.physics_impl, schedule="mixed",
+                            terrain=a.terrain, **VARIANTS[name](episodes))
     if not wall_file.is_file():  # Trained now, not reused from an earlier invocation.
       wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
     wall = float(wall_file.read_text())

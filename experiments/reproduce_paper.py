@@ -75,7 +75,7 @@ def main(argv=None) -> int:
   run_dirs, runs = [], []
   for s in range(seeds):
     d = _shared.train_run(a.out / f"seed{s}", s, episodes, num_envs,
-                          ["--schedule", "paper", "--backend", a.backend])
+                          schedule="paper", backend=a.backend)
     run_dirs.append(d)
     table = eval_lib.load_table(d)
     for r in eval_lib.evaluate(ENVS, DIRECTIONS, ("fixed", "auto"), 1, table):

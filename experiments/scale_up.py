@@ -37,15 +37,15 @@ def main(argv=None) -> int:
   outdir.claim_or_exit(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
   from mjx_flipper import eval as eval_lib
   q = a.quick
-  base = ["--backend", a.backend, "--schedule", "mixed"]
-  paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, base)
+  base = dict(backend=a.backend, schedule="mixed")
+  paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, **base)
   scaled = _shared.train_run(a.out / "scaled", 0, a.scaled_episodes or (240 if q else 50000),
-                             a.scaled_envs or (32 if q else 4096), base)
+                             a.scaled_envs or (32 if q else 4096), **base)
   target_eps = 20 if q else 2000
-  lidar = ["--terrain", "lidar", "--backend", a.backend, "--schedule", "mixed"]
-  scratch = _shared.train_run(a.out / "lidar_scratch", 1, target_eps, 8 if q else 256, lidar)
+  lidar = dict(base, terrain="lidar")
+  scratch = _shared.train_run(a.out / "lidar_scratch", 1, target_eps, 8 if q else 256, **lidar)
   transfer = _shared.train_run(a.out / "lidar_transfer", 1, target_eps, 8 if q else 256,
-                               lidar + ["--init-from", str(scaled), "--transfer-rate", "0.5"])
+                               init_from=scaled, transfer_rate=0.5, **lidar)
   envs, dirs = ("single-step", "multi-step", "lidar"), ("climb", "descend")
   rows = [summarize(f"{name} ({d.name})", eval_lib.evaluate(envs, dirs, ("auto",), 1,
                                                             eval_lib.load_table(d)))

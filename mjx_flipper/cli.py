@@ -160,16 +160,33 @@ VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperat
 
 
 def variant_config(args, cfg):
-  """(`cfg` with the reward variant flags, the agent of `--algorithm` with the `--agent`
-  preset and the agent variant flags) for the flags that were given."""
+  """`agent_and_reward` for the flags that were given."""
   given = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
+  return agent_and_reward(cfg, getattr(args, "algorithm", None), getattr(args, "agent", "paper"),
+                          given)
+
+
+def agent_and_reward(cfg, algorithm: str | None, preset: str, variants: dict):
+  """(`cfg` with the reward variants, the agent `algorithm` (default the paper's) with the
+  `preset` and the agent variants). `variants`: {VARIANT_FLAGS key: value}; SystemExit names
+  one the agent has no setting for."""
+  from mjx_flipper import agents  # Imports JAX: only the commands that train need it.
+  unknown = sorted(set(variants) - set(VARIANT_FLAGS))
+  if unknown:
+    raise SystemExit(f"error: unknown variant {unknown[0]!r}; choose from "
+                     f"{', '.join(VARIANT_FLAGS)}")
+  given = {f: v for f, v in variants.items() if v is not None}
   if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
     raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
-  from mjx_flipper import agents  # Imports JAX: only the commands that train need it.
   q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "agent"}
   r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
-  name = getattr(args, "algorithm", None) or agents.DEFAULT
-  config_cls, preset = agents.config_class(name), getattr(args, "agent", "paper")
+  name = algorithm or agents.DEFAULT
+  if name not in agents.names() or preset not in agents.PRESETS:
+    what, choices = (("agent", agents.names()) if name not in agents.names()
+                     else ("agent preset", tuple(agents.PRESETS)))
+    raise SystemExit(f"error: unknown {what} {name if what == 'agent' else preset!r}; "
+                     f"choose from {', '.join(choices)}")
+  config_cls = agents.config_class(name)
   fields = {f.name for f in dataclasses.fields(config_cls)}
   bad = [f for f in given if VARIANT_FLAGS[f][0] == "agent" and VARIANT_FLAGS[f][1] not in fields]
   if bad or (preset != "paper" and not isinstance(agents.PRESETS[preset], config_cls)):

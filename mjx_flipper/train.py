@@ -1,24 +1,19 @@
 """Train the flipper Q-table: `python -m mjx_flipper.train --help`.
 
 The CLI: its flags, the checks a resume makes, the run's setup. The host loop is
-`trainer.fit`; this module hands it a callback that writes finished episodes to
-episodes.csv, draws the progress bar, runs the held-out probe and checkpoints. The run dir
-and its logs are `runs`.
+`trainer.fit`; a run recorded in its directory (episodes.csv, the held-out probe,
+checkpoints, the learning curve) is `training_run`, which this module calls with the flags.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from mjx_flipper import cli, outdir, runs, trainer
+from mjx_flipper import cli
 from mjx_flipper import spec as spec_lib
-from mjx_flipper.backends import make_backend, pick_backend, pick_impl
+from mjx_flipper.backends import pick_backend, pick_impl
 
 def parser() -> argparse.ArgumentParser:
   from mjx_flipper import randomize
@@ -176,7 +171,7 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
 def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
 
-  from mjx_flipper import cache, checkpoint, randomize, task, world
+  from mjx_flipper import cache, checkpoint, training_run
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
@@ -191,224 +186,56 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   cache.enable_jax_cache()
 
   # Everything is checked before any directory is made or touched.
-  saved = None
   if args.resume:
-    if not args.resume.is_dir():
-      raise SystemExit(f"error: --resume {args.resume}: no such run directory")
-    try:
-      saved = checkpoint.read_config(args.resume)
-    except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}") from None
-    _check_saved_run(saved, args.resume / "config.json")
-    runs.check_run_files(args.resume)
-    _check_resume_flags(args, explicit, saved)
-    cfg, agent = checkpoint.env_config_from(saved), checkpoint.agent_from(saved)
-    args.backend, args.num_envs = saved.get("backend", args.backend), saved["num_envs"]
-    args.seed = saved.get("seed", args.seed)
-    args.physics_impl = saved.get("physics_impl") or "auto"
-    args.devices = saved.get("devices", args.devices)
-    args.state_spec = saved.get("state_spec", "(from checkpoint)")
-    args.agent = saved["agent"].get("preset") or "paper"
+    config = training_run.read(args.resume)
+    _check_saved_run(config, args.resume / "config.json")
+    _check_resume_flags(args, explicit, config)
     if not {"episodes", "steps"} & explicit:  # Where the run was going, unless told anew.
-      args.episodes = saved.get("episodes") or args.episodes
-      args.steps = saved.get("steps")
+      args.episodes = config.get("episodes") or args.episodes
+      args.steps = config.get("steps")
     if "checkpoint_every" not in explicit:
-      args.checkpoint_every = saved.get("checkpoint_every") or args.checkpoint_every
+      args.checkpoint_every = config.get("checkpoint_every") or args.checkpoint_every
+    args.backend, args.state_spec = config["backend"], config.get("state_spec", "(from checkpoint)")
   else:
-    cfg, agent = cli.variant_config(args, task.EnvConfig(
-        state=spec_lib.PRESETS[args.state_spec], schedule=args.schedule, terrain=args.terrain,
-        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(args.terrain))))
-  backend_name = pick_backend(args.backend)
-  if backend_name == "cpu" and "physics_impl" in explicit and args.physics_impl != "auto":
-    raise SystemExit(f"error: --physics-impl {args.physics_impl} is for the mjx backend; this "
-                     "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
-  impl = pick_impl(backend_name, args.physics_impl)
-  q_source = None
-  if args.init_from:
-    try:
-      q_source, source_spec = checkpoint.load_q_table(args.init_from)
-    except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}") from None
-    if source_spec != cfg.state:
-      raise SystemExit(f"error: {args.init_from} has another state spec; cannot transfer")
-  config = saved or checkpoint.config_dict(
-      cfg, agent, args.agent, backend=backend_name, num_envs=args.num_envs, seed=args.seed,
-      physics_impl=impl, devices=args.devices, num_processes=args.num_processes,
-      state_spec=args.state_spec, episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
-      threads=args.threads,
-      init_from=str(args.init_from.resolve()) if args.init_from else None,
-      transfer_rate=args.transfer_rate if args.init_from else None)
-  print(f"backend: {backend_name} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
+    backend_name = pick_backend(args.backend)
+    if backend_name == "cpu" and "physics_impl" in explicit and args.physics_impl != "auto":
+      raise SystemExit(f"error: --physics-impl {args.physics_impl} is for the mjx backend; this "
+                       "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
+    options = _options(args)
+    config = training_run.new_config(
+        terrain=args.terrain, schedule=args.schedule, state_spec=args.state_spec,
+        algorithm=args.algorithm, preset=args.agent, backend=args.backend,
+        physics_impl=args.physics_impl, num_envs=args.num_envs, seed=args.seed,
+        devices=args.devices, num_processes=args.num_processes, init_from=args.init_from,
+        transfer_rate=args.transfer_rate, options=options,
+        **{f: getattr(args, f) for f in cli.VARIANT_FLAGS})
+  cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+  impl = config.get("physics_impl")
+  print(f"backend: {config['backend']} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
-  print(f"agent {agent.name}, {args.agent} preset: {agent.config.describe()}"
-        + (f"; goal bonus {cfg.reward.goal_bonus} (not the paper's reward)"
-           if cfg.reward.goal_bonus else ""))
-  if jax.process_count() > 1 and backend_name != "mjx":
-    raise SystemExit("error: multi-host training needs --backend mjx")
-  backend = make_backend(cfg, backend_name, args.num_envs, args.threads, args.devices, impl,
-                         agent=agent)
-
-  created = False
+  print(f"agent {agent.name}, {config['agent'].get('preset') or 'paper'} preset: "
+        f"{agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
+                                        "paper's reward)" if cfg.reward.goal_bonus else ""))
+  args.run_dir = args.resume or args.out  # For the line a Ctrl-C prints.
   if args.resume:
-    out = args.resume
-  elif primary:
-    out, created = runs.new_run_dir(args.out)
+    summary = training_run.resume(args.resume, _options(args), config)
   else:
-    out = args.out or Path("runs") / "multi-host"
-    out.mkdir(parents=True, exist_ok=True)
-  args.run_dir = out  # For the line a Ctrl-C prints.
-  lock = outdir.lock(out, "train") if primary else None
-  try:
-    if primary and not args.resume and any(p.name != ".lock" for p in out.iterdir()):
-      raise SystemExit(f"error: another run started in {out} at the same time")
-    return _run(args, cfg, config, backend, out, primary, q_source)
-  except BaseException:
-    if created and not (out / "config.json").exists():
-      shutil.rmtree(out, ignore_errors=True)  # We made it and nothing of a run is in it.
-    raise
-  finally:
-    if lock is not None:
-      os.close(lock)
-
-
-class _StopOnCtrlC:
-  """The first Ctrl-C asks the host loop to stop after the chunk it is in (then the run saves
-  a checkpoint and says how to resume); a second one interrupts at once. A KeyboardInterrupt
-  raised inside XLA's compile or the C backend's step threads could crash or hang the
-  interpreter's shutdown (seen on a cold compile cache)."""
-
-  def __init__(self):
-    import signal
-    import threading
-    self.requested = False
-    self._old = None
-    if threading.current_thread() is threading.main_thread():
-      self._old = signal.signal(signal.SIGINT, self._handle)
-
-  def _handle(self, signum, frame):
-    if self.requested:
-      raise KeyboardInterrupt
-    self.requested = True
-
-  def restore(self) -> None:
-    if self._old is not None:
-      import signal
-      signal.signal(signal.SIGINT, self._old)
-      self._old = None
-
-
-def _run(args, cfg, config, backend, out: Path, primary: bool, q_source) -> int:
-  import jax
-
-  from mjx_flipper import checkpoint, train_tick
-  csv_path = out / "episodes.csv"
-  resume = args.resume is not None and checkpoint.latest_step(out) is not None
-  if args.resume and not resume:
-    # A run killed before its first checkpoint has an empty checkpoints/ and starts over
-    # (bit-identically); one whose checkpoints/ is gone would lose its history: refuse.
-    done = "" if (out / "checkpoints").is_dir() else runs.history(out)
-    if done:
-      raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
-                       "by starting over; restore checkpoints/ or train into a new --out")
-    print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
-
-  if resume:
-    try:
-      train, env, physics, tick = checkpoint.restore(out, set_aside_damaged=True)
-    except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}")
-    runs.check_checkpoint_matches(out, tick, train, env, args.num_envs, cfg, backend.agent)
-    carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
-                            jax.tree.map(jax.numpy.asarray, env), physics)
-    runs.truncate_csv(csv_path, int(train.counters.episodes))
-  else:
-    carry = backend.init(jax.random.PRNGKey(args.seed))
-    if q_source is not None:
-      train = train_tick.transfer(backend.agent, carry.train, jax.numpy.asarray(q_source),
-                                  args.transfer_rate)
-      carry = carry._replace(train=train)
-      print(f"transfer: Q_t += {args.transfer_rate} * Q_s from {args.init_from}")
-    if primary:
-      checkpoint.write_config(out, config)
-      runs.truncate_csv(csv_path, 0)
-
-  mgr = checkpoint.manager(out)  # After the restore: it may have set damaged steps aside.
-  from tqdm import tqdm
-  done_eps = int(carry.train.counters.episodes)
-  successes = list(np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=7,
-                                 ndmin=1)[-100:]) if done_eps else []
-  bar = tqdm(total=args.steps or args.episodes, disable=args.no_progress,
-             initial=int(carry.train.counters.ticks) if args.steps else done_eps,
-             unit="tick" if args.steps else "ep", dynamic_ncols=True)
-  next_ckpt = (done_eps // args.checkpoint_every + 1) * args.checkpoint_every
-  probe = None
-  if args.heldout_every > 0 and primary:
-    from mjx_flipper import heldout
-    probe = heldout.Probe(cfg, backend.name, args.heldout_stairs, threads=args.threads,
-                          impl=getattr(backend, "impl", None), agent=backend.agent)
-    next_probe = (done_eps // args.heldout_every + 1) * args.heldout_every
-    heldout_csv = out / "heldout.csv"
-    if not resume:
-      heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")
-  steps_per_tick = args.num_envs * cfg.substeps
-  decisions0 = int(carry.train.counters.decisions)
-  stop = _StopOnCtrlC()
-  state = {"next_ckpt": next_ckpt, "next_probe": next_probe if probe is not None else None,
-           "successes": successes, "ticks": int(carry.train.counters.ticks)}
-
-  def on_chunk(carry, episodes, progress):
-    if primary:
-      count, succ = runs.write_episodes(csv_path, episodes, progress.episodes
-                                        - int(np.sum(episodes.done)))
-    else:
-      count, succ = int(np.sum(episodes.done)), []
-    state["successes"] = (state["successes"] + succ)[-100:]
-    rate = progress.run_ticks * steps_per_tick / progress.wall_s
-    bar.update(progress.ticks - state["ticks"] if args.steps else count)
-    state["ticks"] = progress.ticks
-    bar.set_postfix(success=f"{np.mean(state['successes']) if state['successes'] else 0:.2f}",
-                    steps_s=f"{rate:,.0f}")
-    if probe is not None and progress.episodes >= state["next_probe"]:
-      bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
-      share = probe.success(backend.agent.table(carry.train.agent))
-      bar.set_description(None)
-      with heldout_csv.open("a") as f:
-        f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")
-      state["next_probe"] = (progress.episodes // args.heldout_every + 1) * args.heldout_every
-    if progress.episodes >= state["next_ckpt"]:
-      checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
-                      backend.physics_state(carry))
-      state["next_ckpt"] = (progress.episodes // args.checkpoint_every + 1) * args.checkpoint_every
-
-  carry, progress = trainer.fit(backend, carry, None if args.steps else args.episodes,
-                                args.steps, on_chunk, lambda: stop.requested)
-  successes, run_ticks = state["successes"], progress.run_ticks
-  bar.close()
-  stop.restore()
-  wall = progress.wall_s
-  if not args.no_progress:
-    print("saving the last checkpoint and learning_curve.png ...", flush=True)
-  if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it already.
-    checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
-                    backend.physics_state(carry))
-  mgr.close()
-  if stop.requested:
-    print(f"\ninterrupted; continue with: python -m mjx_flipper.train --resume {out}",
+    summary = training_run.start(args.out, config, options, primary)
+  if summary.interrupted:
+    print(f"\ninterrupted; continue with: python -m mjx_flipper.train --resume {summary.out}",
           file=sys.stderr)
     return 130
-  if primary:
-    runs.plot_learning_curve(csv_path, out / "learning_curve.png",
-                        cfg.block_episodes if cfg.schedule == "paper" else None,
-                        out / "heldout.csv")
-  t = carry.train.counters
-  print(f"done: {int(t.episodes)} episodes, success rate (last 100) "
-        f"{np.mean(successes) if successes else 0:.2f}, tipped {int(t.tips)}, "
-        f"bad-state resets {int(t.bad_resets)}, "
-        f"{run_ticks * steps_per_tick / max(wall, 1e-9):,.0f} env-steps/s, "
-        f"{(int(t.decisions) - decisions0) / max(wall, 1e-9):,.0f} "
-        f"decisions/s, wall {wall:.1f} s -> {out}")
+  print(summary.line())
   return 0
+
+
+def _options(args):
+  from mjx_flipper import training_run
+  return training_run.Options(
+      episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
+      heldout_every=args.heldout_every, heldout_stairs=args.heldout_stairs,
+      threads=args.threads, progress=not args.no_progress)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,14 @@ def test_the_task_knows_no_backend_and_the_agent_no_task():
 
 def test_only_the_cli_itself_imports_train():
   assert [m for m, d in _imports().items() if "mjx_flipper.train" in d] == []
+  # The experiments train through the library (`training_run`), not the CLI's argv.
+  for path in (ROOT / "experiments").glob("*.py"):
+    for node in ast.walk(ast.parse(path.read_text())):
+      if isinstance(node, ast.ImportFrom) and node.module == "mjx_flipper":
+        assert "train" not in {a.name for a in node.names}, path
+      if isinstance(node, (ast.Import, ast.ImportFrom)):
+        names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
+        assert "mjx_flipper.train" not in names, path
 
 
 def test_no_import_loops():

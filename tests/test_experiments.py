@@ -42,12 +42,12 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper import cli, task, train
+  from mjx_flipper import checkpoint, training_run
   seen = set()
-  for name, flags in learning_study.VARIANTS.items():
-    args = train.parser().parse_args(flags(400))
-    cfg, agent = cli.variant_config(args, task.EnvConfig())
-    seen.add((args.state_spec, agent, cfg.reward))
+  for name, variant in learning_study.VARIANTS.items():
+    config = training_run.new_config(backend="cpu", **variant(400))
+    cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+    seen.add((config["state_spec"], agent, cfg.reward))
     if name == "tiny+T-anneal":
       q = agent.config
       assert (q.temperature, q.temperature_end, q.anneal_episodes) == (1.0, 0.05, 200)

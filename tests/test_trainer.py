@@ -39,3 +39,31 @@ def test_fit_stops_at_a_tick_target_or_when_asked():
   with pytest.raises(ValueError, match="exactly one"):
     trainer.fit(backend, carry)
   np.testing.assert_array_equal(np.asarray(carry.train.agent.q).shape, (1296, 25))
+
+
+def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
+  """`training_run` from Python, as the experiments call it: the run dir train writes, a
+  resume that goes on from the checkpoint, and a dir already holding a run refused."""
+  from mjx_flipper import checkpoint, runs, training_run
+  options = training_run.Options(steps=20, checkpoint_every=1, heldout_every=0, threads=2,
+                                 progress=False)
+  config = training_run.new_config(backend="cpu", state_spec="tiny", num_envs=2, seed=3,
+                                   schedule="mixed", epsilon=0.1, options=options)
+  out = tmp_path / "run"
+  first = training_run.start(out, config, options)
+  assert first.out == out and not first.interrupted
+  assert sorted(p.name for p in out.iterdir()) == [
+      ".lock", "checkpoints", "config.json", "episodes.csv", "learning_curve.png"]
+  saved = checkpoint.read_config(out)
+  assert saved["agent"]["config"]["epsilon"] == 0.1 and saved["num_envs"] == 2
+  assert checkpoint.latest_step(out) == 20
+  again = training_run.resume(out, dataclasses.replace(options, steps=30))
+  assert checkpoint.latest_step(out) == 30 and again.episodes >= first.episodes
+  rows = (out / "episodes.csv").read_text().splitlines()
+  assert rows[0] == ",".join(runs.CSV_FIELDS) and len(rows) == again.episodes + 1
+  before = (out / "config.json").read_text()
+  with pytest.raises(SystemExit, match="already holds a run"):
+    training_run.start(out, config, options)
+  assert (out / "config.json").read_text() == before
+  with pytest.raises(SystemExit, match="unknown variant 'epsilom'"):
+    training_run.new_config(backend="cpu", epsilom=0.1)

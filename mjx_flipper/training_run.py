@@ -1,0 +1,293 @@
+"""A training run recorded in its own directory (`runs`: config.json, episodes.csv,
+heldout.csv, checkpoints, learning_curve.png), started or resumed from Python. `train.main`
+turns its flags into these calls; the experiments call them directly.
+
+  config = training_run.new_config(terrain="mix", state_spec="tuned", num_envs=4096)
+  summary = training_run.start(Path("runs/mix"), config, training_run.Options(episodes=20000))
+  summary = training_run.resume(Path("runs/mix"), training_run.Options(episodes=40000))
+
+Bad input (a directory that holds something else, a checkpoint of another configuration) is
+a SystemExit with a one-line "error: ..." message, raised before any file is touched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from mjx_flipper import checkpoint, cli, outdir, randomize, runs, task, train_tick, trainer, world
+from mjx_flipper import spec as spec_lib
+from mjx_flipper.backends import make_backend, pick_backend, pick_impl
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+  """How far a run trains and what it logs: what a resume may change."""
+
+  episodes: int | None = 1000  # Until this many episodes completed (a chunk may pass it) ...
+  steps: int | None = None  # ... or, if given, this many control ticks.
+  checkpoint_every: int = 200  # Episodes between checkpoints (and one at the end).
+  heldout_every: int = 200  # Episodes between held-out probes to heldout.csv (0: never).
+  heldout_stairs: int = 8  # Held-out stairs per direction for that probe.
+  threads: int | None = None  # cpu backend threads (default all cores).
+  progress: bool = True  # A progress bar on stderr.
+
+
+class Summary(NamedTuple):
+  out: Path
+  episodes: int  # completed episodes of the run
+  success_last100: float  # share of the last 100 episodes that reached the goal
+  tips: int
+  bad_resets: int
+  env_steps_s: float  # physics steps of all envs per second of this call's training
+  decisions_s: float
+  wall_s: float
+  interrupted: bool  # stopped by Ctrl-C after a checkpoint: `resume` continues it
+
+  def line(self) -> str:
+    return (f"done: {self.episodes} episodes, success rate (last 100) "
+            f"{self.success_last100:.2f}, tipped {self.tips}, bad-state resets "
+            f"{self.bad_resets}, {self.env_steps_s:,.0f} env-steps/s, {self.decisions_s:,.0f} "
+            f"decisions/s, wall {self.wall_s:.1f} s -> {self.out}")
+
+
+def env_config(terrain: str = "random", schedule: str = "paper",
+               state_spec: str = "paper") -> task.EnvConfig:
+  """The task of a run on a terrain family, a schedule and a state-spec preset (train's
+  `--terrain`, `--schedule`, `--state-spec`)."""
+  return task.EnvConfig(state=spec_lib.PRESETS[state_spec], schedule=schedule, terrain=terrain,
+                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(terrain)))
+
+
+def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: str = "paper",
+               algorithm: str | None = None, preset: str = "paper", backend: str = "auto",
+               physics_impl: str | None = "auto", num_envs: int = 64, seed: int = 0,
+               devices: int | None = None, num_processes: int | None = None,
+               init_from: Path | None = None, transfer_rate: float = 0.5,
+               options: Options = Options(), **variants) -> dict:
+  """config.json of a new run: train's flags as keywords (`variants`: `cli.VARIANT_FLAGS`,
+  e.g. epsilon=0.1, goal_bonus=10.0). The backend and impl are resolved here ("auto" -> the
+  one this machine runs)."""
+  cfg, agent = cli.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
+                                    preset, variants)
+  backend_name = pick_backend(backend)
+  return checkpoint.config_dict(
+      cfg, agent, preset, backend=backend_name, num_envs=num_envs, seed=seed,
+      physics_impl=pick_impl(backend_name, physics_impl), devices=devices,
+      num_processes=num_processes, state_spec=state_spec, episodes=options.episodes,
+      steps=options.steps, checkpoint_every=options.checkpoint_every, threads=options.threads,
+      init_from=str(Path(init_from).resolve()) if init_from else None,
+      transfer_rate=transfer_rate if init_from else None)
+
+
+def read(out: Path) -> dict:
+  """A run dir's config.json, checked (SystemExit names what is wrong), and its files."""
+  if not out.is_dir():
+    raise SystemExit(f"error: --resume {out}: no such run directory")
+  try:
+    saved = checkpoint.read_config(out)
+  except checkpoint.CheckpointError as e:
+    raise SystemExit(f"error: {e}") from None
+  runs.check_run_files(out)
+  return saved
+
+
+def start(out: Path | None, config: dict, options: Options = Options(),
+          primary: bool = True) -> Summary:
+  """Trains a new run into `out` (created, or an empty dir; None: runs/<timestamp>) from
+  `config` (`new_config`). `primary`: this process writes the run dir (multi-host: process 0;
+  the others train their envs only)."""
+  cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+  q_source = None
+  if config.get("init_from"):
+    try:
+      q_source, source_spec = checkpoint.load_q_table(Path(config["init_from"]))
+    except checkpoint.CheckpointError as e:
+      raise SystemExit(f"error: {e}") from None
+    if source_spec != cfg.state:
+      raise SystemExit(f"error: {config['init_from']} has another state spec; cannot transfer")
+  backend = _backend(config, cfg, agent, options)
+  created = False
+  if primary:
+    out, created = runs.new_run_dir(out)
+  else:
+    out = out or Path("runs") / "multi-host"
+    out.mkdir(parents=True, exist_ok=True)
+  lock = outdir.lock(out, "train") if primary else None
+  try:
+    if primary and any(p.name != ".lock" for p in out.iterdir()):
+      raise SystemExit(f"error: another run started in {out} at the same time")
+    return _record(out, config, cfg, backend, options, primary, False, q_source)
+  except BaseException:
+    if created and not (out / "config.json").exists():
+      shutil.rmtree(out, ignore_errors=True)  # We made it and nothing of a run is in it.
+    raise
+  finally:
+    if lock is not None:
+      os.close(lock)
+
+
+def resume(out: Path, options: Options | None = None, saved: dict | None = None) -> Summary:
+  """Continues the run in `out` exactly where its last checkpoint left off (bit for bit), to
+  `options` (default: where it was going, from its config.json); `saved`: its config as
+  `read` returned it (read here if None)."""
+  saved = saved if saved is not None else read(out)
+  if options is None:
+    options = Options(episodes=saved.get("episodes") or 1000, steps=saved.get("steps"),
+                      checkpoint_every=saved.get("checkpoint_every") or 200,
+                      threads=saved.get("threads"))
+  cfg, agent = checkpoint.env_config_from(saved), checkpoint.agent_from(saved)
+  backend = _backend(saved, cfg, agent, options)
+  lock = outdir.lock(out, "train")
+  try:
+    return _record(out, saved, cfg, backend, options, True, True, None)
+  finally:
+    os.close(lock)
+
+
+def _backend(config: dict, cfg, agent, options: Options):
+  if jax.process_count() > 1 and config["backend"] != "mjx":
+    raise SystemExit("error: multi-host training needs --backend mjx")
+  return make_backend(cfg, config["backend"], config["num_envs"], options.threads,
+                      config.get("devices"), config.get("physics_impl"), agent=agent)
+
+
+class _StopOnCtrlC:
+  """The first Ctrl-C asks the host loop to stop after the chunk it is in (then the run saves
+  a checkpoint and says how to resume); a second one interrupts at once. A KeyboardInterrupt
+  raised inside XLA's compile or the C backend's step threads could crash or hang the
+  interpreter's shutdown (seen on a cold compile cache)."""
+
+  def __init__(self):
+    import signal
+    import threading
+    self.requested = False
+    self._old = None
+    if threading.current_thread() is threading.main_thread():
+      self._old = signal.signal(signal.SIGINT, self._handle)
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      raise KeyboardInterrupt
+    self.requested = True
+
+  def restore(self) -> None:
+    if self._old is not None:
+      import signal
+      signal.signal(signal.SIGINT, self._old)
+      self._old = None
+
+
+def _record(out: Path, config: dict, cfg, backend, options: Options, primary: bool,
+            resuming: bool, q_source) -> Summary:
+  """Restores or starts the carry, trains it with `trainer.fit` while writing the run dir,
+  saves the last checkpoint and the learning curve."""
+  csv_path = out / "episodes.csv"
+  num_envs = config["num_envs"]
+  resume = resuming and checkpoint.latest_step(out) is not None
+  if resuming and not resume:
+    # A run killed before its first checkpoint has an empty checkpoints/ and starts over
+    # (bit-identically); one whose checkpoints/ is gone would lose its history: refuse.
+    done = "" if (out / "checkpoints").is_dir() else runs.history(out)
+    if done:
+      raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
+                       "by starting over; restore checkpoints/ or train into a new --out")
+    print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
+
+  if resume:
+    try:
+      train, env, physics, tick = checkpoint.restore(out, set_aside_damaged=True)
+    except checkpoint.CheckpointError as e:
+      raise SystemExit(f"error: {e}")
+    runs.check_checkpoint_matches(out, tick, train, env, num_envs, cfg, backend.agent)
+    carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
+                            jax.tree.map(jax.numpy.asarray, env), physics)
+    runs.truncate_csv(csv_path, int(train.counters.episodes))
+  else:
+    carry = backend.init(jax.random.PRNGKey(config.get("seed", 0)))
+    if q_source is not None:
+      rate = config["transfer_rate"]
+      carry = carry._replace(train=train_tick.transfer(
+          backend.agent, carry.train, jax.numpy.asarray(q_source), rate))
+      print(f"transfer: Q_t += {rate} * Q_s from {config['init_from']}")
+    if primary:
+      checkpoint.write_config(out, config)
+      runs.truncate_csv(csv_path, 0)
+
+  mgr = checkpoint.manager(out)  # After the restore: it may have set damaged steps aside.
+  from tqdm import tqdm
+  o = options
+  done_eps = int(carry.train.counters.episodes)
+  successes = list(np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=7,
+                                 ndmin=1)[-100:]) if done_eps else []
+  bar = tqdm(total=o.steps or o.episodes, disable=not o.progress,
+             initial=int(carry.train.counters.ticks) if o.steps else done_eps,
+             unit="tick" if o.steps else "ep", dynamic_ncols=True)
+  probe = None
+  if o.heldout_every > 0 and primary:
+    from mjx_flipper import heldout
+    probe = heldout.Probe(cfg, backend.name, o.heldout_stairs, threads=o.threads,
+                          impl=getattr(backend, "impl", None), agent=backend.agent)
+    heldout_csv = out / "heldout.csv"
+    if not resume:
+      heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")
+  steps_per_tick = num_envs * cfg.substeps
+  decisions0 = int(carry.train.counters.decisions)
+  stop = _StopOnCtrlC()
+  after = lambda n, every: (n // every + 1) * every  # The next multiple of `every` past n.
+  state = {"next_ckpt": after(done_eps, o.checkpoint_every), "successes": successes,
+           "next_probe": after(done_eps, o.heldout_every) if probe is not None else None,
+           "ticks": int(carry.train.counters.ticks)}
+
+  def on_chunk(carry, episodes, progress):
+    if primary:
+      count, succ = runs.write_episodes(csv_path, episodes, progress.episodes
+                                        - int(np.sum(episodes.done)))
+    else:
+      count, succ = int(np.sum(episodes.done)), []
+    state["successes"] = (state["successes"] + succ)[-100:]
+    rate = progress.run_ticks * steps_per_tick / progress.wall_s
+    bar.update(progress.ticks - state["ticks"] if o.steps else count)
+    state["ticks"] = progress.ticks
+    bar.set_postfix(success=f"{np.mean(state['successes']) if state['successes'] else 0:.2f}",
+                    steps_s=f"{rate:,.0f}")
+    if probe is not None and progress.episodes >= state["next_probe"]:
+      bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
+      share = probe.success(backend.agent.table(carry.train.agent))
+      bar.set_description(None)
+      with heldout_csv.open("a") as f:
+        f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")
+      state["next_probe"] = after(progress.episodes, o.heldout_every)
+    if progress.episodes >= state["next_ckpt"]:
+      checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
+                      backend.physics_state(carry))
+      state["next_ckpt"] = after(progress.episodes, o.checkpoint_every)
+
+  try:
+    carry, progress = trainer.fit(backend, carry, None if o.steps else o.episodes, o.steps,
+                                  on_chunk, lambda: stop.requested)
+  finally:
+    bar.close()
+    stop.restore()
+  if o.progress:
+    print("saving the last checkpoint and learning_curve.png ...", flush=True)
+  if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it.
+    checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
+                    backend.physics_state(carry))
+  mgr.close()
+  if primary and not stop.requested:
+    runs.plot_learning_curve(csv_path, out / "learning_curve.png",
+                             cfg.block_episodes if cfg.schedule == "paper" else None,
+                             out / "heldout.csv")
+  t, wall = carry.train.counters, max(progress.wall_s, 1e-9)
+  successes = state["successes"]
+  return Summary(out, int(t.episodes), float(np.mean(successes)) if successes else 0.0,
+                 int(t.tips), int(t.bad_resets), progress.run_ticks * steps_per_tick / wall,
+                 (int(t.decisions) - decisions0) / wall, progress.wall_s, stop.requested)
