@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_flipper import mjx_backend, randomize, spec, task
+from mjx_flipper import mjx_backend, mjx_worlds, randomize, spec, task
 
 OFF = mjx.DisableBit
 
@@ -53,7 +53,7 @@ def variants(mx: mjx.Model) -> dict[str, tuple[mjx.Model, bool]]:
 
 def stepper(mx: mjx.Model, every_substep: bool, substeps: int, ticks: int, surfacevel):
   def one_world(m, d, c):
-    tick = lambda _, x: mjx_backend.step_tick(m, x, substeps, every_substep, surfacevel)
+    tick = lambda _, x: mjx_worlds.step_tick(m, x, substeps, every_substep, surfacevel)
     return jax.lax.fori_loop(0, ticks, tick, d.replace(ctrl=c))
 
   @jax.jit
@@ -83,11 +83,12 @@ def main() -> None:
   # move through the surfacevel shim, as in training.
   backend = mjx_backend.MjxBackend(cfg, a.num_envs, devices=1, impl="jax")
   carry = backend.init(jax.random.PRNGKey(0))
-  ctrl = backend.ctrl(carry.env)
-  sv = backend.surfacevel
-  data = stepper(backend.mx, False, cfg.substeps, 10, sv)(carry.geom_pos, carry.data, ctrl)
+  worlds = backend.worlds
+  ctrl = worlds.ctrl(carry.env)
+  sv = worlds.surfacevel
+  data = stepper(worlds.mx, False, cfg.substeps, 10, sv)(carry.geom_pos, carry.data, ctrl)
   rows, base = [], None
-  for name, (mx, every) in variants(backend.mx).items():
+  for name, (mx, every) in variants(worlds.mx).items():
     run = stepper(mx, every, cfg.substeps, a.ticks, sv)
     start = data_for(mx, data)
     t0 = time.perf_counter()

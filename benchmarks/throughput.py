@@ -61,11 +61,13 @@ def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=No
 
 def physics_only(backend, carry, ticks) -> float:
   """Seconds per tick of the MJX physics alone (same worlds, flippers held)."""
-  ctrl = backend.ctrl(carry.env)
+  worlds = backend.worlds
+  ctrl = worlds.ctrl(carry.env)
+  quat = worlds.step_quat(carry.env.stair)
 
   @jax.jit
   def run(data):
-    return jax.lax.fori_loop(0, ticks, lambda _, d: backend.physics(carry.geom_pos, d, ctrl),
+    return jax.lax.fori_loop(0, ticks, lambda _, d: worlds.step(carry.geom_pos, d, ctrl, quat),
                              data)
   _, steady, _ = _time(run, carry.data)
   return steady / ticks

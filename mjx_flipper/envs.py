@@ -14,7 +14,7 @@ marks the step that ended the episode, `obs` is then the new episode's first).
 
 Physics: MJX on the JAX implementation with the surface-velocity shim (`surfacevel.py`), so
 it runs on CPU and GPU alike under `jit(vmap(...))`; the batched trainer's MJX-Warp path is
-`mjx_backend`. C MuJoCo users: `mjx_flipper.gym` (Gymnasium, same task functions).
+`mjx_worlds` / `mjx_backend`. C MuJoCo users: `mjx_flipper.gym` (Gymnasium, same task functions).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_flipper import measure, mjx_backend, randomize, spec, task
+from mjx_flipper import measure, mjx_worlds, randomize, spec, task
 
 
 # What the robot senses at a decision: the task's, for one world here (no leading axis).
@@ -52,8 +52,8 @@ class Env:
   def __init__(self, cfg: task.EnvConfig = task.EnvConfig()):
     self.cfg = cfg
     # One world's MJX model and helpers (JAX impl: a single-world function under vmap).
-    self.physics = mjx_backend.MjxBackend(cfg, 1, devices=1, impl="jax")
-    self.ids = self.physics.ids
+    self.worlds = mjx_worlds.Worlds(cfg, 1, impl="jax")
+    self.ids = self.worlds.ids
     self.n_actions = spec.N_ACTIONS
 
   # -- helpers --------------------------------------------------------------------------------
@@ -69,11 +69,9 @@ class Env:
   def _new_episode(self, key, episodes):
     """(data, geom_pos, task state, obs) of a fresh world on a stair drawn from `key`."""
     stair = randomize.sample_stairs(self.cfg, key, 1, episodes)
-    geom_pos = self.physics.geom_pos(stair)
-    data = self.physics.fresh_data(stair)
-    model, in_axes = randomize.stair_model(self.physics.mx, geom_pos,
-                                           self.physics.geom_quat(stair))
-    data = jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)  # Sensors at the start.
+    geom_pos = self.worlds.geom_pos(stair)
+    data = self.worlds.forward(geom_pos, self.worlds.fresh_data(stair),
+                               self.worlds.step_quat(stair))  # Sensors at the start.
     meas, _ = self._measure(data)
     ts = task.init_env_state(stair, meas.pos)
     no = jnp.zeros((1,), bool)
@@ -110,8 +108,8 @@ class Env:
 
     def one_tick(carry):
       data, ts, _, ticks = carry
-      data = self.physics.physics(state.geom_pos, data, self.physics.ctrl(ts),
-                                  self.physics.geom_quat(ts.stair))
+      data = self.worlds.step(state.geom_pos, data, self.worlds.ctrl(ts),
+                              self.worlds.step_quat(ts.stair))
       meas, finite = self._measure(data)
       ts, tr = task.tick(cfg, ts, meas, finite)
       return data, ts, tr, ticks + 1

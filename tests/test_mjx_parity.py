@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import measure, mjx_backend, randomize, reward, sim, task, world
+from mjx_flipper import measure, mjx_backend, mjx_worlds, randomize, reward, sim, task, world
 from terrains import stairs
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
@@ -42,11 +42,11 @@ def _outcome(goal: bool, tipped: bool) -> str:
 
 
 def _mjx_outcomes(impl, rows, seconds):
-  backend = mjx_backend.MjxBackend(CFG, len(rows), devices=1, impl=impl)
+  worlds = mjx_worlds.Worlds(CFG, len(rows), impl=impl)
   st = _stairs_of(rows)
   a = np.array(rows)
-  trace = np.asarray(backend.rollout_fixed(st, a[:, 3], a[:, 4], int(seconds / CFG.control_dt)))
-  meas = measure.from_sensordata(trace, backend.ids)
+  trace = np.asarray(worlds.rollout_fixed(st, a[:, 3], a[:, 4], int(seconds / CFG.control_dt)))
+  meas = measure.from_sensordata(trace, worlds.ids)
   out = []
   for k, (rise, tread, direction, _, _) in enumerate(rows):
     edge = _c_stair(rise, tread, direction).last_edge
@@ -54,7 +54,7 @@ def _mjx_outcomes(impl, rows, seconds):
     end = reached[0] + 1 if reached.size else trace.shape[0]  # C stops at the goal too.
     tipped = bool(np.any(reward.tipped(CFG.reward, meas.roll[:end, k], meas.pitch[:end, k])))
     out.append(_outcome(reached.size > 0, tipped))
-  return out, trace, backend
+  return out, trace, worlds
 
 
 def _c_outcome(rise, tread, direction, front, rear, seconds):
@@ -64,7 +64,7 @@ def _c_outcome(rise, tread, direction, front, rear, seconds):
   return _outcome(cs.reached_goal(cs.measurement()), tipped)
 
 
-@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+@pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
 def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
   rows = [(0.12, 0.18, task.CLIMB, 45.0, 45.0), (0.2, 0.16, task.DESCEND, 40.0, 0.0),
           (0.25, 0.15, task.CLIMB, 20.0, -20.0), (0.0, 0.2, task.CLIMB, 0.0, 0.0)]
@@ -84,7 +84,7 @@ def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
     assert cs.data.qpos[0] - start[ids.gps_adr] > 0.2  # The belts drove it (0.3 m/s).
 
 
-@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+@pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
 def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
   rows = _pairs()
   assert len(rows) == 40
@@ -109,17 +109,17 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 
               ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0)]
 
 
-@pytest.mark.parametrize("impl", mjx_backend.IMPLS)
+@pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
 def test_mjx_and_c_agree_on_gaps_ramps_and_rubble(impl):
   """Turned and spaced boxes (`terrains.shapes`) are the same worlds in MJX as in C: every
   outcome agrees, and the base heights after 2 s within 2 cm."""
   cfg = task.EnvConfig(terrain="ramps", world=world.WorldConfig(n_boxes=8))
   terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
-  backend = mjx_backend.MjxBackend(cfg, len(terrains), devices=1, impl=impl)
-  trace = np.asarray(backend.rollout_fixed(randomize.stairs_of(terrains),
-                                           [p[6] for p in KIND_PAIRS], [p[7] for p in KIND_PAIRS],
-                                           int(EPISODE_S / CFG.control_dt)))
-  meas = measure.from_sensordata(trace, backend.ids)
+  worlds = mjx_worlds.Worlds(cfg, len(terrains), impl=impl)
+  trace = np.asarray(worlds.rollout_fixed(randomize.stairs_of(terrains),
+                                          [p[6] for p in KIND_PAIRS], [p[7] for p in KIND_PAIRS],
+                                          int(EPISODE_S / CFG.control_dt)))
+  meas = measure.from_sensordata(trace, worlds.ids)
   c_out = []
   for k, (s, p) in enumerate(zip(terrains, KIND_PAIRS)):
     reached = bool(np.any(meas.pos[:, k, 0] > world.goal_x(s.last_edge)))
@@ -143,8 +143,8 @@ def test_the_mjx_trainer_learns_on_ramps_with_turned_boxes():
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for("ramps")))
   backend = mjx_backend.MjxBackend(cfg, 2, devices=1, impl="jax")
   carry = backend.init(jax.random.PRNGKey(0))
-  quat = np.asarray(backend.geom_quat(carry.env.stair))[:, backend.ids.box_geoms[0]]
-  assert backend.turns_boxes and not np.allclose(quat, [1, 0, 0, 0])  # The slope is turned.
+  quat = np.asarray(backend.worlds.geom_quat(carry.env.stair))[:, backend.ids.box_geoms[0]]
+  assert backend.worlds.turns_boxes and not np.allclose(quat, [1, 0, 0, 0])  # The slope is turned.
   rise = np.asarray(carry.env.stair.rise)
   z0 = np.asarray(carry.data.qpos[:, 2])
   carry, episodes = backend.run(carry, 150)  # 15 s: a ramp at 0.3 m/s is 2-3 m long.

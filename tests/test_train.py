@@ -166,15 +166,16 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
 @pytest.mark.slow
 def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
 
-  from mjx_flipper import mjx_backend
+  from mjx_flipper import mjx_backend, mjx_worlds
   cfg = task.EnvConfig(**TINY)
   backend = mjx_backend.MjxBackend(cfg, 1)
+  worlds = backend.worlds
   carry = backend.init(jax.random.PRNGKey(2))
-  ctrl = backend.ctrl(carry.env)
-  got = jax.jit(backend.physics)(carry.geom_pos, carry.data, ctrl)
-  model, in_axes = randomize.stair_model(backend.mx, carry.geom_pos)
-  every = lambda m, d, c: mjx_backend.step_tick(m, d.replace(ctrl=c), cfg.substeps, True,
-                                                backend.surfacevel)
+  ctrl = worlds.ctrl(carry.env)
+  got = jax.jit(worlds.step)(carry.geom_pos, carry.data, ctrl)
+  model, in_axes = randomize.stair_model(worlds.mx, carry.geom_pos)
+  every = lambda m, d, c: mjx_worlds.step_tick(m, d.replace(ctrl=c), cfg.substeps, True,
+                                               worlds.surfacevel)
   want = jax.jit(jax.vmap(every, in_axes=(in_axes, 0, 0)))(model, carry.data, ctrl)
   assert float(jnp.abs(got.sensordata).max()) > 0
   np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-5)
