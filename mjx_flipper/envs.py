@@ -12,9 +12,11 @@ episode ended (goal, tip-over, 40 s, or a NaN state). The rules are `task.tick`,
 very code the tabular trainer runs; a finished world starts a new stair by itself (`done`
 marks the step that ended the episode, `obs` is then the new episode's first).
 
-Physics: MJX on the JAX implementation with the surface-velocity shim (`surfacevel.py`), so
-it runs on CPU and GPU alike under `jit(vmap(...))`; the batched trainer's MJX-Warp path is
-`mjx_worlds` / `mjx_backend`. C MuJoCo users: `mjx_flipper.gym` (Gymnasium, same task functions).
+Physics (`mjx_worlds`): MJX's JAX implementation by default, with the surface-velocity shim
+(`surfacevel.py`), on CPU and GPU alike under `jit(vmap(...))`; or MJX-Warp
+(`make_env(cfg, impl="warp", num_worlds=N)`), whose worlds share one contact buffer sized for
+the N worlds you vmap over (vmap over at most N). C MuJoCo users: `mjx_flipper.gym`
+(Gymnasium, same task functions).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco import mjx
 
 from mjx_flipper import measure, mjx_worlds, randomize, spec, task
@@ -49,10 +52,16 @@ class State(NamedTuple):
 class Env:
   """`reset(key) -> State` and `step(state, action) -> State` for one world; vmap them."""
 
-  def __init__(self, cfg: task.EnvConfig = task.EnvConfig()):
+  def __init__(self, cfg: task.EnvConfig = task.EnvConfig(), impl: str = "jax",
+               num_worlds: int | None = None):
+    """`impl`: `jax` or `warp` (`mjx_worlds.IMPLS`); `num_worlds` (warp): the batch you will
+    vmap `reset` / `step` over."""
+    if impl == "warp" and not num_worlds:
+      raise ValueError("impl warp needs num_worlds: the number of worlds you vmap over (they "
+                       "share one contact buffer)")
     self.cfg = cfg
-    # One world's MJX model and helpers (JAX impl: a single-world function under vmap).
-    self.worlds = mjx_worlds.Worlds(cfg, 1, impl="jax")
+    # One world's MJX model and helpers, with a leading world axis of 1 (vmapped by the user).
+    self.worlds = mjx_worlds.Worlds(cfg, 1, impl=impl, pooled_worlds=num_worlds)
     self.ids = self.worlds.ids
     self.n_actions = spec.N_ACTIONS
 
@@ -116,8 +125,23 @@ class Env:
 
     not_decided = lambda carry: ~carry[2].decide[0]
     no_tr = start._replace(decide=jnp.zeros((1,), bool))
-    data, ts, tr, ticks = jax.lax.while_loop(not_decided, one_tick,
-                                               (state.data, ts, no_tr, jnp.zeros((), jnp.int32)))
+    carry = (state.data, ts, no_tr, jnp.zeros((), jnp.int32))
+    if self.worlds.impl == "jax":
+      data, ts, tr, ticks = jax.lax.while_loop(not_decided, one_tick, carry)
+    else:
+      # A while loop under the user's vmap carries every leaf batched, which Warp's contact
+      # pool (one buffer for all worlds) cannot be: run the most ticks a decision can take
+      # and hold each world once it decided. Under vmap a while loop runs as long as its
+      # slowest world anyway, which over many worlds is about this bound.
+      def tick_or_hold(_, carry):
+        new = one_tick(carry)
+        hold = ~not_decided(carry)
+        data = self.worlds.pick(hold.reshape(1), carry[0], new[0])  # Pool: the new step's.
+        keep = lambda a, b: jax.tree.map(lambda x, y: jnp.where(hold, x, y), a, b)
+        return (data, *keep(carry[1:], new[1:]))
+
+      most = int(np.ceil(cfg.decision_timeout / cfg.control_dt)) + 1
+      data, ts, tr, ticks = jax.lax.fori_loop(0, most, tick_or_hold, carry)
     meas, _ = self._measure(data)
     episode_return = ts.episode_return[0]
     obs = self._observation(meas, tr.s_next, meas.pos[:, 0] > start_x)
@@ -131,10 +155,13 @@ class Env:
     key, k_stair = jax.random.split(state.key)
     fresh = self._new_episode(k_stair, episodes)
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)
-    data, geom_pos, ts, obs = pick(fresh, (data, state.geom_pos, ts, obs))
+    data = self.worlds.pick(done.reshape(1), fresh[0], data)  # Warp's contact pool: kept.
+    geom_pos, ts, obs = pick(fresh[1:], (state.geom_pos, ts, obs))
     return State(data, geom_pos, ts, key, episodes, obs, reward, done, info)
 
 
-def make_env(cfg: task.EnvConfig = task.EnvConfig()) -> Env:
-  """The functional environment for `cfg` (the paper's settings by default)."""
-  return Env(cfg)
+def make_env(cfg: task.EnvConfig = task.EnvConfig(), impl: str = "jax",
+             num_worlds: int | None = None) -> Env:
+  """The functional environment for `cfg` (the paper's settings by default) on MJX's `impl`
+  (`Env`)."""
+  return Env(cfg, impl, num_worlds)

@@ -98,9 +98,11 @@ class Worlds:
   """`n` worlds of `cfg`'s robot and terrain on one device, stepped by MJX (`impl`)."""
 
   def __init__(self, cfg: task.EnvConfig, n: int, impl: str | None = None,
-               graph_mode: str | None = None):
+               graph_mode: str | None = None, pooled_worlds: int | None = None):
     """`impl`: one of `IMPLS` (default `default_impl()`); `graph_mode`: one of `GRAPH_MODES`
-    (warp only; None: MJX's default)."""
+    (warp only; None: MJX's default). `pooled_worlds` (warp): how many worlds share the
+    contact buffer (default n; a functional env of one world that its user vmaps over N
+    worlds passes N)."""
     self.cfg, self.n = cfg, n
     self.impl = impl or default_impl()
     if self.impl not in IMPLS:
@@ -129,7 +131,7 @@ class Worlds:
       self.mx = self.mx.tree_replace({"opt._impl.warn_overflow": 0})
       # Batched by vmap, as MJX-Warp wants: its contact buffer is pooled over the worlds.
       self.template = jax.jit(jax.vmap(lambda _: mjx.make_data(
-          self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * n,
+          self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * (pooled_worlds or n),
           njmax=NJMAX)))(jnp.arange(n))
       self.surfacevel = None
     else:

@@ -150,6 +150,39 @@ def test_a_users_learner_gets_the_hand_computed_first_update(functional_run):
   assert checked >= 1, "no (state, action) pair was met only once: the check checked nothing"
 
 
+@pytest.mark.slow
+def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
+  """`make_env(impl="warp")`: vmapped by its user over the worlds that share Warp's contact
+  pool, each decision runs the ticks the JAX impl's while loop runs and the robots end
+  where they do there (within 2 cm), a stall to the 3 s timeout included."""
+  from mjx_flipper import envs
+  cfg = task.EnvConfig(state=spec.TINY, schedule="climb")
+  n, flat = 2, spec.action_of(0.0, 0.0)
+  traces = {}
+  for impl in ("jax", "warp"):
+    env = envs.make_env(cfg, impl=impl, num_worlds=n)
+
+    @jax.jit
+    def run(key):
+      state = jax.vmap(env.reset)(jax.random.split(key, n))
+
+      def decide(state, _):
+        state = jax.vmap(env.step)(state, jnp.full((n,), flat, jnp.int32))
+        return state, (state.data.qpos[:, 0, :3], state.info["ticks"], state.done)
+
+      return jax.lax.scan(decide, state, None, length=3)[1]
+
+    traces[impl] = [np.asarray(x) for x in run(jax.random.PRNGKey(0))]
+  (pos_j, ticks_j, done_j), (pos_w, ticks_w, done_w) = traces["jax"], traces["warp"]
+  np.testing.assert_array_equal(ticks_w, ticks_j)
+  np.testing.assert_array_equal(done_w, done_j)
+  np.testing.assert_allclose(pos_w, pos_j, atol=0.02)
+  assert ticks_j.max() == 31 and ticks_j.min() < 31  # A stall held to the bound, and not.
+  assert np.all(pos_j[-1, :, 0] > pos_j[0, :, 0] - 0.01)
+  with pytest.raises(ValueError, match="num_worlds"):
+    envs.make_env(cfg, impl="warp")
+
+
 def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
   import gymnasium
   from gymnasium.utils.env_checker import check_env
