@@ -40,8 +40,10 @@ IMPLS = ("jax", "warp")
 # buffers copied inside / outside the graph (`WARP_STAGED` / `_EX`); measured in
 # benchmarks/RESULTS.md. None: MJX's default (on the CPU, JAX's mode: the only one it runs).
 GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX")
-# Contacts and constraint rows a world may hold under Warp (hard caps: rows past `NJMAX` are
-# dropped). Random stairs make at most ~20 contacts (4 rows each) and 8 joint-limit rows.
+# Contacts and constraint rows a world may hold under Warp (hard caps: contacts past the pool
+# and rows past `NJMAX` are dropped). Measured over 312 episodes of every family at 6 poses
+# (benchmarks/contact_budget.py): at most 18 contacts and 72 rows in a world (4 rows per
+# contact of the pyramidal cone), 5.4 contacts on average.
 NACON_PER_WORLD = 32
 NJMAX = 160
 # "1": build MuJoCo Warp's kernel modules in parallel up front (`preload_warp_kernels`); "0":

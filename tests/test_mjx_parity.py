@@ -154,3 +154,25 @@ def test_the_mjx_trainer_learns_on_ramps_with_turned_boxes():
   assert np.count_nonzero(np.asarray(backend.agent.table(carry.train.agent))) > 0
   assert np.all(np.isfinite(np.asarray(carry.data.qpos)))
   assert rise.min() >= 0.30 and z0.max() < 0.3  # Started at the foot, below the landing.
+
+
+def test_warp_contact_buffers_hold_the_busiest_world_measured():
+  """MJX-Warp drops contacts past its pool and rows past `njmax` silently (its overflow
+  warnings are off for speed): the caps must hold the busiest world of
+  benchmarks/contact_budget.py, a 0.49 m ramp climbed with flat flippers, with headroom."""
+  import mujoco
+
+  from mjx_flipper import heldout
+  rows = [heldout.Row("ramps", "climb", 1, 0.4863, 0.7199), heldout.Row("gaps", "climb", 1,
+                                                                       0.2509, 0.1006)]
+  for row in rows:
+    cs = sim.CpuSim(heldout.stair_of(row))
+    cs.apply(sim.fixed(0.0, 0.0, CFG.speed)(0.0, None))
+    most_contacts = most_rows = 0
+    for _ in range(int(EPISODE_S / cs.model.opt.timestep)):
+      mujoco.mj_step(cs.model, cs.data)
+      most_contacts, most_rows = max(most_contacts, cs.data.ncon), max(most_rows, cs.data.nefc)
+      if cs.reached_goal(cs.measurement()):
+        break
+    assert 12 <= most_contacts <= mjx_worlds.NACON_PER_WORLD / 1.5, (row, most_contacts)
+    assert most_rows <= mjx_worlds.NJMAX / 1.5, (row, most_rows)
