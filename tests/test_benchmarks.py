@@ -87,3 +87,18 @@ def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, mo
   with pytest.raises(SystemExit, match="not a climbable cache"):
     time_to_skill._climbable([0, 1, 2], notes)
   assert notes.read_text() == "mine"
+
+
+def test_contact_budget_counts_a_worlds_contacts_under_the_warp_caps(tmp_path):
+  from mjx_flipper import mjx_worlds
+  results = tmp_path / "R.md"
+  res = _bench("contact_budget.py", "--per-cell", "1", "--families", "random", "--poses",
+               "0/0", "--results", str(results))
+  assert res.returncode == 0, res.stderr
+  rows = [line.split("|") for line in results.read_text().splitlines()
+          if line.startswith("| random") or line.startswith("| all")]
+  assert len(rows) == 2
+  episodes, most, rows_most = int(rows[1][2]), int(rows[1][3]), int(rows[1][6])
+  assert episodes == 2  # One climb and one descent, one pose.
+  # Standing on its tracks a world holds several contacts; none nears the caps.
+  assert 4 <= most < mjx_worlds.NACON_PER_WORLD and 4 * most <= rows_most < mjx_worlds.NJMAX
