@@ -4,6 +4,9 @@
 #        to the end of its first 50-tick chunk (4096 worlds), with a bare cache, then warm
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR tp [sizes...]   full-tick throughput of warp (WARP
 #        and WARP_STAGED graph modes) and jax at 4096-65536 worlds (default sizes)
+#   bash benchmarks/gpu_warp_v3.sh OUTDIR profile [size]   where MJX-Warp's tick goes: the
+#        physics with sensors, solver or contacts turned off (benchmarks/profile_step.py),
+#        at 32768 worlds unless given
 # Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
@@ -21,6 +24,10 @@ if [ "$part" = cold ]; then
       --out "/tmp/cold_$k" 2>&1 | quiet | tail -3
     echo "cold_start,$k,$(( ($(date +%s%N) - s) / 1000000 )) ms" | tee -a "$out/cold_start.csv"
   done
+elif [ "$part" = profile ]; then
+  cd "$(dirname "$0")"
+  timeout 400 python3 profile_step.py --physics-impl warp --num-envs ${1:-32768} --ticks 10 \
+    --results "$out/profile.md" 2>&1 | quiet | tee -a "$out/profile.log"
 else
   cd "$(dirname "$0")"
   timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \

@@ -105,7 +105,7 @@ class Worlds:
     (warp only; None: MJX's default). `pooled_worlds` (warp): how many worlds share the
     contact buffer (default n; a functional env of one world that its user vmaps over N
     worlds passes N)."""
-    self.cfg, self.n = cfg, n
+    self.cfg, self.n, self.graph_mode = cfg, n, graph_mode
     self.impl = impl or default_impl()
     if self.impl not in IMPLS:
       raise ValueError(f"unknown physics impl {self.impl!r}; choose {' or '.join(IMPLS)}")
@@ -118,7 +118,7 @@ class Worlds:
     self.model.geom_surfacevel[self.ids.track_geoms] = world.track_surfacevel(
         cfg.speed, 0.0, cfg.world.robot)
     local = jax.local_devices()[0]  # With several hosts, devices()[0] may be another's.
-    if self.impl == "warp":
+    if self.impl == "warp":  # Before Warp initialises: its kernel cache dir.
       import warp
 
       from mjx_flipper import cache
@@ -126,20 +126,29 @@ class Worlds:
       warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
       if local.platform == "gpu" and os.environ.get(PRELOAD_ENV, PRELOAD_DEFAULT) != "0":
         preload_warp_kernels()
-      from mujoco.mjx.warp import types as warp_types
-      self.mx = mjx.put_model(self.model, device=local, impl="warp", graph_mode=graph_mode
-                              and getattr(warp_types.GraphMode, graph_mode))
-      # Overflow warnings are a printf per world and step: slow on a GPU.
-      self.mx = self.mx.tree_replace({"opt._impl.warn_overflow": 0})
+    self.mx = self.put(self.model)
+    if self.impl == "warp":
       # Batched by vmap, as MJX-Warp wants: its contact buffer is pooled over the worlds.
       self.template = jax.jit(jax.vmap(lambda _: mjx.make_data(
           self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * (pooled_worlds or n),
           njmax=NJMAX)))(jnp.arange(n))
       self.surfacevel = None
     else:
-      self.mx = mjx.put_model(self.model, device=local)
-      self.template = mjx.make_data(self.mx, device=local)  # One world; broadcast on use.
+      self._jax_template = (None, None)  # (mx, its one-world data): made on first use.
       self.surfacevel = jnp.asarray(self.model.geom_surfacevel, jnp.float32)
+
+  def put(self, model) -> mjx.Model:
+    """`model` (a C MjModel of this robot and terrain, e.g. with other solver options) as
+    these worlds' MJX model on their device and impl (assign it to `mx` to step with it;
+    MJX-JAX's `fresh_data` then makes data of its shapes)."""
+    local = jax.local_devices()[0]
+    if self.impl == "jax":
+      return mjx.put_model(model, device=local)
+    from mujoco.mjx.warp import types as warp_types
+    mx = mjx.put_model(model, device=local, impl="warp", graph_mode=self.graph_mode
+                       and getattr(warp_types.GraphMode, self.graph_mode))
+    # Overflow warnings are a printf per world and step: slow on a GPU.
+    return mx.tree_replace({"opt._impl.warn_overflow": 0})
 
   # -- terrain and start state (stair: task.Stairs with a leading axis of n) ----------------
   def start_qpos(self, stair: task.Stairs):
@@ -176,7 +185,11 @@ class Worlds:
     block."""
     if self.impl == "jax":
       n = stair.rise.shape[0]
-      data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), self.template)
+      mx, template = self._jax_template
+      if mx is not self.mx:  # MJX-JAX's data is shaped by its model (constraint rows).
+        template = mjx.make_data(self.mx, device=jax.local_devices()[0])
+        self._jax_template = (self.mx, template)
+      data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), template)
       return data.replace(qpos=self.start_qpos(stair))
     data = self.template.replace(qpos=self.start_qpos(stair))
     # World-body geoms are static under Warp: their poses are data, written here.
@@ -217,14 +230,16 @@ class Worlds:
     """Actuator controls (n, nu) from each env's flipper targets (front, rear pairs)."""
     return self.flipper_ctrl(*task.flipper_targets(env))
 
-  def step(self, geom_pos, data: mjx.Data, ctrl, geom_quat=None) -> mjx.Data:
+  def step(self, geom_pos, data: mjx.Data, ctrl, geom_quat=None,
+           sensors_every_substep: bool = False) -> mjx.Data:
     """One control tick: every world `substeps` MJX steps on its own terrain (`geom_pos` (n,
     ngeom, 3), and `geom_quat` (n, ngeom, 4) where it turns boxes: `step_quat`) under `ctrl`
     (n, nu)."""
     model, in_axes = randomize.stair_model(self.mx, geom_pos, geom_quat)
 
     def one_world(m, d, c):
-      return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, geom_surfacevel=self.surfacevel)
+      return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, sensors_every_substep,
+                       self.surfacevel)
 
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 

@@ -176,3 +176,28 @@ def test_warp_contact_buffers_hold_the_busiest_world_measured():
         break
     assert 12 <= most_contacts <= mjx_worlds.NACON_PER_WORLD / 1.5, (row, most_contacts)
     assert most_rows <= mjx_worlds.NJMAX / 1.5, (row, most_rows)
+
+
+@pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
+def test_a_model_put_with_other_options_is_what_the_worlds_step(impl):
+  """`Worlds.put` (benchmarks/profile_step.py's variants): a C model with contacts switched
+  off, put on the worlds, lets the robots fall through the floor; the trained one holds them."""
+  import copy
+
+  import jax
+  import jax.numpy as jnp
+  import mujoco
+  worlds = mjx_worlds.Worlds(CFG, 2, impl=impl)
+  stair = randomize.stairs_of([stairs.stairs(1, 0.0, 0.3)] * 2)
+  geom_pos, start = worlds.geom_pos(stair), worlds.fresh_data(stair)
+  ctrl = worlds.flipper_ctrl(jnp.zeros(2), jnp.zeros(2))
+  run = jax.jit(lambda d: jax.lax.fori_loop(0, 5, lambda _, x: worlds.step(geom_pos, x, ctrl), d))
+  z0 = np.asarray(start.qpos[:, 2])
+  held = np.asarray(run(start).qpos[:, 2])
+  loose = copy.copy(worlds.model)
+  loose.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+  worlds.mx = worlds.put(loose)
+  fell = np.asarray(jax.jit(lambda d: jax.lax.fori_loop(
+      0, 5, lambda _, x: worlds.step(geom_pos, x, ctrl), d))(worlds.fresh_data(stair)).qpos[:, 2])
+  np.testing.assert_allclose(held, z0, atol=0.02)
+  assert np.all(fell < z0 - 0.5 * 9.81 * 0.5 ** 2 * 0.9)  # 0.5 s of free fall.
