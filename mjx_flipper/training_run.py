@@ -96,6 +96,12 @@ def read(out: Path) -> dict:
   except checkpoint.CheckpointError as e:
     raise SystemExit(f"error: {e}") from None
   runs.check_run_files(out)
+  # What `resume` reads beside the checked sections (train's CLI checks every field).
+  num_envs, backend = saved.get("num_envs"), saved.get("backend")
+  if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs > 0):
+    raise SystemExit(f"error: {out / 'config.json'}: bad field num_envs: {num_envs!r}")
+  if backend not in ("mjx", "cpu"):
+    raise SystemExit(f"error: {out / 'config.json'}: bad field backend: {backend!r}")
   return saved
 
 
