@@ -46,8 +46,11 @@ GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX")
 # contact of the pyramidal cone), 5.4 contacts on average.
 NACON_PER_WORLD = 32
 NJMAX = 160
-# "1": build MuJoCo Warp's kernel modules in parallel up front (`preload_warp_kernels`); "0":
-# on first use, one after another (Warp's own way).
+# "1" (on a GPU): build MuJoCo Warp's kernel modules on all host cores up front
+# (`preload_warp_kernels`); "0": on first use, one after another (Warp's own way). Off until
+# measured on a GPU host: on dev's 2 CPU cores the preload builds 59 modules (21 never used)
+# and reaches the first step no sooner than the lazy build of 38 (benchmarks/RESULTS.md,
+# `benchmarks/warp_preload.py`).
 PRELOAD_ENV, PRELOAD_DEFAULT = "MJX_FLIPPER_WARP_PRELOAD", "0"
 
 
@@ -74,7 +77,7 @@ def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: b
   return step(m, d)
 
 
-def preload_warp_kernels() -> None:
+def preload_warp_kernels(device: str = "cuda") -> None:
   """Builds (or loads from the kernel cache) MuJoCo Warp's kernel modules on all host cores at
   once, before the first tick would build them one after another: most of a bare machine's
   cold start (benchmarks/RESULTS.md, issue 29). Kernels MuJoCo Warp makes per model are
@@ -82,7 +85,7 @@ def preload_warp_kernels() -> None:
   import warp
   from mujoco.mjx import third_party
   try:
-    warp.load_module(f"{third_party.__name__}.mujoco_warp", device="cuda", recursive=True,
+    warp.load_module(f"{third_party.__name__}.mujoco_warp", device=device, recursive=True,
                      max_workers=os.cpu_count() or 1)
   except Exception as e:  # noqa: BLE001  A speed-up only: first use builds them as ever.
     print(f"warning: preloading Warp kernels failed ({type(e).__name__}: {e}); they are "

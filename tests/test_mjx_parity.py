@@ -201,3 +201,37 @@ def test_a_model_put_with_other_options_is_what_the_worlds_step(impl):
       0, 5, lambda _, x: worlds.step(geom_pos, x, ctrl), d))(worlds.fresh_data(stair)).qpos[:, 2])
   np.testing.assert_allclose(held, z0, atol=0.02)
   assert np.all(fell < z0 - 0.5 * 9.81 * 0.5 ** 2 * 0.9)  # 0.5 s of free fall.
+
+
+@pytest.mark.slow
+def test_preloaded_warp_modules_are_the_ones_the_first_step_then_loads(tmp_path):
+  """`preload_warp_kernels` (`MJX_FLIPPER_WARP_PRELOAD=1` on a GPU; here on Warp's CPU device) builds
+  MuJoCo Warp's modules into the kernel cache, so a later run's first step compiles none of
+  them again (only the kernels MuJoCo Warp makes per model)."""
+  import os
+  import subprocess
+  import sys
+  preload = ("from mjx_flipper import cache, mjx_worlds; cache.enable_warp_cache(); "
+             "mjx_worlds.preload_warp_kernels('cpu')")
+  step = """
+import jax, jax.numpy as jnp, warp
+from mjx_flipper import mjx_worlds, randomize, spec, task
+cfg = task.EnvConfig(state=spec.TINY)
+worlds = mjx_worlds.Worlds(cfg, 2, impl="warp")
+warp.config.log_level = warp.LOG_INFO
+stair = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), 2, jnp.zeros((), int))
+geom_pos, ctrl = worlds.geom_pos(stair), worlds.flipper_ctrl(jnp.zeros(2), jnp.zeros(2))
+jax.block_until_ready(jax.jit(lambda d: worlds.step(geom_pos, d, ctrl))(
+    worlds.fresh_data(stair)).qpos)
+"""
+  env = {**os.environ, "MJX_FLIPPER_CACHE": str(tmp_path / "cache")}
+  logs = []
+  for script in (preload, step):
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=env, timeout=1200)
+    assert res.returncode == 0, res.stderr[-2000:]
+    logs.append(res.stdout + res.stderr)
+  assert "preloading Warp kernels failed" not in logs[0], logs[0]
+  loaded = [line for line in logs[1].splitlines() if "mujoco_warp._src." in line and " took " in line]
+  assert len(loaded) >= 5, "the step loaded few MuJoCo Warp modules: the check checks little"
+  assert not [line for line in loaded if "(compiled)" in line], loaded
