@@ -1,6 +1,7 @@
 """MuJoCo Warp's kernel build from an empty cache, lazily (module by module as the first step
-needs them) or preloaded on all host cores (`mjx_worlds.preload_warp_kernels`): seconds from
-launch to the first MJX-Warp step, each in a fresh process with its own empty cache.
+needs them) or preloaded on all host cores (`mjx_worlds.preload_warp_kernels`: the modules a
+tick needs, `preload`, or all of them, `preload_all`): seconds from launch to the first
+MJX-Warp step, each in a fresh process with its own empty cache.
 
   python benchmarks/warp_preload.py --device cpu --results benchmarks/RESULTS.md
   python3 benchmarks/warp_preload.py --device cuda      # on a GPU, after the warp stage
@@ -27,8 +28,9 @@ import jax, jax.numpy as jnp, warp
 from mjx_flipper import cache, mjx_worlds, randomize, spec, task
 cache.enable_warp_cache()
 warp.config.log_level = warp.LOG_INFO
-if sys.argv[1] == "preload":
-  mjx_worlds.preload_warp_kernels(sys.argv[2])
+if sys.argv[1] != "lazy":
+  mjx_worlds.preload_warp_kernels(sys.argv[2], None if sys.argv[1] == "preload_all" else
+                                  mjx_worlds.STEP_MODULES)
   print(f"PRELOAD_S {time.perf_counter() - t0:.2f}", flush=True)
 cfg = task.EnvConfig(state=spec.TINY)
 worlds = mjx_worlds.Worlds(cfg, int(sys.argv[3]), impl="warp")
@@ -69,7 +71,7 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   rows = []
-  for mode in ("lazy", "preload"):
+  for mode in ("lazy", "preload", "preload_all"):
     rows.append(one(mode, a.device, a.worlds))
     print(rows[-1], flush=True)
   if a.results:

@@ -46,12 +46,12 @@ GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX")
 # contact of the pyramidal cone), 5.4 contacts on average.
 NACON_PER_WORLD = 32
 NJMAX = 160
-# "1" (on a GPU): build MuJoCo Warp's kernel modules on all host cores up front
-# (`preload_warp_kernels`); "0": on first use, one after another (Warp's own way). Off until
-# measured on a GPU host: on dev's 2 CPU cores the preload builds 59 modules (21 never used)
-# and reaches the first step no sooner than the lazy build of 38 (benchmarks/RESULTS.md,
-# `benchmarks/warp_preload.py`).
-PRELOAD_ENV, PRELOAD_DEFAULT = "MJX_FLIPPER_WARP_PRELOAD", "0"
+# "1" (on a GPU, the default): build the MuJoCo Warp modules a tick needs on all host cores
+# up front (`preload_warp_kernels`); "0": on first use, one after another (Warp's own way).
+# On dev's 2 CPU cores, from an empty cache, the first step came 19-32 % sooner (the same 38
+# modules built, in parallel); preloading every module (59) was no faster than not at all
+# (benchmarks/RESULTS.md, benchmarks/warp_preload.py). On a GPU host it is unmeasured.
+PRELOAD_ENV, PRELOAD_DEFAULT = "MJX_FLIPPER_WARP_PRELOAD", "1"
 
 
 def default_impl() -> str:
@@ -77,16 +77,30 @@ def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: b
   return step(m, d)
 
 
-def preload_warp_kernels(device: str = "cuda") -> None:
-  """Builds (or loads from the kernel cache) MuJoCo Warp's kernel modules on all host cores at
-  once, before the first tick would build them one after another: most of a bare machine's
-  cold start (benchmarks/RESULTS.md, issue 29). Kernels MuJoCo Warp makes per model are
-  still built on first use."""
+# The MuJoCo Warp modules a training tick of this robot builds (the lazy build's log on dev,
+# benchmarks/warp_preload.py): its sphere / capsule vs box / plane pairs use primitive
+# colliders only, so the convex, SDF, flex, BVH and render modules are never needed.
+STEP_MODULES = tuple(f"mujoco.mjx.third_party.mujoco_warp._src.{m}" for m in (
+    "smooth", "passive", "sensor", "derivative", "forward", "solver", "support",
+    "constraint")) + ("mujoco.mjx.warp.ffi",)
+
+
+def preload_warp_kernels(device: str = "cuda", modules=STEP_MODULES) -> None:
+  """Builds (or loads from the kernel cache) the MuJoCo Warp modules a tick needs on all host
+  cores at once, before the first tick would build them one after another: most of a bare
+  machine's cold start (benchmarks/RESULTS.md, issue 29). `modules`: names (default
+  `STEP_MODULES`), or None for every module of MuJoCo Warp. Kernels MuJoCo Warp makes per
+  model are still built on first use."""
   import warp
-  from mujoco.mjx import third_party
+  from mujoco.mjx import third_party, warp as _  # noqa: F401  Imports the modules to load.
+  cores = os.cpu_count() or 1
   try:
-    warp.load_module(f"{third_party.__name__}.mujoco_warp", device=device, recursive=True,
-                     max_workers=os.cpu_count() or 1)
+    if modules is None:
+      warp.load_module(f"{third_party.__name__}.mujoco_warp", device=device, recursive=True,
+                       max_workers=cores)
+    else:
+      warp.force_load(device=device, modules=[warp.get_module(m) for m in modules],
+                      max_workers=cores)
   except Exception as e:  # noqa: BLE001  A speed-up only: first use builds them as ever.
     print(f"warning: preloading Warp kernels failed ({type(e).__name__}: {e}); they are "
           "built on first use", file=sys.stderr)
