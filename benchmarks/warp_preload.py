@@ -67,11 +67,13 @@ def main() -> None:
   p = cli.Parser()
   p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
   p.add_argument("--worlds", type=common.positive_int, default=2)
+  p.add_argument("--modes", nargs="+", choices=("lazy", "preload", "preload_all"),
+                 default=["lazy", "preload", "preload_all"], help="rows, in this order")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   rows = []
-  for mode in ("lazy", "preload", "preload_all"):
+  for mode in a.modes:
     rows.append(one(mode, a.device, a.worlds))
     print(rows[-1], flush=True)
   if a.results:
