@@ -18,7 +18,7 @@ from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import backends, mjx_backend, spec, task
+from mjx_flipper import backends, mjx_worlds, spec, task
 from mjx_flipper.agents import tabular
 
 
@@ -104,7 +104,7 @@ def main() -> None:
   p.add_argument("--threads", type=common.positive_int, default=None)
   p.add_argument("--physics-impl", nargs="+", choices=cli.PHYSICS_IMPLS, default=["auto"],
                  help="mjx backend: the MJX implementations to time, side by side")
-  p.add_argument("--graph-mode", nargs="+", choices=mjx_backend.GRAPH_MODES, default=[None],
+  p.add_argument("--graph-mode", nargs="+", choices=mjx_worlds.GRAPH_MODES, default=[None],
                  help="warp: MJX-Warp's graph modes to time, side by side (default MJX's)")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))

@@ -16,8 +16,8 @@ def pick_impl(backend: str, impl: str | None) -> str | None:
   """The MJX implementation a run uses (None for the cpu backend)."""
   if backend != "mjx":
     return None
-  from mjx_flipper import mjx_backend
-  return mjx_backend.default_impl() if impl in (None, "auto") else impl
+  from mjx_flipper import mjx_worlds
+  return mjx_worlds.default_impl() if impl in (None, "auto") else impl
 
 
 def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None,

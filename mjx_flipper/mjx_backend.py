@@ -15,10 +15,6 @@ from mujoco import mjx
 
 from mjx_flipper import agents, distributed, measure, mjx_worlds, randomize, task, train_tick
 
-# The worlds' choices, named where the backends are picked.
-IMPLS, GRAPH_MODES, default_impl = mjx_worlds.IMPLS, mjx_worlds.GRAPH_MODES, mjx_worlds.default_impl
-
-
 class Carry(NamedTuple):
   train: train_tick.TrainState
   env: task.EnvState
@@ -35,11 +31,11 @@ class MjxBackend:
                impl: str | None = None, graph_mode: str | None = None, agent=None):
     """`agent`: an agent of `mjx_flipper.agents` (default `agents.make()`, the paper's).
     `devices`: how many of JAX's devices share the envs (default all; 1: no sharding).
-    `impl`: `warp` or `jax` (default `default_impl()`). `graph_mode`: one of `GRAPH_MODES`
-    (warp only)."""
+    `impl`: `warp` or `jax` (default `mjx_worlds.default_impl()`). `graph_mode`: one of
+    `mjx_worlds.GRAPH_MODES` (warp only)."""
     self.cfg, self.n = cfg, num_envs
     self.agent = agent if agent is not None else agents.make()
-    self.impl = impl or default_impl()  # Checked by `mjx_worlds.Worlds`, with graph_mode.
+    self.impl = impl or mjx_worlds.default_impl()  # Checked by `mjx_worlds.Worlds`, with graph_mode.
     devs = jax.devices()[:devices] if devices else jax.devices()
     if devices and len(devs) < devices:
       raise ValueError(f"--devices {devices}: JAX sees only {len(devs)} devices")
