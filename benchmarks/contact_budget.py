@@ -4,7 +4,7 @@ buffers (`mjx_worlds.NACON_PER_WORLD`, `NJMAX`; issue 29).
   python benchmarks/contact_budget.py --per-cell 2 --results benchmarks/RESULTS.md
 
 C MuJoCo (the same model and collision pairs as MJX) steps the robot over held-out terrains of
-every family (`--families`; default the suite's and gaps, ramps, rubble) with flippers held at
+every family (`--families`; default the suite's and gaps, ramps, rubble, blocks) with flippers held at
 each of `--poses` for a whole episode, and records after every physics step the contacts
 (`ncon`) and constraint rows (`nefc`: 4 per contact of the pyramidal cone, plus joint limits).
 Warp drops contacts past its pool and rows past `njmax` without a word (the warnings are off
@@ -54,7 +54,7 @@ def main() -> None:
   p.add_argument("--per-cell", type=common.positive_int, default=2,
                  help="held-out terrains per (family, direction) cell")
   p.add_argument("--families", nargs="+", choices=families.names(),
-                 default=[*heldout.SUITE_FAMILIES, "gaps", "ramps", "rubble"])
+                 default=[*heldout.SUITE_FAMILIES, "gaps", "ramps", "rubble", "blocks"])
   p.add_argument("--poses", nargs="+", default=list(POSES))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()

@@ -63,11 +63,11 @@ def physics_only(backend, carry, ticks) -> float:
   """Seconds per tick of the MJX physics alone (same worlds, flippers held)."""
   worlds = backend.worlds
   ctrl = worlds.ctrl(carry.env)
-  quat = worlds.step_quat(carry.env.stair)
+  shape = worlds.step_shape(carry.env.stair)
 
   @jax.jit
   def run(data):
-    return jax.lax.fori_loop(0, ticks, lambda _, d: worlds.step(carry.geom_pos, d, ctrl, quat),
+    return jax.lax.fori_loop(0, ticks, lambda _, d: worlds.step(carry.geom_pos, d, ctrl, shape),
                              data)
   _, steady, _ = _time(run, carry.data)
   return steady / ticks

@@ -80,7 +80,7 @@ class Env:
     stair = randomize.sample_stairs(self.cfg, key, 1, episodes)
     geom_pos = self.worlds.geom_pos(stair)
     data = self.worlds.forward(geom_pos, self.worlds.fresh_data(stair),
-                               self.worlds.step_quat(stair))  # Sensors at the start.
+                               self.worlds.step_shape(stair))  # Sensors at the start.
     meas, _ = self._measure(data)
     ts = task.init_env_state(stair, meas.pos)
     no = jnp.zeros((1,), bool)
@@ -118,7 +118,7 @@ class Env:
     def one_tick(carry):
       data, ts, _, ticks = carry
       data = self.worlds.step(state.geom_pos, data, self.worlds.ctrl(ts),
-                              self.worlds.step_quat(ts.stair))
+                              self.worlds.step_shape(ts.stair))
       meas, finite = self._measure(data)
       ts, tr = task.tick(cfg, ts, meas, finite)
       return data, ts, tr, ticks + 1

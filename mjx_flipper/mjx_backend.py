@@ -66,7 +66,7 @@ class MjxBackend:
   # -- one tick -----------------------------------------------------------------------------
   def _tick(self, carry: Carry, _):
     w = self.worlds
-    data = w.step(carry.geom_pos, carry.data, w.ctrl(carry.env), w.step_quat(carry.env.stair))
+    data = w.step(carry.geom_pos, carry.data, w.ctrl(carry.env), w.step_shape(carry.env.stair))
     finite = measure.healthy(data.qpos, data.qvel)
     meas = measure.from_sensordata(data.sensordata, self.ids)
     train, env, episodes, reset = train_tick.tick(self.cfg, self.agent, carry.train, carry.env,

@@ -4,10 +4,12 @@ share. Nothing here learns or keeps episodes.
 
   worlds = mjx_worlds.Worlds(cfg, n)                   # impl "warp" on a GPU, "jax" on a CPU
   geom_pos, data = worlds.geom_pos(stair), worlds.fresh_data(stair)   # stair: task.Stairs (n,)
-  data = worlds.step(geom_pos, data, worlds.flipper_ctrl(front_deg, rear_deg))  # one tick
+  data = worlds.step(geom_pos, data, worlds.flipper_ctrl(front_deg, rear_deg),
+                     worlds.step_shape(stair))                        # one tick
 
 Each world's terrain is its own `geom_pos` rows (`randomize.stair_model`; and `geom_quat`
-where the terrain turns boxes), so one compiled model serves every terrain.
+where the terrain turns boxes, `geom_size` where it sizes them: `step_shape`), so one
+compiled model serves every terrain.
 
 Two implementations of MJX step the worlds (`IMPLS`):
   * `warp` (MJX-Warp, MuJoCo Warp's kernels behind JAX): moves the tracks' surfaces natively,
@@ -131,6 +133,7 @@ class Worlds:
                        f"{' or '.join(GRAPH_MODES)}")
     self.model = world.build_model(cfg.world)
     self.turns_boxes = randomize.turns_boxes(cfg.terrain)
+    self.sizes_boxes = randomize.sizes_boxes(cfg.terrain)
     self.ids = world.Ids.of(self.model)
     self.model.geom_surfacevel[self.ids.track_geoms] = world.track_surfacevel(
         cfg.speed, 0.0, cfg.world.robot)
@@ -193,9 +196,18 @@ class Worlds:
     q = jnp.broadcast_to(self.mx.geom_quat, (stair.rise.shape[0],) + self.mx.geom_quat.shape)
     return q.at[:, self.ids.box_geoms].set(quats.astype(q.dtype))
 
-  def step_quat(self, stair: task.Stairs):
-    """The `geom_quat` argument of `step` for worlds on `stair` (None under Warp)."""
-    return self.geom_quat(stair) if self.impl == "jax" else None
+  def step_shape(self, stair: task.Stairs) -> dict:
+    """The per-world model fields besides `geom_pos` that `step` batches for worlds on
+    `stair`: `geom_quat` where the terrain turns boxes (MJX-JAX only: Warp reads orientations
+    from `fresh_data`'s `geom_xmat`), `geom_size` and its bounds where it sizes them (both
+    impls: collisions and rays read sizes from the model)."""
+    shape = {}
+    if self.impl == "jax" and self.turns_boxes:
+      shape["geom_quat"] = self.geom_quat(stair)
+    if self.sizes_boxes:
+      shape.update(randomize.size_fields(self.mx, self.ids.box_geoms, randomize.box_sizes(
+          stair, self.cfg.world.n_boxes)))
+    return shape
 
   def fresh_data(self, stair: task.Stairs) -> mjx.Data:
     """Start states (batched, n) of the worlds on `stair`: all of them, or one device's
@@ -228,12 +240,16 @@ class Worlds:
     return jax.tree_util.tree_map_with_path(pick, fresh, data)
 
   def check_kinds(self, stair: task.Stairs) -> None:
-    """Refuses given terrains with turned boxes (ramps, rubble) in worlds built for a
-    training terrain without any: they do not batch orientations."""
-    turned = np.isin(np.asarray(stair.kind), (shapes.RAMP, shapes.RUBBLE))
-    if turned.any() and not self.turns_boxes:
-      raise ValueError("ramps and rubble need a backend whose EnvConfig.terrain holds them "
-                       "(randomize.turns_boxes)")
+    """Refuses given terrains with turned boxes (ramps, rubble, blocks) or sized ones
+    (blocks) in worlds built for a training terrain without any: they do not batch
+    orientations or sizes."""
+    kinds = {shapes.KINDS[k] for k in np.unique(np.asarray(stair.kind))}
+    if kinds & set(randomize.TURNED_KINDS) and not self.turns_boxes:
+      raise ValueError("ramps, rubble and blocks need a backend whose EnvConfig.terrain "
+                       "holds them (randomize.turns_boxes)")
+    if kinds & set(shapes.SIZED_KINDS) and not self.sizes_boxes:
+      raise ValueError("blocks need a backend whose EnvConfig.terrain holds them "
+                       "(randomize.sizes_boxes)")
 
   # -- controls and one control tick ----------------------------------------------------------
   def flipper_ctrl(self, front_deg, rear_deg):
@@ -247,12 +263,12 @@ class Worlds:
     """Actuator controls (n, nu) from each env's flipper targets (front, rear pairs)."""
     return self.flipper_ctrl(*task.flipper_targets(env))
 
-  def step(self, geom_pos, data: mjx.Data, ctrl, geom_quat=None,
+  def step(self, geom_pos, data: mjx.Data, ctrl, shape: dict | None = None,
            sensors_every_substep: bool = False) -> mjx.Data:
     """One control tick: every world `substeps` MJX steps on its own terrain (`geom_pos` (n,
-    ngeom, 3), and `geom_quat` (n, ngeom, 4) where it turns boxes: `step_quat`) under `ctrl`
+    ngeom, 3), and the fields of `step_shape` where it turns or sizes boxes) under `ctrl`
     (n, nu)."""
-    model, in_axes = randomize.stair_model(self.mx, geom_pos, geom_quat)
+    model, in_axes = randomize.stair_model(self.mx, geom_pos, shape)
 
     def one_world(m, d, c):
       return step_tick(m, d.replace(ctrl=c), self.cfg.substeps, sensors_every_substep,
@@ -260,9 +276,9 @@ class Worlds:
 
     return jax.vmap(one_world, in_axes=(in_axes, 0, 0))(model, data, ctrl)
 
-  def forward(self, geom_pos, data: mjx.Data, geom_quat=None) -> mjx.Data:
+  def forward(self, geom_pos, data: mjx.Data, shape: dict | None = None) -> mjx.Data:
     """Every world's sensors and derived quantities at its state, with no motion."""
-    model, in_axes = randomize.stair_model(self.mx, geom_pos, geom_quat)
+    model, in_axes = randomize.stair_model(self.mx, geom_pos, shape)
     return jax.vmap(mjx.forward, in_axes=(in_axes, 0))(model, data)
 
   # -- fixed-pose rollouts (parity with C MuJoCo, baselines) ---------------------------------
@@ -275,14 +291,14 @@ class Worlds:
     rear = jnp.broadcast_to(jnp.asarray(rear_deg, jnp.float32), (self.n,))
     ctrl = self.flipper_ctrl(front, rear)
     self.check_kinds(stair)
-    geom_pos, geom_quat = self.geom_pos(stair), self.step_quat(stair)
+    geom_pos, shape = self.geom_pos(stair), self.step_shape(stair)
 
     @jax.jit
     def run(data):
-      start = self.forward(geom_pos, data, geom_quat)
+      start = self.forward(geom_pos, data, shape)
 
       def tick(d, _):
-        d = self.step(geom_pos, d, ctrl, geom_quat)
+        d = self.step(geom_pos, d, ctrl, shape)
         return d, d.sensordata
 
       _, trace = jax.lax.scan(tick, data, None, length=n_ticks)

@@ -1,9 +1,9 @@
 """Randomized worlds: which stair each env gets, and the batched MJX model that holds them.
 
 `sample_stairs` draws the terrain's geometry and the schedule's direction (Table I blocks,
-mixed, or one direction); `box_poses` turns terrains into box positions and orientations;
-`stair_model` makes one MJX model with a per-env `geom_pos` (and `geom_quat`) and the vmap
-`in_axes` that batch it, so one compiled model serves every terrain. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
+mixed, or one direction); `box_poses` / `box_sizes` turn terrains into box positions,
+orientations and sizes; `stair_model` makes one MJX model with a per-env `geom_pos` (and
+`geom_quat`, `geom_size` where the terrain needs them) and the vmap `in_axes` that batch it, so one compiled model serves every terrain. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
 into the same per-env arrays.
 """
 
@@ -127,6 +127,12 @@ def box_centers(stair: task.Stairs, n_boxes: int):
   return box_poses(stair, n_boxes)[0]
 
 
+def box_sizes(stair: task.Stairs, n_boxes: int):
+  """Box half sizes (n, n_boxes, 3) of each env's terrain, as `Stair.box_sizes`."""
+  return shapes.box_sizes(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
+                          stair.direction, stair.seed, n_boxes)
+
+
 def quat_to_mat(q):
   """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), MuJoCo's (w, x, y, z)."""
   w, x, y, z = (q[..., i] for i in range(4))
@@ -136,19 +142,50 @@ def quat_to_mat(q):
       jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
-def turns_boxes(terrain: str) -> bool:
-  """Whether a training terrain holds boxes that are not upright (ramps, rubble): only then
-  do the MJX worlds batch `geom_quat` (a stair-only run compiles what it always did)."""
+TURNED_KINDS = ("ramp", "rubble", "blocks")  # Kinds with boxes that are not upright.
+
+
+def _kinds(terrain: str) -> set[str]:
   if terrain not in families.names():
-    return False
+    return {"stair"}
   members = tuple(families.MIX) if terrain == "mix" else (terrain,)
-  return any(families.FAMILIES[m].kind in ("ramp", "rubble") for m in members)
+  return {families.FAMILIES[m].kind for m in members}
 
 
-def stair_model(mx, geom_pos, geom_quat=None):
-  """The batched MJX model for per-env `geom_pos` (n, ngeom, 3) (and `geom_quat` (n, ngeom,
-  4), where a terrain turns its boxes) and its vmap `in_axes`."""
-  batched = {"geom_pos": geom_pos} if geom_quat is None else {"geom_pos": geom_pos,
-                                                              "geom_quat": geom_quat}
+def turns_boxes(terrain: str) -> bool:
+  """Whether a training terrain holds boxes that are not upright (ramps, rubble, blocks):
+  only then do the MJX worlds batch `geom_quat` (a stair-only run compiles what it always
+  did)."""
+  return bool(_kinds(terrain) & set(TURNED_KINDS))
+
+
+def sizes_boxes(terrain: str) -> bool:
+  """Whether a training terrain holds boxes of their own size (blocks): only then do the MJX
+  worlds batch `geom_size` (with its bounds)."""
+  return bool(_kinds(terrain) & set(shapes.SIZED_KINDS))
+
+
+def size_fields(mx, box_geoms, sizes):
+  """The batched model fields (n, ngeom, ...) of boxes of half sizes `sizes` (n, n_boxes, 3):
+  `geom_size` and the bounds collision culls with (`geom_rbound`, the bounding sphere's
+  radius, and `geom_aabb`, the local box: centre 0, half sizes), in `mx`'s layouts (MJX-JAX
+  keeps an aabb as (ngeom, 6), MJX-Warp as (ngeom, 2, 3)), as C MuJoCo compiles them."""
+  n = sizes.shape[0]
+  sizes = sizes.astype(mx.geom_size.dtype)
+  wide = lambda x: jnp.broadcast_to(x, (n,) + x.shape)
+  aabb = jnp.concatenate([jnp.zeros_like(sizes), sizes], -1)
+  return {
+      "geom_size": wide(mx.geom_size).at[:, box_geoms].set(sizes),
+      "geom_rbound": wide(mx.geom_rbound).at[:, box_geoms].set(jnp.linalg.norm(sizes, axis=-1)),
+      "geom_aabb": wide(mx.geom_aabb).at[:, box_geoms].set(
+          aabb.reshape((n, len(box_geoms)) + mx.geom_aabb.shape[1:])),
+  }
+
+
+def stair_model(mx, geom_pos, shape=None):
+  """The batched MJX model for per-env `geom_pos` (n, ngeom, 3) and any other per-env fields
+  in `shape` (`geom_quat` (n, ngeom, 4) where a terrain turns its boxes, `size_fields` where
+  it sizes them), and its vmap `in_axes`."""
+  batched = {"geom_pos": geom_pos, **(shape or {})}
   in_axes = jax.tree.map(lambda _: None, mx).tree_replace({k: 0 for k in batched})
   return mx.tree_replace(batched), in_axes

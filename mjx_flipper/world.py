@@ -126,9 +126,10 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
   if stair.n_boxes != cfg.n_boxes:
     raise ValueError(f"stair has {stair.n_boxes} boxes, world has {cfg.n_boxes}")
   spec = build_spec(cfg)
-  for i, (pos, quat) in enumerate(zip(stair.box_centers(), stair.box_quats())):
-    spec.geom(box_name(i)).pos = pos
-    spec.geom(box_name(i)).quat = quat
+  for i, (pos, quat, size) in enumerate(zip(stair.box_centers(), stair.box_quats(),
+                                            stair.box_sizes())):
+    geom = spec.geom(box_name(i))
+    geom.pos, geom.quat, geom.size = pos, quat, size
   return spec.compile()
 
 

@@ -1,8 +1,8 @@
 """Terrain families: the distributions of stairs that train and evaluate a table.
 
 Every family is a distribution over terrains of one kind (`terrains.shapes`: stairs, gaps,
-ramps, rubble; steps, rise, tread, direction), so one compiled world serves them all: only the
-boxes' positions and orientations change. A rescue robot
+ramps, rubble, blocks; steps, rise, tread, direction), so one compiled world serves them all:
+only the boxes' positions, orientations and (blocks) sizes change. A rescue robot
 meets kerbs, single ledges, building stairs and drop-offs; the paper trained and evaluated on
 its `random` stairs, kept for the reproduction.
 
@@ -21,6 +21,9 @@ its `random` stairs, kept for the reproduction.
   ramps     a slope of 10-35 deg, 0.30-0.50 m high, up to a landing or down from one
   rubble    4-8 ridges across the lane, 0.03 m to 0.08-0.15 m high, 0.35-0.70 m apart
             (45 deg faces; forward only)
+  blocks    4-8 loose blocks, each 0.03 m to 0.10-0.15 m high and 0.10-0.40 m long and wide,
+            off the centre line by up to 0.30 m and turned up to 30 deg, 0.35-0.70 m apart
+            (the issue's random boxes: each world sizes its own; forward only)
 
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
 A new family is one `register` call (`register("ramps-ish", Family(...))`, from a script or a
@@ -66,6 +69,7 @@ FAMILIES: dict[str, Family] = {
     "gaps": Family((1, 1), (0.25, 0.35), (0.10, 0.40), ("climb",), kind="gap"),
     "ramps": Family((1, 1), (0.30, 0.50), (0.0, 0.0), kind="ramp", slope_deg=(10.0, 35.0)),
     "rubble": Family((4, 8), (0.08, 0.15), (0.35, 0.70), ("climb",), kind="rubble"),
+    "blocks": Family((4, 8), (0.10, 0.15), (0.35, 0.70), ("climb",), kind="blocks"),
 }
 # The deployable mix, close to the held-out suite's nine (family, direction) cells (steps 1,
 # ledges 1, drops 1, kerbs 2, building 2, random 2), with drops and random weighted down

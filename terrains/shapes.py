@@ -1,9 +1,10 @@
-"""Terrain kinds as box poses: one formula for NumPy (C MuJoCo worlds) and JAX (MJX worlds).
+"""Terrain kinds as boxes: one formula for NumPy (C MuJoCo worlds) and JAX (MJX worlds).
 
-Every terrain is the same set of equally sized boxes (`BOX_LENGTH` x `BOX_WIDTH` x
-`BOX_HEIGHT`) placed and turned differently, so one compiled model serves every kind: only
-each box's position and orientation are per-world data. A terrain is five numbers per world
-(kind, count, rise, tread, direction) and a seed:
+Every terrain is the same set of boxes placed, turned and (for `blocks`) sized differently, so
+one compiled model serves every kind: each box's position, orientation and size are per-world
+data. The stair, gap, ramp and rubble kinds keep the model's box (`BOX_LENGTH` x `BOX_WIDTH` x
+`BOX_HEIGHT`). A terrain is five numbers per world (kind, count, rise, tread, direction) and a
+seed:
 
   stair   `count` steps of `rise` / `tread`, up or down (`stairs.stairs`)
   gap     a ditch `tread` m wide and `rise` m deep between two platforms: the robot starts
@@ -14,9 +15,14 @@ each box's position and orientation are per-world data. A terrain is five number
           with its top edge 0.03 m to `rise` m high (45 deg faces), spaced `tread` m apart with
           a jitter of +-20 %; heights and jitter come from `seed` (a hash both sides compute
           alike, bit for bit)
+  blocks  `count` loose blocks on the floor (broken masonry: bricks, concrete blocks), each of
+          its own size: 0.03 m to `rise` m high, 0.10-0.40 m long and wide, its centre up to
+          0.30 m left or right of the lane's centre line (under one track, both, or the belly)
+          and turned up to 30 deg about the vertical, one every `tread` m (+-20 %); all from
+          `seed`
 
 `box_poses(xp, ...)` gives centres (..., n_boxes, 3) and quaternions (..., n_boxes, 4),
-`start_height` the start landing, `last_edge` the x the goal is measured from, with `xp`
+`box_sizes` half sizes (..., n_boxes, 3), `start_height` the start landing, `last_edge` the x the goal is measured from, with `xp`
 NumPy or jax.numpy and every argument an array of the same leading shape.
 """
 
@@ -31,10 +37,18 @@ BOX_HEIGHT = 3.0  # Reaches below the floor for every top height used here (<= 2
 # every contact and every rangefinder's reach.
 PARKED_BOX = (-100.0, 0.0, -10.0 - BOX_HEIGHT / 2)
 
-KINDS = ("stair", "gap", "ramp", "rubble")
-STAIR, GAP, RAMP, RUBBLE = range(len(KINDS))
-RUBBLE_MIN_HEIGHT = 0.03  # m: the lowest ridge (the issue's rubble: 0.03-0.15 m).
-RUBBLE_JITTER = 0.2  # Ridge spacing varies by +- this share of `tread`.
+KINDS = ("stair", "gap", "ramp", "rubble", "blocks")
+STAIR, GAP, RAMP, RUBBLE, BLOCKS = range(len(KINDS))
+SIZED_KINDS = ("blocks",)  # Kinds whose boxes are not the model's: MJX batches their sizes.
+RUBBLE_MIN_HEIGHT = 0.03  # m: the lowest ridge or block (the issue's rubble: 0.03-0.15 m).
+RUBBLE_JITTER = 0.2  # Ridge / block spacing varies by +- this share of `tread`.
+# Loose blocks span a brick's width (0.10 m; a UK brick is 0.215 x 0.1025 x 0.065 m) to a
+# concrete block's length (0.44 m) in plan; their centres stay within 0.30 m of the centre
+# line, so every block is under a track (centres at +-0.20 m) or the belly between them.
+BLOCK_PLAN = (0.10, 0.40)  # m: each side of a block's footprint, uniform.
+BLOCK_LANE = 0.30  # m: |y| of a block's centre, at most.
+BLOCK_YAW = math.radians(30.0)  # A block is turned about z by up to this, either way.
+BLOCK_START = 0.2  # m: the first block's centre past x = 0, where every terrain begins.
 
 _L, _H = BOX_LENGTH / 2, BOX_HEIGHT / 2  # Half sizes along x and z.
 # A box turned +45 deg about y has its top edge at local corner (-L, +H): that corner sits at
@@ -66,6 +80,19 @@ def _rubble(xp, count, rise, tread, seed, box):
   return x, height
 
 
+def _blocks(xp, count, rise, tread, seed, box):
+  """Loose blocks (..., n_boxes): centre x, y, height, half length, half width, yaw."""
+  s = seed[..., None]
+  u = lambda k: unit_hash(xp, s, 16 * box + k)  # Own stream indices: not rubble's.
+  height = RUBBLE_MIN_HEIGHT + u(0) * (rise[..., None] - RUBBLE_MIN_HEIGHT)
+  jitter = xp.where(box > 0, (u(1) - 0.5) * 2 * RUBBLE_JITTER, 0.0)
+  x = BLOCK_START + (box + jitter) * tread[..., None]
+  side = lambda k: (BLOCK_PLAN[0] + u(k) * (BLOCK_PLAN[1] - BLOCK_PLAN[0])) / 2
+  y = (u(4) - 0.5) * 2 * BLOCK_LANE
+  yaw = (u(5) - 0.5) * 2 * BLOCK_YAW
+  return x, y, height, side(2), side(3), yaw
+
+
 def start_height(xp, kind, count, rise, tread, direction):
   """Height of the start landing (...,), m."""
   descend = direction == 1
@@ -79,8 +106,12 @@ def last_edge(xp, kind, count, rise, tread, direction, seed):
   platform's edge, the ramp's top or foot, the last ridge."""
   box = xp.asarray(count) - 1
   ridge_x, _ = _rubble(xp, count, rise, tread, seed, box[..., None])
+  # A block's far end: its centre plus its footprint's reach along x, turned.
+  bx, _, _, hl, hw, yaw = _blocks(xp, count, rise, tread, seed, box[..., None])
+  block_x = (bx + xp.abs(xp.cos(yaw)) * hl + xp.abs(xp.sin(yaw)) * hw)[..., 0]
   return xp.where(kind == STAIR, box * tread,
-                  xp.where(kind == RUBBLE, ridge_x[..., 0], tread))
+                  xp.where(kind == RUBBLE, ridge_x[..., 0],
+                           xp.where(kind == BLOCKS, block_x, tread)))
 
 
 def box_poses(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
@@ -119,11 +150,17 @@ def box_poses(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
   ridge_x, ridge_z = _rubble(xp, count, rise[..., 0], tread[..., 0], seed, box)
   rubble = (ridge_x - _RIDGE_DX, ridge_z - _RIDGE_DZ, box < count)
 
+  # blocks: standing on the floor, each its own height (`box_sizes`).
+  block_x, block_y, block_h, _, _, yaw = _blocks(xp, count, rise[..., 0], tread[..., 0], seed,
+                                                 box)
+  blocks = (block_x, block_h / 2, box < count)
+
   x, z, used = stair
-  for k, (kx, kz, ku) in ((GAP, gap), (RAMP, ramp), (RUBBLE, rubble)):
+  for k, (kx, kz, ku) in ((GAP, gap), (RAMP, ramp), (RUBBLE, rubble), (BLOCKS, blocks)):
     x, z, used = (xp.where(kind == k, a, b) for a, b in ((kx, x), (kz, z), (ku, used)))
+  y = xp.where(kind == BLOCKS, block_y, zero)
   parked = xp.asarray(PARKED_BOX, xp.float32)
-  centers = xp.stack([x, zero, z], axis=-1).astype(xp.float32)
+  centers = xp.stack([x, y, z], axis=-1).astype(xp.float32)
   centers = xp.where(used[..., None], centers, parked)
 
   half = theta / 2  # The slope turns about -y on a climb (nose up along +x), +y on a descent.
@@ -131,9 +168,24 @@ def box_poses(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
                     xp.where(climb, -1.0, 1.0) * xp.sin(half) + zero, zero], -1)
   ridge_q = xp.asarray(_RIDGE_QUAT, xp.float32) + xp.zeros_like(ramp_q)
   identity = xp.asarray((1.0, 0.0, 0.0, 0.0), xp.float32) + xp.zeros_like(ramp_q)
+  block_q = xp.stack([xp.cos(yaw / 2) + zero, zero, zero, xp.sin(yaw / 2) + zero], -1)
   quats = xp.where(((kind == RAMP) & (box == 0))[..., None], ramp_q,
-                   xp.where((kind == RUBBLE)[..., None], ridge_q, identity))
+                   xp.where((kind == RUBBLE)[..., None], ridge_q,
+                            xp.where(((kind == BLOCKS) & used)[..., None], block_q, identity)))
   return centers, quats.astype(xp.float32)
+
+
+def box_sizes(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
+  """Half sizes (..., n_boxes, 3) of a terrain's boxes: the model's box (`BOX_LENGTH` / 2,
+  ...) but for the blocks a `blocks` terrain stands up (its parked ones keep the model's)."""
+  kind, count = (xp.asarray(a)[..., None] for a in (kind, count))
+  rise, tread = (xp.asarray(a, xp.float32) for a in (rise, tread))
+  box = xp.arange(n_boxes)
+  _, _, height, half_l, half_w, _ = _blocks(xp, count[..., 0], rise, tread, xp.asarray(seed),
+                                            box)
+  block = xp.stack([half_l, half_w, height / 2], axis=-1)
+  model = xp.asarray((_L, BOX_WIDTH / 2, _H), xp.float32) + xp.zeros_like(block)
+  return xp.where(((kind == BLOCKS) & (box < count))[..., None], block, model).astype(xp.float32)
 
 
 def height_at(xp, kind, count, rise, tread, direction, seed, x):
@@ -149,4 +201,11 @@ def height_at(xp, kind, count, rise, tread, direction, seed, x):
     rx, rz = _rubble(xp, xp.asarray(count), xp.asarray(rise, xp.float32),
                      xp.asarray(tread, xp.float32), xp.asarray(seed), box)
     return xp.max(xp.maximum(rz - xp.abs(x[..., None] - rx), 0.0), axis=-1)
+  if kind == BLOCKS:  # Along the lane's centre line (y = 0).
+    box = xp.arange(count)
+    bx, by, h, hl, hw, yaw = _blocks(xp, xp.asarray(count), xp.asarray(rise, xp.float32),
+                                     xp.asarray(tread, xp.float32), xp.asarray(seed), box)
+    dx, dy = x[..., None] - bx, -by
+    u, v = xp.cos(yaw) * dx + xp.sin(yaw) * dy, -xp.sin(yaw) * dx + xp.cos(yaw) * dy
+    return xp.max(xp.where((xp.abs(u) <= hl) & (xp.abs(v) <= hw), h, 0.0), axis=-1)
   raise ValueError(f"height_at: kind {kind} is a stair (use Stair.height_at)")

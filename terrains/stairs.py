@@ -57,8 +57,8 @@ class Stair:
   direction: Direction
   rise: float = 0.0
   tread: float = 0.0
-  # Another terrain kind (`terrains.shapes`: gap, ramp, rubble) placed by the same boxes:
-  # `count` its steps / ridges, `seed` its rubble; `edges` / `tops` are then unused zeros.
+  # Another terrain kind (`terrains.shapes`: gap, ramp, rubble, blocks) made of the same
+  # boxes: `count` its steps / ridges / blocks, `seed` its rubble or blocks; `edges` / `tops` are then unused zeros.
   kind: str = "stair"
   count: int = 0
   seed: int = 0
@@ -69,7 +69,7 @@ class Stair:
 
   @property
   def n_steps(self) -> int:
-    """Distinct steps (boxes past the last step repeat it); a ridge count for rubble, 1 for a
+    """Distinct steps (boxes past the last step repeat it); a ridge or block count, 1 for a
     gap or a ramp."""
     if self.kind != "stair":
       return self.count
@@ -106,6 +106,14 @@ class Stair:
     if self.kind == "stair":
       return np.tile([1.0, 0.0, 0.0, 0.0], (self.n_boxes, 1))
     return np.asarray(self._poses()[1], float)
+
+  def box_sizes(self) -> np.ndarray:
+    """Half sizes of the boxes (n_boxes, 3), for `geom_size`: the model's box but for loose
+    blocks (`terrains.shapes.box_sizes`)."""
+    if self.kind not in shapes.SIZED_KINDS:
+      return np.tile([BOX_LENGTH / 2, BOX_WIDTH / 2, BOX_HEIGHT / 2], (self.n_boxes, 1))
+    return np.asarray(self._shape(shapes.box_sizes, np.asarray([self.seed]), self.n_boxes)[0],
+                      float)
 
   def _poses(self):
     centers, quats = self._shape(shapes.box_poses, np.asarray([self.seed]), self.n_boxes)

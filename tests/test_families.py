@@ -74,20 +74,23 @@ def test_jax_box_centres_are_the_numpy_stairs():
     np.testing.assert_allclose(centers[i], s.box_centers(), atol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble"])
+@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble", "blocks"])
 def test_jax_box_poses_are_the_numpy_terrains_of_every_kind(name):
-  """The MJX worlds' boxes (positions and orientations) are the C worlds' (`shapes`, one
-  formula), and each sits where its kind says: the ridge tops, the ramp's slope, the gap."""
+  """The MJX worlds' boxes (positions, orientations and sizes) are the C worlds' (`shapes`,
+  one formula), and each sits where its kind says: the ridge tops, the ramp's slope, the gap,
+  the blocks on the floor."""
   from mjx_flipper import cpu_backend
   cfg = task.EnvConfig(terrain=name, schedule="mixed",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
   drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(5), 64, 0)
   centers, quats = (np.asarray(x) for x in randomize.box_poses(drawn, cfg.world.n_boxes))
+  sizes = np.asarray(randomize.box_sizes(drawn, cfg.world.n_boxes))
   for i in range(0, 64, 9):
     s = cpu_backend._stair(jax.device_get(drawn), i, cfg.world.n_boxes)
     assert s.kind == families.FAMILIES[name].kind
     np.testing.assert_allclose(centers[i], s.box_centers(), atol=2e-5)
     np.testing.assert_allclose(quats[i], s.box_quats(), atol=1e-6)
+    np.testing.assert_allclose(sizes[i], s.box_sizes(), atol=1e-6)
     x = np.linspace(-1.0, s.last_edge + 1.0, 50)
     h = s.height_at(x)
     assert 0.0 <= h.min() and h.max() <= s.rise + 1e-6
@@ -95,6 +98,45 @@ def test_jax_box_poses_are_the_numpy_terrains_of_every_kind(name):
       assert h[x < 0].min() == pytest.approx(s.rise) and h[(x > 0.01) & (x < s.tread - 0.01)].max() == 0
     if s.kind == "rubble":
       assert s.n_steps >= 4 and 0.03 <= h.max() <= s.rise + 1e-6
+    if s.kind == "blocks":  # Each block stands on the floor, its own size.
+      used = s.box_sizes()[:s.n_steps]
+      assert np.all(used[:, 2] * 2 >= 0.03 - 1e-6) and np.all(used[:, 2] * 2 <= s.rise + 1e-6)
+      assert np.all((used[:, :2] * 2 >= 0.10 - 1e-6) & (used[:, :2] * 2 <= 0.40 + 1e-6))
+      np.testing.assert_allclose(s.box_centers()[:s.n_steps, 2], used[:, 2], atol=1e-6)
+      assert len({tuple(np.round(u, 4)) for u in used}) == s.n_steps  # Sizes differ.
+      assert np.all(s.box_sizes()[s.n_steps:] == [2.0, 1.5, 1.5])  # Parked: the model's.
+
+
+def test_c_worlds_compile_each_block_with_its_size():
+  """A C world of blocks is compiled with each box's size, pose and bounds (what MJX batches
+  in `randomize.size_fields`): rays cast down the lane's centre line meet the heights
+  `height_at` gives, and the MJX fields equal the compiled model's."""
+  import mujoco
+  from mujoco import mjx
+
+  from mjx_flipper import mjx_worlds
+  s = families.sample("blocks", np.random.default_rng(0))  # Blocks across its centre line.
+  cfg = world.WorldConfig(n_boxes=s.n_boxes)
+  m = world.compile_with_stair(cfg, s)
+  d = mujoco.MjData(m)
+  d.qpos[0] = -20.0  # The robot out of the rays' way.
+  mujoco.mj_forward(m, d)
+  xs = np.linspace(-0.5, s.last_edge + 0.5, 300)
+  hit = [2.0 - mujoco.mj_ray(m, d, np.array([x, 0.0, 2.0]), np.array([0.0, 0.0, -1.0]), None,
+                             1, -1, np.array([-1], np.int32)) for x in xs]
+  np.testing.assert_allclose(hit, s.height_at(xs), atol=1e-4)
+  assert np.max(hit) > 0.03 and np.mean(np.asarray(hit) > 0) > 0.1  # Blocks on the line.
+  ids = world.Ids.of(m)
+  one = randomize.stairs_of([s])
+  for impl in mjx_worlds.IMPLS:
+    if impl == "warp":
+      pytest.importorskip("warp")
+    mx = mjx.put_model(world.build_model(cfg), impl=impl)
+    fields = randomize.size_fields(mx, ids.box_geoms, randomize.box_sizes(one, s.n_boxes))
+    np.testing.assert_allclose(fields["geom_size"][0], m.geom_size, atol=1e-6)
+    np.testing.assert_allclose(fields["geom_rbound"][0], m.geom_rbound, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(fields["geom_aabb"][0]).reshape(m.ngeom, 6),
+                               m.geom_aabb, atol=1e-6)
 
 
 def test_numpy_draws_and_catalog_names():
@@ -186,7 +228,7 @@ def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it(
   assert _ride(steep, 0.0, -40.0)[0] and not _ride(steep, 0.0, 0.0)[0]
 
 
-@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble"])
+@pytest.mark.parametrize("name", ["gaps", "ramps", "rubble", "blocks"])
 def test_every_new_family_trains_on_the_cpu_backend(name):
   from mjx_flipper import cpu_backend, spec, trainer
   cfg = task.EnvConfig(state=spec.TINY, terrain=name, schedule="mixed",
@@ -211,6 +253,9 @@ def test_the_drive_viewer_and_the_gym_env_open_the_new_families():
   m = cs.measurement()
   up = ramp.direction == "climb"
   assert cs.reached_goal(m) and (m.pos[2] > ramp.rise if up else m.pos[2] < ramp.rise)
+  blocks = drive.terrain("blocks")
+  cs, _ = drive.run_script(blocks, drive.parse_script("forward 30s"), sim.fixed(-20.0, 20.0))
+  assert blocks.kind == "blocks" and cs.reached_goal(cs.measurement())
   env = gymnasium.make("FlipperStairs-v0", terrain="gaps")
   obs, info = env.reset(seed=0)
   assert 0.10 <= info["stair_tread"] <= 0.40  # The ditch's width.

@@ -106,14 +106,21 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 
               ("rubble", 8, 0.20, 0.35, "climb", 1, -40.0, -40.0),
               ("rubble", 8, 0.20, 0.35, "climb", 1, 0.0, 0.0),
               ("ramp", 1, 0.45, 0.45, "descend", 0, 0.0, 0.0),
-              ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0)]
+              ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0),
+              # Loose blocks, each its own size (geom_size per world): passed in 12-13 s, or
+              # stuck at the first block (C: at x -0.10 / -0.30 m after 20 s and after 40 s).
+              ("blocks", 4, 0.1152, 0.4474, "climb", 1004882659, 0.0, 0.0),
+              ("blocks", 4, 0.1152, 0.4474, "climb", 1004882659, 40.0, -20.0),
+              ("blocks", 6, 0.1498, 0.6274, "climb", 1188626511, 0.0, 0.0),
+              ("blocks", 4, 0.1346, 0.4202, "climb", 413180457, 40.0, -20.0)]
 
 
 @pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
-def test_mjx_and_c_agree_on_gaps_ramps_and_rubble(impl):
-  """Turned and spaced boxes (`terrains.shapes`) are the same worlds in MJX as in C: every
-  outcome agrees, and the base heights after 2 s within 2 cm."""
-  cfg = task.EnvConfig(terrain="ramps", world=world.WorldConfig(n_boxes=8))
+def test_mjx_and_c_agree_on_gaps_ramps_rubble_and_blocks(impl):
+  """Turned, spaced and sized boxes (`terrains.shapes`) are the same worlds in MJX as in C:
+  every outcome agrees, the base heights after 2 s within 2 cm, and a robot stuck at a block
+  is stuck where C's is (a box of the model's size there would stop it elsewhere)."""
+  cfg = task.EnvConfig(terrain="blocks", world=world.WorldConfig(n_boxes=8))
   terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
   worlds = mjx_worlds.Worlds(cfg, len(terrains), impl=impl)
   trace = np.asarray(worlds.rollout_fixed(randomize.stairs_of(terrains),
@@ -129,6 +136,8 @@ def test_mjx_and_c_agree_on_gaps_ramps_and_rubble(impl):
     c_out.append(cs.reached_goal(cs.measurement()))
     assert reached == c_out[-1], p
     np.testing.assert_allclose(meas.pos[20, k, 2], tr.pos[20, 2], atol=0.02)
+    if p[0] == "blocks" and not reached:
+      np.testing.assert_allclose(meas.pos[-1, k, :2], tr.pos[-1, :2], atol=0.05)
   assert set(c_out) == {True, False}
 
 
