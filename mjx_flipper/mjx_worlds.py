@@ -173,16 +173,20 @@ class Worlds:
   # -- terrain and start state (stair: task.Stairs with a leading axis of n) ----------------
   def start_qpos(self, stair: task.Stairs):
     """qpos (n, nq) that sets each robot on its start landing (see `world.start_pose`)."""
-    start_h = task.start_height(stair)
+    start_h = self.terrain(stair).start_height
     base = world.start_pose(stairs_lib.stairs(1, 0.0, 0.3), self.cfg.world.robot)  # Flat.
     qpos = jnp.broadcast_to(jnp.asarray(self.model.qpos0, jnp.float32),
                             (stair.rise.shape[0], self.model.nq))
     qpos = qpos.at[:, :7].set(jnp.asarray(base, jnp.float32))
     return qpos.at[:, 2].add(start_h)
 
+  def terrain(self, stair: task.Stairs):
+    """Each world's `terrains.shapes.Terrain` (boxes (n, n_boxes, ...), start, goal edge)."""
+    return randomize.terrain_of(stair, self.cfg.world.n_boxes)
+
   def geom_pos(self, stair: task.Stairs):
     """Per-world geom positions (n, ngeom, 3): the model's, with each world's terrain boxes."""
-    boxes = randomize.box_centers(stair, self.cfg.world.n_boxes)
+    boxes = self.terrain(stair).box_pos
     pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
     return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
 
@@ -192,7 +196,7 @@ class Worlds:
     from `fresh_data`'s `geom_xmat` instead: pass None to its `step`."""
     if not self.turns_boxes:
       return None
-    quats = randomize.box_poses(stair, self.cfg.world.n_boxes)[1]
+    quats = self.terrain(stair).box_quat
     q = jnp.broadcast_to(self.mx.geom_quat, (stair.rise.shape[0],) + self.mx.geom_quat.shape)
     return q.at[:, self.ids.box_geoms].set(quats.astype(q.dtype))
 
@@ -205,8 +209,8 @@ class Worlds:
     if self.impl == "jax" and self.turns_boxes:
       shape["geom_quat"] = self.geom_quat(stair)
     if self.sizes_boxes:
-      shape.update(randomize.size_fields(self.mx, self.ids.box_geoms, randomize.box_sizes(
-          stair, self.cfg.world.n_boxes)))
+      shape.update(randomize.size_fields(self.mx, self.ids.box_geoms,
+                                         self.terrain(stair).box_size))
     return shape
 
   def fresh_data(self, stair: task.Stairs) -> mjx.Data:
@@ -222,7 +226,8 @@ class Worlds:
       return data.replace(qpos=self.start_qpos(stair))
     data = self.template.replace(qpos=self.start_qpos(stair))
     # World-body geoms are static under Warp: their poses are data, written here.
-    boxes, quats = randomize.box_poses(stair, self.cfg.world.n_boxes)
+    terrain = self.terrain(stair)
+    boxes, quats = terrain.box_pos, terrain.box_quat
     data = data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(
         boxes.astype(data.geom_xpos.dtype)))
     if not self.turns_boxes:

@@ -1,8 +1,8 @@
 """Randomized worlds: which stair each env gets, and the batched MJX model that holds them.
 
 `sample_stairs` draws the terrain's geometry and the schedule's direction (Table I blocks,
-mixed, or one direction); `box_poses` / `box_sizes` turn terrains into box positions,
-orientations and sizes; `stair_model` makes one MJX model with a per-env `geom_pos` (and
+mixed, or one direction); `terrain_of` turns them into `terrains.shapes.Terrain`s (box
+positions, orientations and sizes, start height, goal edge); `stair_model` makes one MJX model with a per-env `geom_pos` (and
 `geom_quat`, `geom_size` where the terrain needs them) and the vmap `in_axes` that batch it, so one compiled model serves every terrain. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
 into the same per-env arrays.
 """
@@ -115,22 +115,11 @@ def n_boxes_for(terrain: str) -> int:
   return max(stairs_lib.RANDOM_STEPS, terrain_steps(terrain, stairs_lib.RANDOM_STEPS)[0])
 
 
-def box_poses(stair: task.Stairs, n_boxes: int):
-  """Box centres (n, n_boxes, 3) and quaternions (n, n_boxes, 4) of each env's terrain, as
-  `terrains.stairs.Stair.box_centers` / `box_quats` (one formula: `terrains.shapes`)."""
-  return shapes.box_poses(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
-                          stair.direction, stair.seed, n_boxes)
-
-
-def box_centers(stair: task.Stairs, n_boxes: int):
-  """Box centres (n, n_boxes, 3): `box_poses`' first half."""
-  return box_poses(stair, n_boxes)[0]
-
-
-def box_sizes(stair: task.Stairs, n_boxes: int):
-  """Box half sizes (n, n_boxes, 3) of each env's terrain, as `Stair.box_sizes`."""
-  return shapes.box_sizes(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
-                          stair.direction, stair.seed, n_boxes)
+def terrain_of(stair: task.Stairs, n_boxes: int) -> shapes.Terrain:
+  """Each env's `Terrain` (boxes (n, n_boxes, ...), start height and last edge (n,)): the C
+  worlds' `Stair.terrain` of the same numbers (one formula: `terrains.shapes`)."""
+  return shapes.terrain(jnp, stair.kind, stair.n_steps, stair.rise, stair.tread,
+                        stair.direction, stair.seed, n_boxes)
 
 
 def quat_to_mat(q):

@@ -2,7 +2,7 @@
 
 The terrain is a floor plane plus `n_boxes` boxes (`terrains.stairs`, `terrains.shapes`); a
 terrain is put into MJX by writing the boxes' `geom_pos` / `geom_quat` per env
-(`randomize.box_poses`), never by recompiling; C MuJoCo compiles one model per terrain
+(`randomize.terrain_of`), never by recompiling; C MuJoCo compiles one model per terrain
 (`compile_with_stair`).
 """
 
@@ -126,8 +126,9 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
   if stair.n_boxes != cfg.n_boxes:
     raise ValueError(f"stair has {stair.n_boxes} boxes, world has {cfg.n_boxes}")
   spec = build_spec(cfg)
-  for i, (pos, quat, size) in enumerate(zip(stair.box_centers(), stair.box_quats(),
-                                            stair.box_sizes())):
+  terrain = stair.terrain()
+  for i, (pos, quat, size) in enumerate(zip(terrain.box_pos, terrain.box_quat,
+                                            terrain.box_size)):
     geom = spec.geom(box_name(i))
     geom.pos, geom.quat, geom.size = pos, quat, size
   return spec.compile()

@@ -43,18 +43,18 @@ def transform(points: np.ndarray, axes: str | None, translate) -> np.ndarray:
   return points + np.asarray(translate or (0.0, 0.0, 0.0))
 
 
-def default_terrain(seed: int = 0, range_noise: float | None = None) -> reconstruct.Terrain:
+def default_terrain(seed: int = 0, range_noise: float | None = None) -> reconstruct.Reconstruction:
   """The simulated VLP-16 scan of the 7-step stair, reconstructed."""
   sensor = scan.Vlp16() if range_noise is None else scan.Vlp16(range_noise=range_noise)
   return reconstruct.reconstruct(scan.simulate_scan(sensor=sensor, seed=seed))
 
 
 @functools.lru_cache(maxsize=1)
-def cached_default_terrain() -> reconstruct.Terrain:
+def cached_default_terrain() -> reconstruct.Reconstruction:
   return default_terrain()
 
 
-def load_terrain(cloud: Path | None, axes=None, translate=None) -> reconstruct.Terrain:
+def load_terrain(cloud: Path | None, axes=None, translate=None) -> reconstruct.Reconstruction:
   if cloud is None:
     return cached_default_terrain()
   return reconstruct.reconstruct(transform(cloud_io.read(cloud), axes, translate))
@@ -71,7 +71,7 @@ def boxes_spec(stair: stairs.Stair) -> mujoco.MjSpec:
   return spec
 
 
-def hfield_spec(t: reconstruct.Terrain) -> mujoco.MjSpec:
+def hfield_spec(t: reconstruct.Reconstruction) -> mujoco.MjSpec:
   spec = mujoco.MjSpec()
   ny, nx = t.grid.shape
   top = max(float(t.grid.max()), 1e-3)
@@ -83,7 +83,7 @@ def hfield_spec(t: reconstruct.Terrain) -> mujoco.MjSpec:
   return spec
 
 
-def plot(points, t: reconstruct.Terrain, path: Path) -> None:
+def plot(points, t: reconstruct.Reconstruction, path: Path) -> None:
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
@@ -131,7 +131,7 @@ def check_out(out: Path, overwrite: bool) -> None:
     raise OutputError(f"--out {out} holds a previous terrain; pass --overwrite to replace it")
 
 
-def write(out: Path, points: np.ndarray, t: reconstruct.Terrain, overwrite: bool = False) -> None:
+def write(out: Path, points: np.ndarray, t: reconstruct.Reconstruction, overwrite: bool = False) -> None:
   """Writes everything into a temporary sibling of `out`, then renames it into place.
 
   An existing `out` is replaced only when `check_out` allows it (an empty dir, or a previous

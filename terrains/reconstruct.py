@@ -40,7 +40,7 @@ class ReconstructConfig:
 
 
 @dataclasses.dataclass
-class Terrain:
+class Reconstruction:
   """A reconstructed stair: its box profile and the height grid it came from."""
 
   stair: stairs_lib.Stair  # climb direction, +x up the stair
@@ -147,7 +147,7 @@ def height_grid(points: np.ndarray, cfg: ReconstructConfig):
 
 
 def reconstruct(points: np.ndarray, cfg: ReconstructConfig = ReconstructConfig(),
-                n_boxes: int | None = None) -> Terrain:
+                n_boxes: int | None = None) -> Reconstruction:
   """A climbing stair (+x up, floor at z = 0) from points (N, 3) already in that frame."""
   band = working_points(points, cfg)
   if len(band) < cfg.min_level_points * 2:
@@ -174,7 +174,7 @@ def reconstruct(points: np.ndarray, cfg: ReconstructConfig = ReconstructConfig()
                            float(np.mean(np.diff(edges))) if n > 1 else 0.0)
   pts = band - np.array([edges[0], 0.0, floor])
   grid, x0, y0 = height_grid(pts, cfg)
-  return Terrain(stair, grid, x0, y0, cfg.cell)
+  return Reconstruction(stair, grid, x0, y0, cfg.cell)
 
 
 def descending(stair: stairs_lib.Stair, n_boxes: int | None = None) -> stairs_lib.Stair:

@@ -21,14 +21,16 @@ seed:
           and turned up to 30 deg about the vertical, one every `tread` m (+-20 %); all from
           `seed`
 
-`box_poses(xp, ...)` gives centres (..., n_boxes, 3) and quaternions (..., n_boxes, 4),
-`box_sizes` half sizes (..., n_boxes, 3), `start_height` the start landing, `last_edge` the x the goal is measured from, with `xp`
+`terrain(xp, ...)` gives a `Terrain`, the data a world is built from: `box_poses` (centres
+(..., n_boxes, 3) and quaternions (..., n_boxes, 4)), `box_sizes` (half sizes (..., n_boxes,
+3)), `start_height` the start landing, `last_edge` the x the goal is measured from, with `xp`
 NumPy or jax.numpy and every argument an array of the same leading shape.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 BOX_LENGTH = 4.0  # Long enough to hold the start landing and the goal landing.
 BOX_WIDTH = 3.0
@@ -56,6 +58,26 @@ _L, _H = BOX_LENGTH / 2, BOX_HEIGHT / 2  # Half sizes along x and z.
 # deg and the next corners are more than 2 m lower (below the floor for any ridge used).
 _RIDGE_DX, _RIDGE_DZ = (_H - _L) / math.sqrt(2), (_L + _H) / math.sqrt(2)
 _RIDGE_QUAT = (math.cos(math.pi / 8), 0.0, math.sin(math.pi / 8), 0.0)
+
+
+class Terrain(NamedTuple):
+  """A terrain as data: NumPy arrays for one C world (`terrains.stairs.Stair.terrain`, which
+  `world.compile_with_stair` compiles), JAX arrays with a leading world axis for the MJX
+  worlds (`randomize.terrain_of`, which they batch into their model and start state)."""
+
+  box_pos: Any  # (..., n_boxes, 3) box centres, m
+  box_quat: Any  # (..., n_boxes, 4) box orientations, MuJoCo's (w, x, y, z)
+  box_size: Any  # (..., n_boxes, 3) box half sizes, m
+  start_height: Any  # (...,) the start landing's height, m
+  last_edge: Any  # (...,) the x past which the goal is measured (`world.goal_x`), m
+
+
+def terrain(xp, kind, count, rise, tread, direction, seed, n_boxes: int) -> Terrain:
+  """The `Terrain` of terrains given by their five numbers and seed (arrays of one shape)."""
+  pos, quat = box_poses(xp, kind, count, rise, tread, direction, seed, n_boxes)
+  return Terrain(pos, quat, box_sizes(xp, kind, count, rise, tread, direction, seed, n_boxes),
+                 start_height(xp, kind, count, rise, tread, direction),
+                 last_edge(xp, kind, count, rise, tread, direction, seed))
 
 
 def unit_hash(xp, seed, i):

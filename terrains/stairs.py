@@ -107,6 +107,11 @@ class Stair:
       return np.tile([1.0, 0.0, 0.0, 0.0], (self.n_boxes, 1))
     return np.asarray(self._poses()[1], float)
 
+  def terrain(self) -> shapes.Terrain:
+    """This world's `Terrain`: what C MuJoCo compiles (`world.compile_with_stair`)."""
+    return shapes.Terrain(self.box_centers(), self.box_quats(), self.box_sizes(),
+                          self.start_height, self.last_edge)
+
   def box_sizes(self) -> np.ndarray:
     """Half sizes of the boxes (n_boxes, 3), for `geom_size`: the model's box but for loose
     blocks (`terrains.shapes.box_sizes`)."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper import randomize, task, world
-from terrains import catalog, families, stairs
+from terrains import catalog, families, shapes, stairs
 
 N = 2000
 
@@ -64,9 +64,9 @@ def test_the_mix_draws_its_families_in_the_documented_proportions():
 def test_jax_box_centres_are_the_numpy_stairs():
   cfg, (n_steps, rise, tread, direction) = _draw("mix")
   zero = np.zeros_like(n_steps)
-  centers = np.asarray(randomize.box_centers(
+  centers = np.asarray(randomize.terrain_of(
       task.Stairs(*(jax.numpy.asarray(x) for x in (n_steps, rise, tread, direction, zero, zero))),
-      cfg.world.n_boxes))
+      cfg.world.n_boxes).box_pos)
   for i in np.flatnonzero(n_steps == 10)[:3].tolist() + np.flatnonzero(n_steps == 1)[:3].tolist():
     s = stairs.stairs(int(n_steps[i]), float(rise[i]), float(tread[i]),
                       "climb" if direction[i] == task.CLIMB else "descend",
@@ -83,14 +83,13 @@ def test_jax_box_poses_are_the_numpy_terrains_of_every_kind(name):
   cfg = task.EnvConfig(terrain=name, schedule="mixed",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
   drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(5), 64, 0)
-  centers, quats = (np.asarray(x) for x in randomize.box_poses(drawn, cfg.world.n_boxes))
-  sizes = np.asarray(randomize.box_sizes(drawn, cfg.world.n_boxes))
+  batched = jax.tree.map(np.asarray, randomize.terrain_of(drawn, cfg.world.n_boxes))
   for i in range(0, 64, 9):
     s = cpu_backend._stair(jax.device_get(drawn), i, cfg.world.n_boxes)
     assert s.kind == families.FAMILIES[name].kind
-    np.testing.assert_allclose(centers[i], s.box_centers(), atol=2e-5)
-    np.testing.assert_allclose(quats[i], s.box_quats(), atol=1e-6)
-    np.testing.assert_allclose(sizes[i], s.box_sizes(), atol=1e-6)
+    for field, atol in zip(shapes.Terrain._fields, (2e-5, 1e-6, 1e-6, 1e-6, 1e-5)):
+      np.testing.assert_allclose(getattr(batched, field)[i], getattr(s.terrain(), field),
+                                 atol=atol, err_msg=field)
     x = np.linspace(-1.0, s.last_edge + 1.0, 50)
     h = s.height_at(x)
     assert 0.0 <= h.min() and h.max() <= s.rise + 1e-6
@@ -132,7 +131,7 @@ def test_c_worlds_compile_each_block_with_its_size():
     if impl == "warp":
       pytest.importorskip("warp")
     mx = mjx.put_model(world.build_model(cfg), impl=impl)
-    fields = randomize.size_fields(mx, ids.box_geoms, randomize.box_sizes(one, s.n_boxes))
+    fields = randomize.size_fields(mx, ids.box_geoms, randomize.terrain_of(one, s.n_boxes).box_size)
     np.testing.assert_allclose(fields["geom_size"][0], m.geom_size, atol=1e-6)
     np.testing.assert_allclose(fields["geom_rbound"][0], m.geom_rbound, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(fields["geom_aabb"][0]).reshape(m.ngeom, 6),

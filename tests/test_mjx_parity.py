@@ -165,6 +165,33 @@ def test_the_mjx_trainer_learns_on_ramps_with_turned_boxes():
   assert rise.min() >= 0.30 and z0.max() < 0.3  # Started at the foot, below the landing.
 
 
+def test_the_mjx_trainer_steps_blocks_of_their_own_size():
+  """The batched trainer's tick on blocks: each world's boxes in the model it steps have that
+  world's sizes (and bounds), the robots drive into them, and the table learns."""
+  import jax
+
+  from mjx_flipper import spec
+  from terrains import shapes
+  cfg = task.EnvConfig(state=spec.TINY, terrain="blocks", schedule="climb",
+                       world=world.WorldConfig(n_boxes=randomize.n_boxes_for("blocks")))
+  backend = mjx_backend.MjxBackend(cfg, 2, devices=1, impl="jax")
+  carry = backend.init(jax.random.PRNGKey(0))
+  shape = backend.worlds.step_shape(carry.env.stair)
+  boxes = backend.ids.box_geoms
+  sizes = np.asarray(shape["geom_size"])[:, boxes]
+  expected = np.asarray(randomize.terrain_of(carry.env.stair, cfg.world.n_boxes).box_size)
+  np.testing.assert_allclose(sizes, expected, atol=1e-6)
+  assert np.all(sizes[:, 0, 2] * 2 <= 0.15) and not np.allclose(sizes[0], sizes[1])  # Own sizes.
+  np.testing.assert_allclose(np.asarray(shape["geom_rbound"])[:, boxes],
+                             np.linalg.norm(expected, axis=-1), rtol=1e-6)
+  x0 = np.asarray(carry.data.qpos[:, 0])
+  carry, _ = backend.run(carry, 60)  # 6 s at 0.3 m/s: into the first blocks, not past.
+  assert (np.asarray(carry.env.stair.kind) == shapes.BLOCKS).all()
+  assert np.all(np.isfinite(np.asarray(carry.data.qpos)))
+  assert np.max(np.asarray(carry.data.qpos[:, 0]) - x0) > 0.5
+  assert np.count_nonzero(np.asarray(backend.agent.table(carry.train.agent))) > 0
+
+
 def test_warp_contact_buffers_hold_the_busiest_world_measured():
   """MJX-Warp drops contacts past its pool and rows past `njmax` silently (its overflow
   warnings are off for speed): the caps must hold the busiest world of
