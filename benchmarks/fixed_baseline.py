@@ -43,7 +43,7 @@ def any_pose(stair: stairs.Stair) -> bool:
 def run(n: int, seed: int, front: float, rear: float, any_of_poses: bool) -> dict:
   rng = np.random.default_rng(seed)
   jobs = [(d, stairs.random_stairs(rng, d)) for d in stairs.DIRECTIONS for _ in range(n)]
-  with multiprocessing.Pool() as pool:
+  with multiprocessing.get_context("spawn").Pool() as pool:  # A fork can hang JAX threads.
     if any_of_poses:
       ok = pool.map(any_pose, [s for _, s in jobs])
     else:
@@ -58,7 +58,7 @@ def _pose_on(front: float, rear: float, stair: stairs.Stair) -> bool:
 
 def pose_matrix(stair_list) -> np.ndarray:
   """(25, n) bool: whether each of the 25 poses passes each stair (all cores)."""
-  with multiprocessing.Pool() as pool:
+  with multiprocessing.get_context("spawn").Pool() as pool:  # A fork can hang JAX threads.
     ok = pool.starmap(_pose_on, [(f, r, s) for f, r in POSES for s in stair_list])
   return np.array(ok, bool).reshape(len(POSES), len(stair_list))
 
