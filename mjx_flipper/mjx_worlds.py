@@ -249,7 +249,7 @@ class Worlds:
     (blocks) in worlds built for a training terrain without any: they do not batch
     orientations or sizes."""
     kinds = {shapes.KINDS[k] for k in np.unique(np.asarray(stair.kind))}
-    if kinds & set(randomize.TURNED_KINDS) and not self.turns_boxes:
+    if kinds & set(shapes.TURNED_KINDS) and not self.turns_boxes:
       raise ValueError("ramps, rubble and blocks need a backend whose EnvConfig.terrain "
                        "holds them (randomize.turns_boxes)")
     if kinds & set(shapes.SIZED_KINDS) and not self.sizes_boxes:

@@ -2,8 +2,10 @@
 
 `sample_stairs` draws the terrain's geometry and the schedule's direction (Table I blocks,
 mixed, or one direction); `terrain_of` turns them into `terrains.shapes.Terrain`s (box
-positions, orientations and sizes, start height, goal edge); `stair_model` makes one MJX model with a per-env `geom_pos` (and
-`geom_quat`, `geom_size` where the terrain needs them) and the vmap `in_axes` that batch it, so one compiled model serves every terrain. `stairs_of` packs `terrains.stairs.Stair`s (eval, held-out, Gym)
+positions, orientations and sizes, start height, goal edge); `stair_model` makes one MJX
+model with a per-env `geom_pos` (and `geom_quat`, `geom_size` where the terrain needs them)
+and the vmap `in_axes` that batch it, so one compiled model serves every terrain. `stairs_of`
+packs `terrains.stairs.Stair`s (eval, held-out, Gym)
 into the same per-env arrays.
 """
 
@@ -131,9 +133,6 @@ def quat_to_mat(q):
       jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
-TURNED_KINDS = ("ramp", "rubble", "blocks")  # Kinds with boxes that are not upright.
-
-
 def _kinds(terrain: str) -> set[str]:
   if terrain not in families.names():
     return {"stair"}
@@ -145,7 +144,7 @@ def turns_boxes(terrain: str) -> bool:
   """Whether a training terrain holds boxes that are not upright (ramps, rubble, blocks):
   only then do the MJX worlds batch `geom_quat` (a stair-only run compiles what it always
   did)."""
-  return bool(_kinds(terrain) & set(TURNED_KINDS))
+  return bool(_kinds(terrain) & set(shapes.TURNED_KINDS))
 
 
 def sizes_boxes(terrain: str) -> bool:

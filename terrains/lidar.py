@@ -131,7 +131,8 @@ def check_out(out: Path, overwrite: bool) -> None:
     raise OutputError(f"--out {out} holds a previous terrain; pass --overwrite to replace it")
 
 
-def write(out: Path, points: np.ndarray, t: reconstruct.Reconstruction, overwrite: bool = False) -> None:
+def write(out: Path, points: np.ndarray, t: reconstruct.Reconstruction,
+          overwrite: bool = False) -> None:
   """Writes everything into a temporary sibling of `out`, then renames it into place.
 
   An existing `out` is replaced only when `check_out` allows it (an empty dir, or a previous

@@ -15,11 +15,11 @@ seed:
           with its top edge 0.03 m to `rise` m high (45 deg faces), spaced `tread` m apart with
           a jitter of +-20 %; heights and jitter come from `seed` (a hash both sides compute
           alike, bit for bit)
-  blocks  `count` loose blocks on the floor (broken masonry: bricks, concrete blocks), each of
-          its own size: 0.03 m to `rise` m high, 0.10-0.40 m long and wide, its centre up to
-          0.30 m left or right of the lane's centre line (under one track, both, or the belly)
-          and turned up to 30 deg about the vertical, one every `tread` m (+-20 %); all from
-          `seed`
+  blocks  `count` blocks of debris fixed on the floor (broken masonry: bricks, concrete
+          blocks), each of its own size: 0.03 m to `rise` m high, 0.10-0.40 m long and wide,
+          its centre up to 0.30 m left or right of the lane's centre line (under one track,
+          both, or the belly) and turned up to 30 deg about the vertical, one every `tread` m
+          (+-20 %); all from `seed`
 
 `terrain(xp, ...)` gives a `Terrain`, the data a world is built from: `box_poses` (centres
 (..., n_boxes, 3) and quaternions (..., n_boxes, 4)), `box_sizes` (half sizes (..., n_boxes,
@@ -41,10 +41,11 @@ PARKED_BOX = (-100.0, 0.0, -10.0 - BOX_HEIGHT / 2)
 
 KINDS = ("stair", "gap", "ramp", "rubble", "blocks")
 STAIR, GAP, RAMP, RUBBLE, BLOCKS = range(len(KINDS))
+TURNED_KINDS = ("ramp", "rubble", "blocks")  # Kinds with boxes not upright: MJX batches quats.
 SIZED_KINDS = ("blocks",)  # Kinds whose boxes are not the model's: MJX batches their sizes.
 RUBBLE_MIN_HEIGHT = 0.03  # m: the lowest ridge or block (the issue's rubble: 0.03-0.15 m).
 RUBBLE_JITTER = 0.2  # Ridge / block spacing varies by +- this share of `tread`.
-# Loose blocks span a brick's width (0.10 m; a UK brick is 0.215 x 0.1025 x 0.065 m) to a
+# Blocks span a brick's width (0.10 m; a UK brick is 0.215 x 0.1025 x 0.065 m) to a
 # concrete block's length (0.44 m) in plan; their centres stay within 0.30 m of the centre
 # line, so every block is under a track (centres at +-0.20 m) or the belly between them.
 BLOCK_PLAN = (0.10, 0.40)  # m: each side of a block's footprint, uniform.
@@ -103,7 +104,7 @@ def _rubble(xp, count, rise, tread, seed, box):
 
 
 def _blocks(xp, count, rise, tread, seed, box):
-  """Loose blocks (..., n_boxes): centre x, y, height, half length, half width, yaw."""
+  """Blocks (..., n_boxes): centre x, y, height, half length, half width, yaw."""
   s = seed[..., None]
   u = lambda k: unit_hash(xp, s, 16 * box + k)  # Own stream indices: not rubble's.
   height = RUBBLE_MIN_HEIGHT + u(0) * (rise[..., None] - RUBBLE_MIN_HEIGHT)

@@ -58,7 +58,8 @@ class Stair:
   rise: float = 0.0
   tread: float = 0.0
   # Another terrain kind (`terrains.shapes`: gap, ramp, rubble, blocks) made of the same
-  # boxes: `count` its steps / ridges / blocks, `seed` its rubble or blocks; `edges` / `tops` are then unused zeros.
+  # boxes: `count` its steps / ridges / blocks, `seed` its rubble or blocks; `edges` / `tops`
+  # are then unused zeros.
   kind: str = "stair"
   count: int = 0
   seed: int = 0
@@ -113,7 +114,7 @@ class Stair:
                           self.start_height, self.last_edge)
 
   def box_sizes(self) -> np.ndarray:
-    """Half sizes of the boxes (n_boxes, 3), for `geom_size`: the model's box but for loose
+    """Half sizes of the boxes (n_boxes, 3), for `geom_size`: the model's box but for
     blocks (`terrains.shapes.box_sizes`)."""
     if self.kind not in shapes.SIZED_KINDS:
       return np.tile([BOX_LENGTH / 2, BOX_WIDTH / 2, BOX_HEIGHT / 2], (self.n_boxes, 1))
