@@ -22,7 +22,7 @@ its `random` stairs, kept for the reproduction.
   rubble    4-8 ridges across the lane, 0.03 m to 0.08-0.15 m high, 0.35-0.70 m apart
             (45 deg faces; forward only)
   blocks    4-8 fixed blocks of debris, each 0.03 m to 0.10-0.15 m high and 0.10-0.40 m long
-            and wide, off the centre line by up to 0.30 m and turned up to 30 deg, 0.35-0.70 m
+            and wide, off the centre line by up to 0.30 m and turned any way, 0.35-0.70 m
             apart (the issue's random boxes: each world sizes its own; forward only)
 
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.

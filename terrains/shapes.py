@@ -18,7 +18,7 @@ seed:
   blocks  `count` blocks of debris fixed on the floor (broken masonry: bricks, concrete
           blocks), each of its own size: 0.03 m to `rise` m high, 0.10-0.40 m long and wide,
           its centre up to 0.30 m left or right of the lane's centre line (under one track,
-          both, or the belly) and turned up to 30 deg about the vertical, one every `tread` m
+          both, or the belly) and turned any way about the vertical, one every `tread` m
           (+-20 %); all from `seed`
 
 `terrain(xp, ...)` gives a `Terrain`, the data a world is built from: `box_poses` (centres
@@ -50,7 +50,9 @@ RUBBLE_JITTER = 0.2  # Ridge / block spacing varies by +- this share of `tread`.
 # line, so every block is under a track (centres at +-0.20 m) or the belly between them.
 BLOCK_PLAN = (0.10, 0.40)  # m: each side of a block's footprint, uniform.
 BLOCK_LANE = 0.30  # m: |y| of a block's centre, at most.
-BLOCK_YAW = math.radians(30.0)  # A block is turned about z by up to this, either way.
+# Debris lies at any angle: a block's yaw is uniform over every orientation of a rectangle
+# (a half turn maps one onto itself).
+BLOCK_YAW = math.radians(90.0)
 BLOCK_START = 0.2  # m: the first block's centre past x = 0, where every terrain begins.
 
 _L, _H = BOX_LENGTH / 2, BOX_HEIGHT / 2  # Half sizes along x and z.
