@@ -186,9 +186,8 @@ class Worlds:
 
   def geom_pos(self, stair: task.Stairs):
     """Per-world geom positions (n, ngeom, 3): the model's, with each world's terrain boxes."""
-    boxes = self.terrain(stair).box_pos
-    pos = jnp.broadcast_to(self.mx.geom_pos, (stair.rise.shape[0],) + self.mx.geom_pos.shape)
-    return pos.at[:, self.ids.box_geoms].set(boxes.astype(pos.dtype))
+    return randomize.with_boxes(self.mx.geom_pos, self.ids.box_geoms,
+                                self.terrain(stair).box_pos)
 
   def geom_quat(self, stair: task.Stairs):
     """Per-world geom orientations (n, ngeom, 4) where the terrain turns boxes (ramps,
@@ -196,21 +195,20 @@ class Worlds:
     from `fresh_data`'s `geom_xmat` instead: pass None to its `step`."""
     if not self.turns_boxes:
       return None
-    quats = self.terrain(stair).box_quat
-    q = jnp.broadcast_to(self.mx.geom_quat, (stair.rise.shape[0],) + self.mx.geom_quat.shape)
-    return q.at[:, self.ids.box_geoms].set(quats.astype(q.dtype))
+    return randomize.with_boxes(self.mx.geom_quat, self.ids.box_geoms,
+                                self.terrain(stair).box_quat)
 
   def step_shape(self, stair: task.Stairs) -> dict:
     """The per-world model fields besides `geom_pos` that `step` batches for worlds on
     `stair`: `geom_quat` where the terrain turns boxes (MJX-JAX only: Warp reads orientations
     from `fresh_data`'s `geom_xmat`), `geom_size` and its bounds where it sizes them (both
     impls: collisions and rays read sizes from the model)."""
-    shape = {}
+    shape, terrain = {}, self.terrain(stair)
     if self.impl == "jax" and self.turns_boxes:
-      shape["geom_quat"] = self.geom_quat(stair)
+      shape["geom_quat"] = randomize.with_boxes(self.mx.geom_quat, self.ids.box_geoms,
+                                                terrain.box_quat)
     if self.sizes_boxes:
-      shape.update(randomize.size_fields(self.mx, self.ids.box_geoms,
-                                         self.terrain(stair).box_size))
+      shape.update(randomize.size_fields(self.mx, self.ids.box_geoms, terrain.box_size))
     return shape
 
   def fresh_data(self, stair: task.Stairs) -> mjx.Data:

@@ -153,21 +153,24 @@ def sizes_boxes(terrain: str) -> bool:
   return bool(_kinds(terrain) & set(shapes.SIZED_KINDS))
 
 
+def with_boxes(field, box_geoms, values):
+  """The model's per-geom `field` (ngeom, ...) for n worlds, with `values` (n, n_boxes, ...)
+  in each world's box rows: (n, ngeom, ...)."""
+  n = values.shape[0]
+  wide = jnp.broadcast_to(field, (n,) + field.shape)
+  return wide.at[:, box_geoms].set(values.reshape((n, len(box_geoms)) + field.shape[1:])
+                                   .astype(field.dtype))
+
+
 def size_fields(mx, box_geoms, sizes):
   """The batched model fields (n, ngeom, ...) of boxes of half sizes `sizes` (n, n_boxes, 3):
   `geom_size` and the bounds collision culls with (`geom_rbound`, the bounding sphere's
   radius, and `geom_aabb`, the local box: centre 0, half sizes), in `mx`'s layouts (MJX-JAX
   keeps an aabb as (ngeom, 6), MJX-Warp as (ngeom, 2, 3)), as C MuJoCo compiles them."""
-  n = sizes.shape[0]
-  sizes = sizes.astype(mx.geom_size.dtype)
-  wide = lambda x: jnp.broadcast_to(x, (n,) + x.shape)
   aabb = jnp.concatenate([jnp.zeros_like(sizes), sizes], -1)
-  return {
-      "geom_size": wide(mx.geom_size).at[:, box_geoms].set(sizes),
-      "geom_rbound": wide(mx.geom_rbound).at[:, box_geoms].set(jnp.linalg.norm(sizes, axis=-1)),
-      "geom_aabb": wide(mx.geom_aabb).at[:, box_geoms].set(
-          aabb.reshape((n, len(box_geoms)) + mx.geom_aabb.shape[1:])),
-  }
+  return {"geom_size": with_boxes(mx.geom_size, box_geoms, sizes),
+          "geom_rbound": with_boxes(mx.geom_rbound, box_geoms, jnp.linalg.norm(sizes, axis=-1)),
+          "geom_aabb": with_boxes(mx.geom_aabb, box_geoms, aabb)}
 
 
 def stair_model(mx, geom_pos, shape=None):

@@ -53,7 +53,10 @@ BLOCK_LANE = 0.30  # m: |y| of a block's centre, at most.
 # Debris lies at any angle: a block's yaw is uniform over every orientation of a rectangle
 # (a half turn maps one onto itself).
 BLOCK_YAW = math.radians(90.0)
-BLOCK_START = 0.2  # m: the first block's centre past x = 0, where every terrain begins.
+# m: the first block's centre past x = 0, where every terrain begins: a block's reach from its
+# centre is at most 0.28 m (0.4 x 0.4 m turned 45 deg), so the robot, parked START_GAP short
+# of x = 0, starts clear of it.
+BLOCK_START = 0.2
 
 _L, _H = BOX_LENGTH / 2, BOX_HEIGHT / 2  # Half sizes along x and z.
 # A box turned +45 deg about y has its top edge at local corner (-L, +H): that corner sits at
@@ -96,7 +99,7 @@ def unit_hash(xp, seed, i):
   return (h >> xp.uint32(8)).astype(xp.float32) / xp.float32(2 ** 24)
 
 
-def _rubble(xp, count, rise, tread, seed, box):
+def _rubble(xp, rise, tread, seed, box):
   """Ridge tops (x, z) (..., n_boxes) of a rubble lane."""
   s = seed[..., None]
   height = RUBBLE_MIN_HEIGHT + unit_hash(xp, s, 2 * box) * (rise[..., None] - RUBBLE_MIN_HEIGHT)
@@ -105,7 +108,7 @@ def _rubble(xp, count, rise, tread, seed, box):
   return x, height
 
 
-def _blocks(xp, count, rise, tread, seed, box):
+def _blocks(xp, rise, tread, seed, box):
   """Blocks (..., n_boxes): centre x, y, height, half length, half width, yaw."""
   s = seed[..., None]
   u = lambda k: unit_hash(xp, s, 16 * box + k)  # Own stream indices: not rubble's.
@@ -130,9 +133,9 @@ def last_edge(xp, kind, count, rise, tread, direction, seed):
   """x (...,) past which the goal is measured (`world.goal_x`): the last step edge, the far
   platform's edge, the ramp's top or foot, the last ridge."""
   box = xp.asarray(count) - 1
-  ridge_x, _ = _rubble(xp, count, rise, tread, seed, box[..., None])
+  ridge_x, _ = _rubble(xp, rise, tread, seed, box[..., None])
   # A block's far end: its centre plus its footprint's reach along x, turned.
-  bx, _, _, hl, hw, yaw = _blocks(xp, count, rise, tread, seed, box[..., None])
+  bx, _, _, hl, hw, yaw = _blocks(xp, rise, tread, seed, box[..., None])
   block_x = (bx + xp.abs(xp.cos(yaw)) * hl + xp.abs(xp.sin(yaw)) * hw)[..., 0]
   return xp.where(kind == STAIR, box * tread,
                   xp.where(kind == RUBBLE, ridge_x[..., 0],
@@ -172,12 +175,11 @@ def box_poses(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
   ramp = (ramp_x, ramp_z, box < 2)
 
   # rubble: ridges whose top edges are at (x, height).
-  ridge_x, ridge_z = _rubble(xp, count, rise[..., 0], tread[..., 0], seed, box)
+  ridge_x, ridge_z = _rubble(xp, rise[..., 0], tread[..., 0], seed, box)
   rubble = (ridge_x - _RIDGE_DX, ridge_z - _RIDGE_DZ, box < count)
 
   # blocks: standing on the floor, each its own height (`box_sizes`).
-  block_x, block_y, block_h, _, _, yaw = _blocks(xp, count, rise[..., 0], tread[..., 0], seed,
-                                                 box)
+  block_x, block_y, block_h, _, _, yaw = _blocks(xp, rise[..., 0], tread[..., 0], seed, box)
   blocks = (block_x, block_h / 2, box < count)
 
   x, z, used = stair
@@ -206,8 +208,7 @@ def box_sizes(xp, kind, count, rise, tread, direction, seed, n_boxes: int):
   kind, count = (xp.asarray(a)[..., None] for a in (kind, count))
   rise, tread = (xp.asarray(a, xp.float32) for a in (rise, tread))
   box = xp.arange(n_boxes)
-  _, _, height, half_l, half_w, _ = _blocks(xp, count[..., 0], rise, tread, xp.asarray(seed),
-                                            box)
+  _, _, height, half_l, half_w, _ = _blocks(xp, rise, tread, xp.asarray(seed), box)
   block = xp.stack([half_l, half_w, height / 2], axis=-1)
   model = xp.asarray((_L, BOX_WIDTH / 2, _H), xp.float32) + xp.zeros_like(block)
   return xp.where(((kind == BLOCKS) & (box < count))[..., None], block, model).astype(xp.float32)
@@ -223,12 +224,12 @@ def height_at(xp, kind, count, rise, tread, direction, seed, x):
     return rise * (slope if direction == 0 else 1.0 - slope)
   if kind == RUBBLE:
     box = xp.arange(count)
-    rx, rz = _rubble(xp, xp.asarray(count), xp.asarray(rise, xp.float32),
+    rx, rz = _rubble(xp, xp.asarray(rise, xp.float32),
                      xp.asarray(tread, xp.float32), xp.asarray(seed), box)
     return xp.max(xp.maximum(rz - xp.abs(x[..., None] - rx), 0.0), axis=-1)
   if kind == BLOCKS:  # Along the lane's centre line (y = 0).
     box = xp.arange(count)
-    bx, by, h, hl, hw, yaw = _blocks(xp, xp.asarray(count), xp.asarray(rise, xp.float32),
+    bx, by, h, hl, hw, yaw = _blocks(xp, xp.asarray(rise, xp.float32),
                                      xp.asarray(tread, xp.float32), xp.asarray(seed), box)
     dx, dy = x[..., None] - bx, -by
     u, v = xp.cos(yaw) * dx + xp.sin(yaw) * dy, -xp.sin(yaw) * dx + xp.cos(yaw) * dy

@@ -108,11 +108,13 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 
               ("ramp", 1, 0.45, 0.45, "descend", 0, 0.0, 0.0),
               ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0),
               # Blocks, each its own size (geom_size per world): passed in 12 s, or stuck at
-              # the first block (C: at x -0.08 / -0.33 m after 20 s).
+              # the first block (C: at x -0.08 / -0.33 m after 20 s). C's outcome of each
+              # holds with the rise +-2 cm, the start turned +-3 deg or moved +-5 cm, and 50
+              # solver iterations.
               ("blocks", 4, 0.1152, 0.4474, "climb", 1004882659, 0.0, 0.0),
               ("blocks", 5, 0.1124, 0.3541, "climb", 1067027577, 40.0, -20.0),
               ("blocks", 6, 0.1498, 0.6274, "climb", 1188626511, 0.0, 0.0),
-              ("blocks", 4, 0.1346, 0.4202, "climb", 413180457, 40.0, -20.0)]
+              ("blocks", 5, 0.1124, 0.3541, "climb", 1067027577, -20.0, 20.0)]
 
 
 @pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
