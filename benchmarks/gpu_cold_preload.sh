@@ -3,8 +3,11 @@
 # modules preloaded in parallel (the default) and without (MJX_FLIPPER_WARP_PRELOAD=0), each
 # from an empty cache, then warm. After the warp stage of ../shared/gpu/README.md:
 #   bash benchmarks/gpu_cold_preload.sh OUTDIR [ROW ...]
-# ROWs (default all, in this order): bare_preload warm_preload bare_serial; name a few to keep
-# one device call short (the caches live in /tmp, so later calls on a warm machine may go on).
+# ROWs (default: bare_preload warm_preload bare_serial, in this order; prebuilt when named); name
+# a few to keep one device call short (the caches live in /tmp, so later calls on a warm machine may
+# go on). prebuilt: an empty JAX cache and the Warp kernels `python -m mjx_flipper.prebuild`
+# built without a GPU, unpacked from $PREBUILT (a tar.xz of a cache's warp/ directory); the
+# row also counts the CUDA binaries the run still had to build.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 mkdir -p "$out"
@@ -24,6 +27,11 @@ for r in $rows; do
     bare_preload) run bare_preload /tmp/c1 1 ;;
     warm_preload) run warm_preload /tmp/c1 1 ;;
     bare_serial) run bare_serial /tmp/c2 0 ;;
+    prebuilt)
+      mkdir -p /tmp/c3/warp && tar -xJf "${PREBUILT:?set PREBUILT to the prebuilt tar.xz}" -C /tmp/c3/warp
+      bins() { find /tmp/c3/warp -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" | wc -l; }
+      before=$(bins); run prebuilt /tmp/c3 1
+      echo "prebuilt,binaries shipped $before, built on the GPU $(( $(bins) - before ))" | tee -a "$out/cold_preload.csv" ;;
     *) echo "unknown row $r" >&2; exit 2 ;;
   esac
 done

@@ -30,9 +30,13 @@ def enable_jax_cache() -> Path:
 
 
 def enable_warp_cache() -> Path:
-  """Points Warp's kernel cache at `cache_dir()/warp`; Warp reads it when it initialises, so
-  call this before the first Warp kernel runs (a later call changes nothing)."""
+  """Points Warp's kernel cache at `cache_dir()/warp` (Warp adds its version below it) and
+  returns the directory Warp uses. Warp reads the setting when it initialises, so call this
+  before the first Warp kernel runs; once Warp runs, this changes nothing."""
   import warp
-  d = cache_dir() / "warp"
-  warp.config.kernel_cache_dir = str(d)
-  return d
+  from warp._src import context
+  if context.runtime is None:
+    warp.config.kernel_cache_dir = str(cache_dir() / "warp")
+  # Setting it again after Warp initialised would drop the version it added: later modules
+  # would be built anew into another directory (a second `Worlds` in one process did this).
+  return Path(warp.config.kernel_cache_dir or cache_dir() / "warp")

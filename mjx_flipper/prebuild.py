@@ -1,0 +1,150 @@
+"""Build MuJoCo Warp's CUDA kernels for a training run on a machine without a GPU:
+`python -m mjx_flipper.prebuild --arch 90 [train flags]`.
+
+A bare GPU machine spends most of its first minute building MuJoCo Warp's CUDA kernels
+(benchmarks/RESULTS.md, issue 29). Warp compiles CUDA with NVRTC, which needs no GPU, and its
+kernel cache keys each binary by the module's content hash, the launch's block size and the
+GPU architecture: a binary built here is the one a GPU of that architecture would build for
+the same Warp, model and flags, and one that does not match is never loaded (Warp builds its
+own). So this runs one control tick of the training program (the flags given, as `train`
+reads them) on Warp's CPU device and, at each kernel launch, compiles that kernel's module as
+it is at that moment for each asked architecture, as CUBIN and as PTX (Warp picks one by the
+GPU's driver), into the per-user cache (`mjx_flipper.cache`) that a GPU run reads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import inspect
+import os
+import sys
+import tempfile
+import time
+import types
+
+from mjx_flipper import cli
+
+# Flags this command sets itself: the program must be MJX-Warp's, one tick, into its own dir.
+_OWN = ("--backend", "--physics-impl", "--steps", "--episodes", "--out", "--resume",
+        "--heldout-every", "--devices", "--coordinator", "--num-processes", "--process-id")
+
+
+class Prebuilder:
+  """Compiles, for each CUDA architecture in `archs`, every Warp module a launch uses, at the
+  block size that launch would have on a GPU. `built` / `cached`: (module id, block size)
+  pairs compiled now / found in the cache; `failed`: (module name, error) pairs."""
+
+  def __init__(self, archs: tuple[int, ...]):
+    import warp
+    from warp._src import context
+
+    self.archs, self._warp = archs, warp
+    self._cuda_block_dim = lambda requested: context._resolve_launch_block_dim(  # noqa: SLF001
+        types.SimpleNamespace(is_cpu=False), requested)  # Warp's own rule for a GPU launch.
+    self._launch_signature = inspect.signature(warp.launch)
+    self._seen: set[tuple[str, int]] = set()
+    self.built, self.cached, self.failed = [], [], []
+    self.seconds = 0.0
+
+  def module(self, module, block_dim: int | None = None) -> None:
+    """Compiles `module` (a warp Module, as it is now) at a GPU launch's `block_dim`."""
+    block_dim = self._cuda_block_dim(block_dim)
+    key = (module.get_module_identifier(block_dim), block_dim)
+    if key in self._seen:
+      return
+    self._seen.add(key)
+    t0 = time.perf_counter()
+    try:
+      options = module.resolve_options(self._warp.config, block_dim=block_dim)
+      compiled = [module._compile(None, output_arch=arch, use_ptx=ptx, options=options)  # noqa: SLF001
+                  for arch in self.archs for ptx in (False, True)]
+    except Exception as e:  # noqa: BLE001  That module is built on the GPU as ever.
+      self.failed.append((module.name, f"{type(e).__name__}: {e}"))
+    else:
+      (self.built if any(compiled) else self.cached).append(key)
+    self.seconds += time.perf_counter() - t0
+
+  @contextlib.contextmanager
+  def launches(self):
+    """Within it, every `warp.launch` / `warp.launch_tiled` first compiles its module."""
+    warp = self._warp
+    launch, launch_tiled = warp.launch, warp.launch_tiled
+
+    def recorded_launch(*args, **kwargs):
+      bound = self._launch_signature.bind(*args, **kwargs).arguments
+      self.module(bound["kernel"].module, bound.get("block_dim"))
+      return launch(*args, **kwargs)
+
+    def recorded_launch_tiled(*args, **kwargs):
+      kernel = kwargs.get("kernel", args[0] if args else None)
+      self.module(kernel.module, kwargs.get("block_dim"))
+      return launch_tiled(*args, **kwargs)
+
+    warp.launch, warp.launch_tiled = recorded_launch, recorded_launch_tiled
+    try:
+      yield self
+    finally:
+      warp.launch, warp.launch_tiled = launch, launch_tiled
+
+
+def parse_archs(text: str) -> tuple[int, ...]:
+  """argparse type: CUDA architectures, e.g. `90` or `80,90` (sm_80: A100, sm_90: H100/H200)."""
+  try:
+    archs = tuple(int(a.strip().lower().removeprefix("sm_").replace(".", ""))
+                  for a in text.split(","))
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected CUDA architectures like 90 or 80,90, got "
+                                         f"{text!r}") from None
+  if not archs or any(a < 50 or a > 200 for a in archs):
+    raise argparse.ArgumentTypeError(f"expected CUDA architectures like 90 or 80,90, got "
+                                         f"{text!r}")
+  return archs
+
+
+def main(argv=None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  p = cli.Parser(prog="python -m mjx_flipper.prebuild", description=__doc__.splitlines()[0],
+                 epilog="Any other flag is train's (python -m mjx_flipper.train --help): give "
+                 "those of the run to come, e.g. --terrain mix --state-spec tuned.")
+  p.add_argument("--arch", type=parse_archs, required=True,
+                 help="CUDA architectures to build for, e.g. 90 (H100, H200) or 80,90")
+  args, train_argv = p.parse_known_args(argv)
+  for flag in train_argv:
+    if flag.split("=")[0] in _OWN:
+      p.error(f"{flag.split('=')[0]} is set by prebuild (one MJX-Warp tick in a temporary dir)")
+  os.environ["JAX_PLATFORMS"] = "cpu"  # Warp follows JAX's device: its CPU, never a GPU.
+  from mjx_flipper import cache, mjx_worlds, train
+  cache.enable_warp_cache()  # Before Warp initialises.
+  import warp
+  warp.init()
+  supported = set(warp._src.context.runtime.nvrtc_supported_archs)  # noqa: SLF001
+  if not set(args.arch) <= supported:
+    p.error(f"this Warp's NVRTC cannot build sm_{sorted(set(args.arch) - supported)}; "
+            f"it builds {', '.join(f'sm_{a}' for a in sorted(supported))}")
+
+  prebuilder = Prebuilder(args.arch)
+  from mujoco.mjx import warp as _  # noqa: F401  The modules a GPU run preloads.
+  for name in mjx_worlds.STEP_MODULES:  # As they are when a GPU run preloads them.
+    prebuilder.module(warp.get_module(name))
+  with tempfile.TemporaryDirectory(prefix="mjx_flipper_prebuild_") as tmp, prebuilder.launches():
+    # Two worlds unless told: MuJoCo Warp's kernels do not depend on the count (2 and 8 built
+    # the same modules).
+    rc = train.main(["--num-envs", "2", *train_argv, "--backend", "mjx", "--physics-impl", "warp", "--steps", "1",
+                     "--heldout-every", "0", "--no-progress", "--out", f"{tmp}/run"])
+  if rc:
+    return rc
+  for name, error in prebuilder.failed:
+    print(f"warning: {name} not prebuilt ({error}); a GPU builds it on first use",
+          file=sys.stderr)
+  if not prebuilder.built and not prebuilder.cached:
+    raise SystemExit("error: the training tick launched no Warp kernel; nothing was prebuilt")
+  archs = ", ".join(f"sm_{a}" for a in args.arch)
+  print(f"prebuilt {len(prebuilder.built)} Warp kernel modules for {archs} in "
+        f"{prebuilder.seconds:.0f} s ({len(prebuilder.cached)} were cached already) into "
+        f"{warp.config.kernel_cache_dir}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
