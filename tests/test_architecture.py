@@ -43,7 +43,8 @@ def test_the_task_knows_no_backend_and_the_agent_no_task():
 
 
 def test_only_the_cli_itself_imports_train():
-  assert [m for m, d in _imports().items() if "mjx_flipper.train" in d] == []
+  # prebuild is a CLI that runs train's own command line (the flags a user gives it) for a tick.
+  assert [m for m, d in _imports().items() if "mjx_flipper.train" in d] == ["mjx_flipper.prebuild"]
   # The experiments train through the library (`training_run`), not the CLI's argv.
   for path in (ROOT / "experiments").glob("*.py"):
     for node in ast.walk(ast.parse(path.read_text())):
