@@ -15,6 +15,7 @@ GPU's driver), into the per-user cache (`mjx_flipper.cache`) that a GPU run read
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import inspect
 import os
@@ -32,10 +33,12 @@ _OWN = ("--backend", "--physics-impl", "--steps", "--episodes", "--out", "--resu
 
 class Prebuilder:
   """Compiles, for each CUDA architecture in `archs`, every Warp module a launch uses, at the
-  block size that launch would have on a GPU. `built` / `cached`: (module id, block size)
-  pairs compiled now / found in the cache; `failed`: (module name, error) pairs."""
+  block size that launch would have on a GPU, on `workers` threads (default: all cores; Warp
+  runs NVRTC outside its codegen lock, as its own parallel `force_load` does). After
+  `finish()`, `built` / `cached`: (module id, block size) pairs compiled now / found in the
+  cache; `failed`: (module name, error) pairs."""
 
-  def __init__(self, archs: tuple[int, ...]):
+  def __init__(self, archs: tuple[int, ...], workers: int | None = None):
     import warp
     from warp._src import context
 
@@ -43,31 +46,40 @@ class Prebuilder:
     self._cuda_block_dim = lambda requested: context._resolve_launch_block_dim(  # noqa: SLF001
         types.SimpleNamespace(is_cpu=False), requested)  # Warp's own rule for a GPU launch.
     self._launch_signature = inspect.signature(warp.launch)
-    self._seen: set[tuple[str, int]] = set()
+    self._pool = concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1)
+    self._jobs, self._seen, self._t0 = [], set(), None
     self.built, self.cached, self.failed = [], [], []
-    self.seconds = 0.0
 
   def module(self, module, block_dim: int | None = None) -> None:
-    """Compiles `module` (a warp Module, as it is now) at a GPU launch's `block_dim`."""
+    """Queues `module` (a warp Module, with the kernels it has now: its hash names the
+    binaries) for a build at a GPU launch's `block_dim`."""
     block_dim = self._cuda_block_dim(block_dim)
     key = (module.get_module_identifier(block_dim), block_dim)
     if key in self._seen:
       return
     self._seen.add(key)
-    t0 = time.perf_counter()
-    try:
-      options = module.resolve_options(self._warp.config, block_dim=block_dim)
-      compiled = [module._compile(None, output_arch=arch, use_ptx=ptx, options=options)  # noqa: SLF001
-                  for arch in self.archs for ptx in (False, True)]
-    except Exception as e:  # noqa: BLE001  That module is built on the GPU as ever.
-      self.failed.append((module.name, f"{type(e).__name__}: {e}"))
-    else:
-      (self.built if any(compiled) else self.cached).append(key)
-    self.seconds += time.perf_counter() - t0
+    options = module.resolve_options(self._warp.config, block_dim=block_dim)
+    self._t0 = self._t0 or time.perf_counter()
+    self._jobs.append((key, module.name, self._pool.submit(self._build, module, options)))
+
+  def _build(self, module, options) -> bool:
+    return any([module._compile(None, output_arch=arch, use_ptx=ptx, options=options)  # noqa: SLF001
+                for arch in self.archs for ptx in (False, True)])
+
+  def finish(self) -> float:
+    """Waits for every queued build; returns the seconds from the first to the last."""
+    for key, name, job in self._jobs:
+      try:
+        (self.built if job.result() else self.cached).append(key)
+      except Exception as e:  # noqa: BLE001  That module is built on the GPU as ever.
+        self.failed.append((name, f"{type(e).__name__}: {e}"))
+    self._jobs = []
+    self._pool.shutdown()
+    return time.perf_counter() - self._t0 if self._t0 else 0.0
 
   @contextlib.contextmanager
   def launches(self):
-    """Within it, every `warp.launch` / `warp.launch_tiled` first compiles its module."""
+    """Within it, every `warp.launch` / `warp.launch_tiled` first queues its module."""
     warp = self._warp
     launch, launch_tiled = warp.launch, warp.launch_tiled
 
@@ -113,25 +125,29 @@ def main(argv=None) -> int:
   for flag in train_argv:
     if flag.split("=")[0] in _OWN:
       p.error(f"{flag.split('=')[0]} is set by prebuild (one MJX-Warp tick in a temporary dir)")
-  os.environ["JAX_PLATFORMS"] = "cpu"  # Warp follows JAX's device: its CPU, never a GPU.
   from mjx_flipper import cache, mjx_worlds, train
+  # Two worlds unless told: MuJoCo Warp's kernels do not depend on the count (2 and 8 worlds
+  # built the same modules).
+  train_argv = ["--num-envs", "2", *train_argv, "--backend", "mjx", "--physics-impl", "warp",
+                "--steps", "1", "--heldout-every", "0", "--no-progress"]
+  train.parser().parse_args(train_argv)  # A bad train flag: its one line, before any build.
+  os.environ["JAX_PLATFORMS"] = "cpu"  # Warp follows JAX's device: its CPU, never a GPU.
   cache.enable_warp_cache()  # Before Warp initialises.
   import warp
   warp.init()
   supported = set(warp._src.context.runtime.nvrtc_supported_archs)  # noqa: SLF001
   if not set(args.arch) <= supported:
-    p.error(f"this Warp's NVRTC cannot build sm_{sorted(set(args.arch) - supported)}; "
-            f"it builds {', '.join(f'sm_{a}' for a in sorted(supported))}")
+    names = lambda archs: ", ".join(f"sm_{a}" for a in sorted(archs))
+    p.error(f"this Warp's NVRTC cannot build {names(set(args.arch) - supported)}; it builds "
+            f"{names(supported)}")
 
   prebuilder = Prebuilder(args.arch)
   from mujoco.mjx import warp as _  # noqa: F401  The modules a GPU run preloads.
   for name in mjx_worlds.STEP_MODULES:  # As they are when a GPU run preloads them.
     prebuilder.module(warp.get_module(name))
   with tempfile.TemporaryDirectory(prefix="mjx_flipper_prebuild_") as tmp, prebuilder.launches():
-    # Two worlds unless told: MuJoCo Warp's kernels do not depend on the count (2 and 8 built
-    # the same modules).
-    rc = train.main(["--num-envs", "2", *train_argv, "--backend", "mjx", "--physics-impl", "warp", "--steps", "1",
-                     "--heldout-every", "0", "--no-progress", "--out", f"{tmp}/run"])
+    rc = train.main([*train_argv, "--out", f"{tmp}/run"])
+  seconds = prebuilder.finish()
   if rc:
     return rc
   for name, error in prebuilder.failed:
@@ -141,7 +157,7 @@ def main(argv=None) -> int:
     raise SystemExit("error: the training tick launched no Warp kernel; nothing was prebuilt")
   archs = ", ".join(f"sm_{a}" for a in args.arch)
   print(f"prebuilt {len(prebuilder.built)} Warp kernel modules for {archs} in "
-        f"{prebuilder.seconds:.0f} s ({len(prebuilder.cached)} were cached already) into "
+        f"{seconds:.0f} s ({len(prebuilder.cached)} were cached already) into "
         f"{warp.config.kernel_cache_dir}")
   return 0
 

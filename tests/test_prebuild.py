@@ -40,6 +40,7 @@ if sys.argv[1] == "1":
     wp.launch(toy.scale, dim=8, inputs=[x, 2.0], device="cpu")
     wp.launch(toy.scale, dim=8, inputs=[x, 2.0], device="cpu", block_dim=64)
     wp.launch_tiled(toy.scale, dim=[1], inputs=[x, 2.0], device="cpu", block_dim=32)
+b.finish()
 print("built", len(b.built), "cached", len(b.cached), "failed", b.failed)
 import os
 m = toy.scale.module
@@ -104,11 +105,15 @@ def test_warp_cache_dir_stays_once_warp_runs(tmp_path):
     (["--arch", "90", "--out", "x"], ["--out"]),
     (["--arch", "90", "--resume=runs/a"], ["--resume"]),
     (["--arch", "90", "--backend", "cpu"], ["--backend"]),
+    (["--arch", "90", "--terrain", "nowhere"], ["--terrain", "nowhere"]),
+    (["--arch", "52"], ["sm_52", "sm_90"]),
 ])
 def test_prebuild_refuses_bad_flags_in_one_line(run_main, args, words):
+  """One line of its own (beside Warp's notice that this machine has no CUDA driver)."""
   rc, out, err = run_main(prebuild.main, *args)
-  assert rc == 2 and len(err.strip().splitlines()) == 1, err
-  assert all(w in err for w in words), err
+  lines = [line for line in err.strip().splitlines() if not line.startswith("Warp ")]
+  assert rc == 2 and len(lines) == 1, err
+  assert all(w in lines[0] for w in words), err
 
 
 @pytest.mark.slow
