@@ -47,7 +47,7 @@ class Prebuilder:
         types.SimpleNamespace(is_cpu=False), requested)  # Warp's own rule for a GPU launch.
     self._launch_signature = inspect.signature(warp.launch)
     self._pool = concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1)
-    self._jobs, self._seen, self._t0 = [], set(), None
+    self._jobs, self._seen, self._first, self._last = [], set(), None, None
     self.built, self.cached, self.failed = [], [], []
 
   def module(self, module, block_dim: int | None = None) -> None:
@@ -59,15 +59,18 @@ class Prebuilder:
       return
     self._seen.add(key)
     options = module.resolve_options(self._warp.config, block_dim=block_dim)
-    self._t0 = self._t0 or time.perf_counter()
+    self._first = self._first or time.perf_counter()
     self._jobs.append((key, module.name, self._pool.submit(self._build, module, options)))
 
   def _build(self, module, options) -> bool:
-    return any([module._compile(None, output_arch=arch, use_ptx=ptx, options=options)  # noqa: SLF001
-                for arch in self.archs for ptx in (False, True)])
+    compiled = any([module._compile(None, output_arch=arch, use_ptx=ptx, options=options)  # noqa: SLF001
+                    for arch in self.archs for ptx in (False, True)])
+    self._last = max(self._last or 0.0, time.perf_counter())
+    return compiled
 
   def finish(self) -> float:
-    """Waits for every queued build; returns the seconds from the first to the last."""
+    """Waits for every queued build; returns the seconds from the first one's start to the
+    last one's end."""
     for key, name, job in self._jobs:
       try:
         (self.built if job.result() else self.cached).append(key)
@@ -75,7 +78,7 @@ class Prebuilder:
         self.failed.append((name, f"{type(e).__name__}: {e}"))
     self._jobs = []
     self._pool.shutdown()
-    return time.perf_counter() - self._t0 if self._t0 else 0.0
+    return self._last - self._first if self._last else 0.0
 
   @contextlib.contextmanager
   def launches(self):
@@ -102,15 +105,14 @@ class Prebuilder:
 
 def parse_archs(text: str) -> tuple[int, ...]:
   """argparse type: CUDA architectures, e.g. `90` or `80,90` (sm_80: A100, sm_90: H100/H200)."""
+  bad = argparse.ArgumentTypeError(f"expected CUDA architectures like 90 or 80,90, got {text!r}")
   try:
     archs = tuple(int(a.strip().lower().removeprefix("sm_").replace(".", ""))
                   for a in text.split(","))
   except ValueError:
-    raise argparse.ArgumentTypeError(f"expected CUDA architectures like 90 or 80,90, got "
-                                         f"{text!r}") from None
-  if not archs or any(a < 50 or a > 200 for a in archs):
-    raise argparse.ArgumentTypeError(f"expected CUDA architectures like 90 or 80,90, got "
-                                         f"{text!r}")
+    raise bad from None
+  if any(a < 50 or a > 200 for a in archs):
+    raise bad
   return archs
 
 
