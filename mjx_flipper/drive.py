@@ -10,6 +10,7 @@ Script: "forward 5s; left 1s; forward 10s" (commands forward, back, left, right,
 
 from __future__ import annotations
 
+import contextlib
 import re
 import sys
 from pathlib import Path
@@ -100,7 +101,7 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
   dt = cs.model.opt.timestep
   per_frame = max(1, round(1.0 / (fps * dt)))  # Physics steps between frames (fps divides it).
   next_control, step = 0.0, 0
-  try:
+  with recorder or contextlib.nullcontext():
     for seg in segments:
       op.speed, op.yaw_rate = COMMANDS[seg.command]
       for _ in range(round(seg.seconds / dt)):  # The script's own duration, whatever the fps.
@@ -111,12 +112,6 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
         step += 1
         if recorder and step % per_frame == 0:
           recorder.add(cs.data)
-  except BaseException:
-    if recorder:
-      recorder.abort()  # The partial video goes; an earlier file of that name stays.
-    raise
-  if recorder:
-    recorder.close()
   return cs, (recorder.frames if recorder else 0)
 
 

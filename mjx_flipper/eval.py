@@ -10,6 +10,7 @@ time series and their plots (Figs. 21-22).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -173,16 +174,10 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
     recorder = video.Recorder(cs.model, Path(video_dir) / video_name(env, direction, policy_name,
                                                                       seed),
                               fps=round(1 / cfg.control_dt))
-  try:
+  with recorder or contextlib.nullcontext():
     tr = cs.run(ctl, cfg.episode_time, cfg.control_dt,
                 stop=lambda m: cs.reached_goal(m) or tipped(m),
                 observer=recorder.add if recorder else None)
-  except BaseException:
-    if recorder:
-      recorder.abort()  # The partial video goes; an earlier file of that name stays.
-    raise
-  if recorder:
-    recorder.close()
   last = cs.measurement()
   omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
   return dict(env=env, direction=direction, policy=policy_name, seed=seed,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Self
 
 from mjx_flipper import gl
 
@@ -76,6 +77,13 @@ class Recorder:
     finally:
       self.renderer.close()
       self.partial.unlink(missing_ok=True)
+
+  def __enter__(self) -> Self:
+    return self
+
+  def __exit__(self, exc_type, exc, tb) -> None:
+    # Any exception, Ctrl-C included, drops the partial video; an earlier file of that name stays.
+    self.close() if exc_type is None else self.abort()
 
 
 def count_frames(path: Path) -> int:

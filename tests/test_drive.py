@@ -90,3 +90,56 @@ def test_a_script_runs_for_its_own_durations_at_any_frame_rate(fps):
                                 None, fps)
   assert cs.data.time == pytest.approx(2.0, abs=1e-9)
   assert frames == 0  # Nothing recorded without --record.
+
+
+class _FakeWriter:
+  def __init__(self, path):
+    self.path = path
+
+  def append_data(self, frame):
+    with open(self.path, "ab") as f:
+      f.write(b"frame")
+
+  def close(self):
+    pass
+
+
+class _FakeRenderer:
+  def update_scene(self, data, camera):
+    pass
+
+  def render(self):
+    return None
+
+  def close(self):
+    pass
+
+
+def _recorder_without_gl(path):
+  """A Recorder whose renderer and encoder write bytes: the file handling without OpenGL."""
+  from mjx_flipper import video
+  rec = object.__new__(video.Recorder)
+  rec.path = path
+  rec.partial = path.with_name(f".{path.stem}.partial{path.suffix}")
+  rec.renderer, rec.writer, rec.frames = _FakeRenderer(), _FakeWriter(rec.partial), 0
+  return rec
+
+
+@pytest.mark.parametrize("stop", [RuntimeError("physics diverged"), KeyboardInterrupt()])
+def test_a_recording_stopped_midway_keeps_the_earlier_video_and_leaves_no_partial(tmp_path, stop):
+  target = tmp_path / "run.mp4"
+  target.write_bytes(b"yesterday's video")
+  with pytest.raises(type(stop)), _recorder_without_gl(target) as rec:
+    rec.add(None)
+    raise stop
+  assert target.read_bytes() == b"yesterday's video"
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
+
+
+def test_a_finished_recording_replaces_the_target(tmp_path):
+  target = tmp_path / "run.mp4"
+  with _recorder_without_gl(target) as rec:
+    rec.add(None)
+    rec.add(None)
+  assert rec.frames == 2 and target.read_bytes() == b"frameframe"
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
