@@ -82,9 +82,13 @@ class Prebuilder:
 
   @contextlib.contextmanager
   def launches(self):
-    """Within it, every `warp.launch` / `warp.launch_tiled` first queues its module."""
+    """Within it, every `warp.launch` / `warp.launch_tiled` first queues its module, and so
+    does `warp.get_suggested_block_size`: on a GPU that occupancy query loads the module at
+    the module's own block size, which need not be the launch's (MuJoCo Warp's broadphase asks
+    at 256, then launches at 128; on an H200 it was the one module a prebuilt run built)."""
     warp = self._warp
     launch, launch_tiled = warp.launch, warp.launch_tiled
+    suggested_block_size = warp.get_suggested_block_size
 
     def recorded_launch(*args, **kwargs):
       bound = self._launch_signature.bind(*args, **kwargs).arguments
@@ -96,11 +100,17 @@ class Prebuilder:
       self.module(kernel.module, kwargs.get("block_dim"))
       return launch_tiled(*args, **kwargs)
 
+    def recorded_suggested_block_size(kernel, *args, **kwargs):
+      self.module(kernel.module, kernel.module.options["block_dim"])
+      return suggested_block_size(kernel, *args, **kwargs)
+
     warp.launch, warp.launch_tiled = recorded_launch, recorded_launch_tiled
+    warp.get_suggested_block_size = recorded_suggested_block_size
     try:
       yield self
     finally:
       warp.launch, warp.launch_tiled = launch, launch_tiled
+      warp.get_suggested_block_size = suggested_block_size
 
 
 def parse_archs(text: str) -> tuple[int, ...]:

@@ -22,6 +22,17 @@ def scale(x: wp.array(dtype=float), s: float):
   x[i] = x[i] * s
 '''
 
+# A module whose own block size is 128: a GPU's occupancy query loads it at that size.
+TOY_OCCUPANCY = '''
+import warp as wp
+wp.set_module_options({"block_dim": 128})
+
+@wp.kernel
+def shift(x: wp.array(dtype=float), s: float):
+  i = wp.tid()
+  x[i] = x[i] + s
+'''
+
 # Launches the toy kernel on Warp's CPU device three ways, under the prebuilder (argv[1] == 1)
 # or not; then prints, for the block sizes a GPU launch would have, whether an sm_90 CUBIN and
 # PTX sit where Warp's own lookup for that launch on an sm_90 GPU reads them.
@@ -31,7 +42,7 @@ from mjx_flipper import cache
 cache.enable_warp_cache()
 import warp as wp
 wp.init()
-import toy
+import toy, toy_occupancy
 from mjx_flipper import prebuild
 b = prebuild.Prebuilder((90,))
 if sys.argv[1] == "1":
@@ -40,26 +51,28 @@ if sys.argv[1] == "1":
     wp.launch(toy.scale, dim=8, inputs=[x, 2.0], device="cpu")
     wp.launch(toy.scale, dim=8, inputs=[x, 2.0], device="cpu", block_dim=64)
     wp.launch_tiled(toy.scale, dim=[1], inputs=[x, 2.0], device="cpu", block_dim=32)
+    assert wp.get_suggested_block_size(toy_occupancy.shift, "cpu") == (1, 1)
 b.finish()
 print("built", len(b.built), "cached", len(b.cached), "failed", b.failed)
 import os
-m = toy.scale.module
-for bd in (32, 64, 128, 256):
-  d = os.path.join(wp.config.kernel_cache_dir, m.get_module_identifier(bd))
-  found = [os.path.exists(os.path.join(d, m._get_compile_output_name(None, 90, "", ptx, block_dim=bd)))
-           and os.path.exists(os.path.join(d, m._get_meta_name(block_dim=bd))) for ptx in (False, True)]
-  print("block", bd, *found)
+for name, m in (("block", toy.scale.module), ("occupancy block", toy_occupancy.shift.module)):
+  for bd in (32, 64, 128, 256):
+    d = os.path.join(wp.config.kernel_cache_dir, m.get_module_identifier(bd))
+    found = [os.path.exists(os.path.join(d, m._get_compile_output_name(None, 90, "", ptx, block_dim=bd)))
+             and os.path.exists(os.path.join(d, m._get_meta_name(block_dim=bd))) for ptx in (False, True)]
+    print(name, bd, *found)
 '''
 
 
 def _script(tmp_path, prebuilt: bool) -> str:
   (tmp_path / "toy.py").write_text(TOY)
+  (tmp_path / "toy_occupancy.py").write_text(TOY_OCCUPANCY)
   env = {**os.environ, "MJX_FLIPPER_CACHE": str(tmp_path / "cache"),
          "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
   res = subprocess.run([sys.executable, "-c", SCRIPT, "1" if prebuilt else "0"],
                        capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
   assert res.returncode == 0, res.stderr[-3000:]
-  return "\n".join(line for line in res.stdout.splitlines() if line.startswith(("built", "block")))
+  return "\n".join(line for line in res.stdout.splitlines() if line.startswith(("built", "block", "occupancy")))
 
 
 def test_a_prebuilt_kernel_is_where_a_gpu_launch_looks_it_up(tmp_path):
@@ -70,12 +83,16 @@ def test_a_prebuilt_kernel_is_where_a_gpu_launch_looks_it_up(tmp_path):
   before = _script(tmp_path, prebuilt=False)
   assert "block 64 False False" in before and "block 256 False False" in before, before
   first = _script(tmp_path, prebuilt=True)
-  assert first.splitlines()[0] == "built 3 cached 0 failed []", first
-  after = _script(tmp_path, prebuilt=False)
+  assert first.splitlines()[0] == "built 4 cached 0 failed []", first
+  after = _script(tmp_path, prebuilt=False).splitlines()
   for bd in (32, 64, 256):
     assert f"block {bd} True True" in after, after
   assert "block 128 False False" in after, after
-  assert _script(tmp_path, prebuilt=True).splitlines()[0] == "built 0 cached 3 failed []"
+  # The occupancy query's module, at its own block size only.
+  assert "occupancy block 128 True True" in after, after
+  for bd in (32, 64, 256):
+    assert f"occupancy block {bd} False False" in after, after
+  assert _script(tmp_path, prebuilt=True).splitlines()[0] == "built 0 cached 4 failed []"
 
 
 def test_warp_cache_dir_stays_once_warp_runs(tmp_path):
