@@ -25,7 +25,9 @@ def enable_jax_cache() -> Path:
   import jax
   d = cache_dir() / "jax"
   jax.config.update("jax_compilation_cache_dir", str(d))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  # Every program, however quick to compile: the eager setup ops of a run, 0.03-1 s each on a
+  # GPU host's compiler, were built again on every warm start below JAX's 1 s default.
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
   return d
 
 

@@ -50,18 +50,25 @@ class MjxBackend:
     self.worlds = mjx_worlds.Worlds(cfg, num_envs, self.impl, graph_mode)
     self.ids = self.worlds.ids
     self._run = jax.jit(self._scan, static_argnums=1, donate_argnums=0)
+    # A fresh carry as one program: run op by op it was 228 small compiles (5 s of a bare
+    # start on 2 CPU cores), each a miss of the persistent cache's 1 s threshold.
+    self._fresh = jax.jit(self._fresh_carry)
+    self._restored = jax.jit(self._restored_carry)
 
   def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     if stair is not None:
       self.worlds.check_kinds(stair)
+    return self._placed(self._fresh(key, stair))
+
+  def _fresh_carry(self, key, stair: task.Stairs | None) -> Carry:
     k_train, k_stair = jax.random.split(key)
     train = train_tick.init_train_state(self.cfg, self.agent, k_train)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     data = self.worlds.fresh_data(stair)
     env = task.init_env_state(stair, data.qpos[:, :3])
-    return self._typed(Carry(train, env, self.worlds.geom_pos(stair), data))
+    return self._scan_types(Carry(train, env, self.worlds.geom_pos(stair), data))
 
   # -- one tick -----------------------------------------------------------------------------
   def _tick(self, carry: Carry, _):
@@ -115,17 +122,24 @@ class MjxBackend:
             **{f: getattr(carry.data, f) for f in self.PHYSICS_FIELDS}}
 
   def restore(self, train, env, physics: dict) -> Carry:
-    data = self.worlds.fresh_data(env.stair).replace(
-        **{f: jnp.asarray(physics[f]) for f in self.PHYSICS_FIELDS if f in physics})
-    return self._typed(Carry(train, env, jnp.asarray(physics["geom_pos"]), data))
+    physics = {f: physics[f] for f in ("geom_pos", *self.PHYSICS_FIELDS) if f in physics}
+    return self._placed(self._restored(train, env, physics))
 
-  def _typed(self, carry: Carry) -> Carry:
-    """Gives the carry the scan's output types and placement (committed to the device; an
-    uncommitted first carry made the second call recompile) and its own buffers (the scan
-    donates its carry; shared or broadcast leaves cannot be donated)."""
+  def _restored_carry(self, train, env, physics: dict) -> Carry:
+    data = self.worlds.fresh_data(env.stair).replace(
+        **{f: physics[f] for f in self.PHYSICS_FIELDS if f in physics})
+    return self._scan_types(Carry(train, env, physics["geom_pos"], data))
+
+  def _scan_types(self, carry: Carry) -> Carry:
+    """The carry in the scan's output types, in buffers of its own (the scan donates its
+    carry; shared or broadcast leaves cannot be donated)."""
     out = jax.eval_shape(lambda c: self._scan(c, 1), carry)[0]
-    copy = jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
+    return jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
+
+  def _placed(self, carry: Carry) -> Carry:
+    """Commits the carry to the device (an uncommitted first carry made the second call
+    recompile) or, sharded, places each process's shards."""
     if self.mesh is None:
-      return jax.device_put(copy, jax.devices()[0])
+      return jax.device_put(carry, jax.devices()[0])
     # Host values: every process computed the same carry, each places its own shards.
-    return jax.device_put(jax.tree.map(np.asarray, copy), self._shardings(copy))
+    return jax.device_put(jax.tree.map(np.asarray, carry), self._shardings(carry))

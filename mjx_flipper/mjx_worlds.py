@@ -218,7 +218,8 @@ class Worlds:
       n = stair.rise.shape[0]
       mx, template = self._jax_template
       if mx is not self.mx:  # MJX-JAX's data is shaped by its model (constraint rows).
-        template = mjx.make_data(self.mx, device=jax.local_devices()[0])
+        with jax.ensure_compile_time_eval():  # Concrete even when fresh_data is traced.
+          template = mjx.make_data(self.mx, device=jax.local_devices()[0])
         self._jax_template = (self.mx, template)
       data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), template)
       return data.replace(qpos=self.start_qpos(stair))

@@ -183,6 +183,32 @@ def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
   np.testing.assert_allclose(far(got.sensordata), far(want.sensordata), rtol=1e-5, atol=1e-5)
 
 
+COUNT_INIT_COMPILES = """
+import logging, jax
+from mjx_flipper import mjx_backend, spec, task
+backend = mjx_backend.MjxBackend(task.EnvConfig(state=spec.TINY), 2, impl="jax")
+messages = []
+handler = logging.Handler()
+handler.emit = lambda record: messages.append(record.getMessage())
+logging.getLogger("jax").addHandler(handler)
+with jax.log_compiles():
+  backend.init(jax.random.PRNGKey(0))
+print(sum(m.startswith("Compiling ") for m in messages))
+"""
+
+
+def test_a_fresh_carry_is_one_program_not_one_compile_per_op(tmp_path):
+  """`init` (sampling stairs, start states, the agent's table) runs as one jitted program: op
+  by op it compiled 242 programs on a fresh process (5 s of a bare start on 2 cores), each
+  below the persistent cache's threshold. In a subprocess: this process has compiled ops."""
+  import os
+  env = dict(os.environ, MJX_FLIPPER_CACHE=str(tmp_path / "cache"))
+  res = subprocess.run([sys.executable, "-c", COUNT_INIT_COMPILES], capture_output=True,
+                       text=True, timeout=600, env=env)
+  assert res.returncode == 0, res.stderr[-2000:]
+  assert int(res.stdout.split()[-1]) <= 12, res.stdout  # 8: the program and a few setup ops.
+
+
 @pytest.mark.slow
 def test_a_second_run_reuses_the_per_user_compile_cache(tmp_path):
   import os
