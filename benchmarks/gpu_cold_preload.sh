@@ -7,7 +7,8 @@
 # a few to keep one device call short (the caches live in /tmp, so later calls on a warm machine may
 # go on). prebuilt: an empty JAX cache and the Warp kernels `python -m mjx_flipper.prebuild`
 # built without a GPU, unpacked from $PREBUILT (a tar.xz of a cache's warp/ directory); the
-# row also counts the CUDA binaries the run still had to build.
+# row also counts the CUDA binaries the run still had to build; warm_prebuilt runs again on
+# that cache.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 mkdir -p "$out"
@@ -32,6 +33,7 @@ for r in $rows; do
       bins() { find /tmp/c3/warp -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" | wc -l; }
       before=$(bins); run prebuilt /tmp/c3 1
       echo "prebuilt,binaries shipped $before, built on the GPU $(( $(bins) - before ))" | tee -a "$out/cold_preload.csv" ;;
+    warm_prebuilt) run warm_prebuilt /tmp/c3 1 ;;  # After prebuilt: its cache, now warm.
     *) echo "unknown row $r" >&2; exit 2 ;;
   esac
 done
