@@ -25,8 +25,8 @@ def enable_jax_cache() -> Path:
   import jax
   d = cache_dir() / "jax"
   jax.config.update("jax_compilation_cache_dir", str(d))
-  # Every program, however quick to compile: the eager setup ops of a run, 0.03-1 s each on a
-  # GPU host's compiler, were built again on every warm start below JAX's 1 s default.
+  # Every program, however quick to compile: below JAX's 1 s default, the small programs of a
+  # run's setup (about 20 ms each on 2 CPU cores) were compiled again on every start.
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
   return d
 
