@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Self
 
 from mjx_flipper import gl
 
@@ -78,7 +77,7 @@ class Recorder:
       self.renderer.close()
       self.partial.unlink(missing_ok=True)
 
-  def __enter__(self) -> Self:
+  def __enter__(self) -> Recorder:
     return self
 
   def __exit__(self, exc_type, exc, tb) -> None:
