@@ -93,7 +93,9 @@ def test_a_script_runs_for_its_own_durations_at_any_frame_rate(fps):
 
 
 class _FakeWriter:
-  def __init__(self, path):
+  """Stands for imageio's MP4 writer: a byte per frame into the file it was given."""
+
+  def __init__(self, path, **_):
     self.path = path
 
   def append_data(self, frame):
@@ -105,6 +107,9 @@ class _FakeWriter:
 
 
 class _FakeRenderer:
+  def __init__(self, *_):
+    pass
+
   def update_scene(self, data, camera):
     pass
 
@@ -115,30 +120,35 @@ class _FakeRenderer:
     pass
 
 
-def _recorder_without_gl(path):
-  """A Recorder whose renderer and encoder write bytes: the file handling without OpenGL."""
+@pytest.fixture
+def recorder_without_gl(monkeypatch):
+  """`video.Recorder` as it is, with OpenGL and the MP4 encoder replaced: its file handling
+  where there is no display."""
+  import imageio.v2
+  import mujoco
+
   from mjx_flipper import video
-  rec = object.__new__(video.Recorder)
-  rec.path = path
-  rec.partial = path.with_name(f".{path.stem}.partial{path.suffix}")
-  rec.renderer, rec.writer, rec.frames = _FakeRenderer(), _FakeWriter(rec.partial), 0
-  return rec
+  monkeypatch.setattr(video, "ensure_backend", lambda: None)
+  monkeypatch.setattr(mujoco, "Renderer", _FakeRenderer)
+  monkeypatch.setattr(imageio.v2, "get_writer", _FakeWriter)
+  return lambda path: video.Recorder(None, path)
 
 
 @pytest.mark.parametrize("stop", [RuntimeError("physics diverged"), KeyboardInterrupt()])
-def test_a_recording_stopped_midway_keeps_the_earlier_video_and_leaves_no_partial(tmp_path, stop):
+def test_a_recording_stopped_midway_keeps_the_earlier_video_and_leaves_no_partial(
+    tmp_path, stop, recorder_without_gl):
   target = tmp_path / "run.mp4"
   target.write_bytes(b"yesterday's video")
-  with pytest.raises(type(stop)), _recorder_without_gl(target) as rec:
+  with pytest.raises(type(stop)), recorder_without_gl(target) as rec:
     rec.add(None)
     raise stop
   assert target.read_bytes() == b"yesterday's video"
   assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
 
 
-def test_a_finished_recording_replaces_the_target(tmp_path):
+def test_a_finished_recording_replaces_the_target(tmp_path, recorder_without_gl):
   target = tmp_path / "run.mp4"
-  with _recorder_without_gl(target) as rec:
+  with recorder_without_gl(target) as rec:
     rec.add(None)
     rec.add(None)
   assert rec.frames == 2 and target.read_bytes() == b"frameframe"
