@@ -9,7 +9,8 @@ flipper targets; each is its own compile (the C model with other options, put on
 as training puts it: `mjx_worlds.Worlds.put`), the time is steady state. Differences between
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
-The CG and 2/2 variants time the candidate solver levers. Variants that change the physics
+The CG and 2/2 variants time the candidate solver levers; under Warp, the buffer variants time
+smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short. Variants that change the physics
 (iterations, solver, no contact) are for profiling only; solver settings that training uses
 must also pass tests/test_robot.py.
 """
@@ -70,6 +71,13 @@ def data_for(worlds: mjx_worlds.Worlds, data: mjx.Data) -> mjx.Data:
   return jax.tree.map(lambda x: jnp.array(x, copy=True), fresh)
 
 
+# Warp's contact pool and constraint rows per world, smaller than the caps training uses
+# (`mjx_worlds.NACON_PER_WORLD` / `NJMAX`, 32 / 160): the measured worst world held 18 / 72
+# (benchmarks/contact_budget.py). What the caps cost is what these rows save.
+BUFFERS = {"warp buffers 24 contacts / 96 rows per world": (24, 96),
+           "warp buffers 18 contacts / 72 rows per world (the measured worst)": (18, 72)}
+
+
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--num-envs", type=common.num_envs, default=4096)
@@ -77,6 +85,9 @@ def main() -> None:
   p.add_argument("--physics-impl", choices=mjx_worlds.IMPLS, default="jax",
                  help="jax: MJX-JAX (its belts through the surfacevel shim, as in training); "
                  "warp: MJX-Warp")
+  p.add_argument("--only", nargs="+", default=None, metavar="WORD",
+                 help="time only the variants whose name holds one of these words (the "
+                 "trained one always: the others are relative to it)")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
@@ -86,33 +97,46 @@ def main() -> None:
   geom_pos, trained = worlds.geom_pos(stair), worlds.mx
   ctrl = worlds.flipper_ctrl(jnp.full((a.num_envs,), 20.0), jnp.zeros((a.num_envs,)))
 
-  def stepper(every: bool, ticks: int):
+  def stepper(w: mjx_worlds.Worlds, every: bool, ticks: int):
     return jax.jit(lambda data: jax.lax.fori_loop(
-        0, ticks, lambda _, d: worlds.step(geom_pos, d, ctrl, None, every), data))
+        0, ticks, lambda _, d: w.step(geom_pos, d, ctrl, None, every), data))
 
-  data = stepper(False, 20)(worlds.fresh_data(stair))  # 2 s: at the first step.
+  def at_first_step(w: mjx_worlds.Worlds) -> mjx.Data:
+    return stepper(w, False, 20)(w.fresh_data(stair))  # 2 s: at the first step.
+
+  data = at_first_step(worlds)
+  # name -> (worlds, the C model stepped, sensors every substep, start state)
+  wanted = lambda name: (a.only is None or name.startswith("trained")
+                         or any(word in name for word in a.only))
+  runs = {name: (worlds, model, every, None)
+          for name, (model, every) in variants(worlds.model).items() if wanted(name)}
+  for name, (nacon, njmax) in BUFFERS.items():
+    if worlds.impl == "warp" and wanted(name):
+      w = mjx_worlds.Worlds(cfg, a.num_envs, impl="warp", nacon_per_world=nacon, njmax=njmax)
+      runs[name] = (w, w.model, False, at_first_step(w))
   rows, base = [], None
-  for name, (model, every) in variants(worlds.model).items():
-    worlds.mx = trained if model is worlds.model else worlds.put(model)
-    run = stepper(every, a.ticks)
-    start = data_for(worlds, data)
+  for name, (w, model, every, own_start) in runs.items():
+    w.mx = w.mx if model is w.model else w.put(model)
+    run = stepper(w, every, a.ticks)
+    first_state = data if own_start is None else own_start
+    start = data_for(w, first_state)
     t0 = time.perf_counter()
     jax.block_until_ready(run(start))
     first = time.perf_counter() - t0
     steady = float("inf")
     for _ in range(3):  # The best of three: other load on the host only ever slows a run.
-      start = data_for(worlds, data)
+      start = data_for(w, first_state)
       t0 = time.perf_counter()
       jax.block_until_ready(run(start))
       steady = min(steady, time.perf_counter() - t0)
     steps_per_s = a.num_envs * cfg.substeps * a.ticks / steady
     base = base or steady
-    rows.append({"variant": name, "impl": worlds.impl, "num_envs": a.num_envs,
+    rows.append({"variant": name, "impl": w.impl, "num_envs": a.num_envs,
                  "compile_s": round(first - steady, 1),
                  "ms_per_step": round(1e3 * steady / (cfg.substeps * a.ticks), 3),
                  "env_steps_per_s": round(steps_per_s), "time_vs_trained": round(steady / base, 3)})
     print(rows[-1], flush=True)
-  worlds.mx = trained
+    w.mx = trained if w is worlds else w.mx
   if a.results:
     common.append_results(a.results, f"physics profile (mjx, {worlds.impl})", rows)
 

@@ -119,11 +119,13 @@ class Worlds:
   """`n` worlds of `cfg`'s robot and terrain on one device, stepped by MJX (`impl`)."""
 
   def __init__(self, cfg: task.EnvConfig, n: int, impl: str | None = None,
-               graph_mode: str | None = None, pooled_worlds: int | None = None):
+               graph_mode: str | None = None, pooled_worlds: int | None = None,
+               nacon_per_world: int = NACON_PER_WORLD, njmax: int = NJMAX):
     """`impl`: one of `IMPLS` (default `default_impl()`); `graph_mode`: one of `GRAPH_MODES`
     (warp only; None: MJX's default). `pooled_worlds` (warp): how many worlds share the
     contact buffer (default n; a functional env of one world that its user vmaps over N
-    worlds passes N)."""
+    worlds passes N). `nacon_per_world`, `njmax` (warp): the buffers' caps (default the
+    measured ones above; other values for benchmarks/profile_step.py)."""
     self.cfg, self.n, self.graph_mode = cfg, n, graph_mode
     self.impl = impl or default_impl()
     if self.impl not in IMPLS:
@@ -150,8 +152,8 @@ class Worlds:
     if self.impl == "warp":
       # Batched by vmap, as MJX-Warp wants: its contact buffer is pooled over the worlds.
       self.template = jax.jit(jax.vmap(lambda _: mjx.make_data(
-          self.model, device=local, impl="warp", naconmax=NACON_PER_WORLD * (pooled_worlds or n),
-          njmax=NJMAX)))(jnp.arange(n))
+          self.model, device=local, impl="warp", naconmax=nacon_per_world * (pooled_worlds or n),
+          njmax=njmax)))(jnp.arange(n))
       self.surfacevel = None
     else:
       self._jax_template = (None, None)  # (mx, its one-world data): made on first use.

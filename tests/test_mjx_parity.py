@@ -239,6 +239,15 @@ def test_warp_contact_buffers_hold_the_busiest_world_measured():
     assert most_rows <= mjx_worlds.NJMAX / 1.5, (row, most_rows)
 
 
+def test_warp_buffers_are_sized_per_world_as_asked():
+  """`Worlds(nacon_per_world=, njmax=)` (benchmarks/profile_step.py's buffer rows): the pool
+  holds that many contacts per world of the batch, each world that many constraint rows."""
+  pytest.importorskip("warp")
+  impl = mjx_worlds.Worlds(CFG, 3, impl="warp", nacon_per_world=5, njmax=20).template._impl
+  assert (impl.naconmax, impl.njmax) == (15, 20)
+  assert impl.efc__force.shape == (3, 20) and impl.contact__dist.shape == (15,)
+
+
 @pytest.mark.parametrize("impl", mjx_worlds.IMPLS)
 def test_a_model_put_with_other_options_is_what_the_worlds_step(impl):
   """`Worlds.put` (benchmarks/profile_step.py's variants): a C model with contacts switched
