@@ -68,7 +68,7 @@ class MjxBackend:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     data = self.worlds.fresh_data(stair)
     env = task.init_env_state(stair, data.qpos[:, :3])
-    return self._scan_types(Carry(train, env, self.worlds.geom_pos(stair), data))
+    return _own_buffers(Carry(train, env, self.worlds.geom_pos(stair), data))
 
   # -- one tick -----------------------------------------------------------------------------
   def _tick(self, carry: Carry, _):
@@ -99,7 +99,7 @@ class MjxBackend:
 
   def run(self, carry: Carry, n_ticks: int):
     """Advances `n_ticks` ticks; returns the carry and the stacked `Episodes` (n_ticks, n)."""
-    carry, episodes = self._run(carry, n_ticks)
+    carry, episodes = self._run(self._in_scan_types(carry, n_ticks), n_ticks)
     if self.mesh is not None:
       # XLA returns zero-size leaves (e.g. `act` of a model without activations) replicated;
       # put them back on the env axis, or the next call would compile again.
@@ -108,7 +108,7 @@ class MjxBackend:
 
   def compile(self, carry: Carry, n_ticks: int) -> None:
     """Compiles `run` for this carry without running it (fills the persistent cache)."""
-    self._run.lower(carry, n_ticks).compile()
+    self._run.lower(self._in_scan_types(carry, n_ticks), n_ticks).compile()
 
   def _shardings(self, carry: Carry):
     return jax.tree.map(lambda spec: NamedSharding(self.mesh, spec), self._specs(carry),
@@ -128,13 +128,21 @@ class MjxBackend:
   def _restored_carry(self, train, env, physics: dict) -> Carry:
     data = self.worlds.fresh_data(env.stair).replace(
         **{f: physics[f] for f in self.PHYSICS_FIELDS if f in physics})
-    return self._scan_types(Carry(train, env, physics["geom_pos"], data))
+    return _own_buffers(Carry(train, env, physics["geom_pos"], data))
 
-  def _scan_types(self, carry: Carry) -> Carry:
-    """The carry in the scan's output types, in buffers of its own (the scan donates its
-    carry; shared or broadcast leaves cannot be donated)."""
-    out = jax.eval_shape(lambda c: self._scan(c, 1), carry)[0]
-    return jax.tree.map(lambda x, o: jnp.array(x, dtype=o.dtype, copy=True), carry, out)
+  def _in_scan_types(self, carry: Carry, n_ticks: int) -> Carry:
+    """`carry` in the types the scan returns it in. A fresh carry may hold a leaf of another
+    type (a plug-in agent's weakly typed or int32 state that a tick makes float): run as it
+    is, the second call would see other types and compile the whole program again. The trace
+    made here is the one `_run` then uses (JAX caches it), so the common case costs no
+    second trace."""
+    out = self._run.trace(carry, n_ticks).out_info[0]
+    same = jax.tree.map(lambda x, o: (x.shape, x.dtype, getattr(x, "weak_type", False))
+                        == (o.shape, o.dtype, o.weak_type), carry, out)
+    if all(jax.tree.leaves(same)):
+      return carry
+    typed = jax.tree.map(lambda x, o: jnp.asarray(x, dtype=o.dtype), carry, out)
+    return typed if self.mesh is None else jax.device_put(typed, self._shardings(typed))
 
   def _placed(self, carry: Carry) -> Carry:
     """Commits the carry to the device (an uncommitted first carry made the second call
@@ -143,3 +151,9 @@ class MjxBackend:
       return jax.device_put(carry, jax.devices()[0])
     # Host values: every process computed the same carry, each places its own shards.
     return jax.device_put(jax.tree.map(np.asarray, carry), self._shardings(carry))
+
+
+def _own_buffers(carry: Carry) -> Carry:
+  """`carry` with every leaf in a buffer of its own: the scan donates its carry, and a leaf
+  shared with another or broadcast (or passed through from the caller) cannot be donated."""
+  return jax.tree.map(lambda x: jnp.array(x, copy=True), carry)

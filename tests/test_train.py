@@ -1,6 +1,7 @@
 """Batched training: per-env stairs, the CLI's outputs, exact resume, bad input."""
 
 import csv
+import dataclasses
 import subprocess
 import sys
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper import agents, checkpoint, cpu_backend, randomize, runs, spec, task, train
+from mjx_flipper.agents import tabular
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
@@ -181,6 +183,49 @@ def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
   np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-5)
   far = lambda x: np.minimum(np.asarray(x), 100.0)  # MJX misses read ~1e12, not exactly -1.
   np.testing.assert_allclose(far(got.sensordata), far(want.sensordata), rtol=1e-5, atol=1e-5)
+
+
+@dataclasses.dataclass(frozen=True)
+class _WeaklyTypedAgent(tabular.QLearning):
+  """The paper's agent with a count in its state that starts weakly typed (a Python float)
+  and comes out of each tick strongly typed: a plug-in agent's easy mistake."""
+
+  def init(self, key, n_states, n_actions):
+    return super().init(key, n_states, n_actions), jnp.asarray(0.0)
+
+  def act(self, state, *args, **kw):
+    return super().act(state[0], *args, **kw)
+
+  def learn(self, state, *args, **kw):
+    return super().learn(state[0], *args, **kw), state[1] + jnp.float32(1)
+
+  def table(self, state):
+    return state[0].q
+
+  def with_table(self, state, q):
+    return state[0]._replace(q=q), state[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", ["paper", "weakly typed"])
+def test_runs_trace_the_tick_once_and_compile_once(agent, monkeypatch):
+  """`init` then two `run`s trace the tick once (the type check of the first run is the
+  trace the run then uses; it was 2 s of a start on dev) and compile the run once; an agent
+  whose state changes type in a tick costs a second trace, never a second compile."""
+  from mjx_flipper import mjx_backend
+  traced, tick = [], mjx_backend.MjxBackend._tick
+  # On the class, as the method is: each lookup a new bound method, which scan's trace
+  # cache does not keep.
+  monkeypatch.setattr(mjx_backend.MjxBackend, "_tick",
+                      lambda self, *a: traced.append(1) or tick(self, *a))
+  backend = mjx_backend.MjxBackend(task.EnvConfig(state=spec.TINY), 2, impl="jax", agent=(
+      agents.make() if agent == "paper" else _WeaklyTypedAgent()))
+  carry = backend.init(jax.random.PRNGKey(0))
+  for _ in range(2):
+    carry, _ = backend.run(carry, 2)
+  assert backend._run._cache_size() == 1
+  assert len(traced) == (1 if agent == "paper" else 2), len(traced)
+  assert int(carry.train.counters.ticks) == 4
 
 
 COUNT_INIT_COMPILES = """
