@@ -156,8 +156,6 @@ def _has_display() -> bool:
 
 def main(argv=None) -> int:
   from mjx_flipper import video
-  if not video.backend_ready(sys.argv if argv is None else argv, "--record"):
-    return 2
   from mjx_flipper import eval as eval_lib
   from mjx_flipper import policy
   from mjx_flipper.cli import Parser, positive_int
@@ -196,6 +194,8 @@ def main(argv=None) -> int:
     # Before the run: ffmpeg would fail only at the first frame, in many lines.
     if a.record and outdir.creatable(a.record) is None:
       raise ScriptError(f"--record {a.record}: cannot write there (no writable directory)")
+    if a.record:
+      video.ensure_backend()  # After the flags: their errors are the user's to fix first.
     if segments is None and not _has_display():
       raise ScriptError("no display for the viewer; run headless with --script (and "
                         "--record FILE.mp4 for a video)")

@@ -273,8 +273,6 @@ def cells(envs, directions) -> list[tuple[str, str]]:
 
 def main(argv=None) -> int:
   from mjx_flipper import video
-  if not video.backend_ready(sys.argv if argv is None else argv, "--video"):
-    return 2
   from mjx_flipper.video import VideoError
   args = parser().parse_args(argv)
   try:
@@ -290,6 +288,8 @@ def main(argv=None) -> int:
     _check_out(args.out, writes, args.overwrite)
     if "lidar" in envs:
       lidar_stair("climb", args.cloud)  # A bad cloud fails before any run.
+    if args.video:
+      video.ensure_backend()  # Before any run, after the flags' own errors.
     table = None
     if "auto" in args.policies or "heldout" in envs:
       run = args.checkpoint or newest_run()

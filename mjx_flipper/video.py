@@ -22,20 +22,6 @@ def ensure_backend() -> None:
   gl.require_offscreen()
 
 
-def backend_ready(argv, flag: str) -> bool:
-  """For a CLI that renders when `flag` is in `argv`: checks that offscreen rendering can
-  work before any work is done; prints the one-line error and returns False if not."""
-  if flag not in argv:
-    return True
-  try:
-    ensure_backend()
-  except VideoError as e:
-    import sys
-    print(f"error: {e}", file=sys.stderr)
-    return False
-  return True
-
-
 class Recorder:
   """Renders frames from the model's "side" camera (it follows the robot) into an MP4."""
 
