@@ -3,10 +3,13 @@
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR cold   MJX-Warp's cold start: a training run's launch
 #        to the end of its first 50-tick chunk (4096 worlds), with a bare cache, then warm
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR tp [sizes...]   full-tick throughput of warp (WARP
-#        and WARP_STAGED graph modes) and jax at 4096-65536 worlds (default sizes)
+#        and WARP_STAGED graph modes, or those in $GRAPHS) and jax at 4096-65536 worlds (default
+#        sizes); SPLIT=1 also times the physics and the Q-update alone (throughput.py --split)
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR profile [size]   where MJX-Warp's tick goes: the
 #        physics with sensors, solver or contacts turned off (benchmarks/profile_step.py),
-#        at 32768 worlds unless given
+#        at 32768 worlds unless given; ONLY="word ..." times only the variants named so
+#        (profile_step.py --only; e.g. ONLY="sensors constraint contact buffers", none of which
+#        builds new kernels)
 # Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
@@ -27,10 +30,10 @@ if [ "$part" = cold ]; then
 elif [ "$part" = profile ]; then
   cd "$(dirname "$0")"
   timeout 400 python3 profile_step.py --physics-impl warp --num-envs ${1:-32768} --ticks 10 \
-    --results "$out/profile.md" 2>&1 | quiet | tee -a "$out/profile.log"
+    ${ONLY:+--only $ONLY} --results "$out/profile.md" 2>&1 | quiet | tee -a "$out/profile.log"
 else
   cd "$(dirname "$0")"
   timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \
-    --graph-mode WARP WARP_STAGED --num-envs $sizes --ticks 10 --state-spec tuned \
-    --out "$out/tp" 2>&1 | quiet
+    --graph-mode ${GRAPHS:-WARP WARP_STAGED} --num-envs $sizes --ticks 10 --state-spec tuned \
+    ${SPLIT:+--split} --out "$out/tp" 2>&1 | quiet
 fi
