@@ -8,8 +8,8 @@
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR profile [size]   where MJX-Warp's tick goes: the
 #        physics with sensors, solver or contacts turned off (benchmarks/profile_step.py),
 #        at 32768 worlds unless given; ONLY="word ..." times only the variants named so
-#        (profile_step.py --only; e.g. ONLY="sensors constraint contact buffers", none of which
-#        builds new kernels)
+#        (profile_step.py --only; e.g. ONLY="no buffers": sensors, solve and contacts off, and
+#        the buffer caps, none of which builds new kernels)
 # Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
