@@ -210,8 +210,9 @@ class _WeaklyTypedAgent(tabular.QLearning):
 @pytest.mark.parametrize("agent", ["paper", "weakly typed"])
 def test_runs_trace_the_tick_once_and_compile_once(agent, monkeypatch):
   """`init` then two `run`s trace the tick once (the type check of the first run is the
-  trace the run then uses; it was 2 s of a start on dev) and compile the run once; an agent
-  whose state changes type in a tick costs a second trace, never a second compile."""
+  trace the run then uses: under cProfile on dev, 1.7 s of tracing where two took 3.6 s) and
+  compile the run once; an agent whose state changes type in a tick costs a second trace,
+  never a second compile."""
   from mjx_flipper import mjx_backend
   traced, tick = [], mjx_backend.MjxBackend._tick
   # On the class, as the method is: each lookup a new bound method, which scan's trace
