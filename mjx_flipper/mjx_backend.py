@@ -131,11 +131,11 @@ class MjxBackend:
     return _own_buffers(Carry(train, env, physics["geom_pos"], data))
 
   def _in_scan_types(self, carry: Carry, n_ticks: int) -> Carry:
-    """`carry` in the types the scan returns it in. A fresh carry may hold a leaf of another
-    type (a plug-in agent's weakly typed or int32 state that a tick makes float): run as it
-    is, the second call would see other types and compile the whole program again. The trace
-    made here is the one `_run` then uses (JAX caches it), so the common case costs no
-    second trace."""
+    """`carry` in the types the scan returns it in. A fresh carry may hold a leaf the scan
+    returns in another type (a plug-in agent's weakly typed state that a tick makes strongly
+    typed): run as it is, the second call would see other types and compile the whole program
+    again. The trace made here is the one `_run` then uses (JAX caches it): the common case
+    costs no second trace, and a chunk 3 ms on dev."""
     out = self._run.trace(carry, n_ticks).out_info[0]
     same = jax.tree.map(lambda x, o: (x.shape, x.dtype, getattr(x, "weak_type", False))
                         == (o.shape, o.dtype, o.weak_type), carry, out)
