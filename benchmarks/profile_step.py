@@ -10,8 +10,8 @@ as training puts it: `mjx_worlds.Worlds.put`), the time is steady state. Differe
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
 The CG and 2/2 variants time the candidate solver levers; under Warp, the buffer variants time
-smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short. Variants that change the physics
-(iterations, solver, no contact) are for profiling only; solver settings that training uses
+smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short.
+Variants that change the physics (iterations, solver, no contact) are for profiling only; solver settings that training uses
 must also pass tests/test_robot.py.
 """
 
@@ -94,7 +94,7 @@ def main() -> None:
   cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
   worlds = mjx_worlds.Worlds(cfg, a.num_envs, impl=a.physics_impl)
   stair = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), a.num_envs, jnp.zeros((), int))
-  geom_pos, trained = worlds.geom_pos(stair), worlds.mx
+  geom_pos = worlds.geom_pos(stair)
   ctrl = worlds.flipper_ctrl(jnp.full((a.num_envs,), 20.0), jnp.zeros((a.num_envs,)))
 
   def stepper(w: mjx_worlds.Worlds, every: bool, ticks: int):
@@ -116,7 +116,9 @@ def main() -> None:
       runs[name] = (w, w.model, False, at_first_step(w))
   rows, base = [], None
   for name, (w, model, every, own_start) in runs.items():
-    w.mx = w.mx if model is w.model else w.put(model)
+    own_mx = w.mx  # The worlds' trained model, back after this variant.
+    if model is not w.model:
+      w.mx = w.put(model)
     run = stepper(w, every, a.ticks)
     first_state = data if own_start is None else own_start
     start = data_for(w, first_state)
@@ -136,7 +138,7 @@ def main() -> None:
                  "ms_per_step": round(1e3 * steady / (cfg.substeps * a.ticks), 3),
                  "env_steps_per_s": round(steps_per_s), "time_vs_trained": round(steady / base, 3)})
     print(rows[-1], flush=True)
-    w.mx = trained if w is worlds else w.mx
+    w.mx = own_mx
   if a.results:
     common.append_results(a.results, f"physics profile (mjx, {worlds.impl})", rows)
 
