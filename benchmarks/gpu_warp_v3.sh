@@ -9,7 +9,8 @@
 #        physics with sensors, solver or contacts turned off (benchmarks/profile_step.py),
 #        at 32768 worlds unless given; ONLY="word ..." times only the variants named so
 #        (profile_step.py --only; e.g. ONLY="no buffers": sensors, solve and contacts off, and
-#        the buffer caps, none of which builds new kernels)
+#        the buffer caps, none of which builds new kernels); then the Newton iterations per
+#        world and the slowest world's per step (--solver-iterations)
 # Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
@@ -30,7 +31,8 @@ if [ "$part" = cold ]; then
 elif [ "$part" = profile ]; then
   cd "$(dirname "$0")"
   timeout 400 python3 profile_step.py --physics-impl warp --num-envs ${1:-32768} --ticks 10 \
-    ${ONLY:+--only $ONLY} --results "$out/profile.md" 2>&1 | quiet | tee -a "$out/profile.log"
+    ${ONLY:+--only $ONLY} --solver-iterations --results "$out/profile.md" 2>&1 | quiet \
+    | tee -a "$out/profile.log"
 else
   cd "$(dirname "$0")"
   timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \

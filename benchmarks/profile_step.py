@@ -9,8 +9,10 @@ flipper targets; each is its own compile (the C model with other options, put on
 as training puts it: `mjx_worlds.Worlds.put`), the time is steady state. Differences between
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
-The CG and 2/2 variants time the candidate solver levers; under Warp, the buffer variants time
+The iteration-cap and CG variants time the candidate solver levers; under Warp, the buffer variants time
 smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short.
+`--solver-iterations` also reports how many Newton iterations the trained model's solve takes
+per world and, what a GPU's step waits for, the slowest world's per step (`solver_iterations`).
 Variants that change the physics (iterations, solver, no contact) are for profiling only; solver settings that training uses
 must also pass tests/test_robot.py.
 """
@@ -26,6 +28,7 @@ from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from mjx_flipper import mjx_worlds, randomize, spec, task
@@ -44,9 +47,10 @@ def variants(model: mujoco.MjModel) -> dict[str, tuple[mujoco.MjModel, bool]]:
   return {
       "trained (sensors on last substep)": (model, False),
       "sensors every substep": (model, True),
-      "previous setting: iterations 6/6, sensors every substep": (
-          opt(iterations=6, ls_iterations=6), True),
       "no sensors": (opt(disableflags=flags | OFF.mjDSBL_SENSOR), False),
+      # 6 and 5 keep the converged outcomes of solver_outcomes.py's 40 pairs, 4 does not.
+      "solver iterations 6/6": (opt(iterations=6, ls_iterations=6), False),
+      "solver iterations 5/5": (opt(iterations=5, ls_iterations=5), False),
       "solver iterations 4/4": (opt(iterations=4, ls_iterations=4), False),
       "CG solver instead of Newton": (opt(solver=mujoco.mjtSolver.mjSOL_CG), False),
       "CG solver, iterations 8/8": (opt(solver=mujoco.mjtSolver.mjSOL_CG, iterations=8,
@@ -71,6 +75,31 @@ def data_for(worlds: mjx_worlds.Worlds, data: mjx.Data) -> mjx.Data:
   return jax.tree.map(lambda x: jnp.array(x, copy=True), fresh)
 
 
+def solver_iterations(w: mjx_worlds.Worlds, geom_pos, ctrl, start: mjx.Data,
+                      ticks: int) -> np.ndarray:
+  """(ticks, n) iterations each world's constraint solve took at the last physics step of
+  each control tick from `start`. A world stops iterating once it has converged (to
+  `opt.tolerance`) or reached `opt.iterations`; MuJoCo Warp, under the graph-conditional loop
+  MJX puts it in, stops launching iterations once every world has: a batch's step costs the
+  iterations of its slowest world."""
+  def tick(d, _):
+    d = w.step(geom_pos, d, ctrl)
+    return d, d._impl.solver_niter  # Data.solver_niter is deprecated.
+  run = jax.jit(lambda d: jax.lax.scan(tick, d, None, length=ticks)[1])
+  return np.asarray(run(start))
+
+
+def iterations_row(w: mjx_worlds.Worlds, niter: np.ndarray) -> dict:
+  """The summary `--solver-iterations` prints of `solver_iterations`' (ticks, n) array."""
+  slowest = niter.max(axis=1)
+  return {"impl": w.impl, "num_envs": niter.shape[1], "ticks": niter.shape[0],
+          "cap": int(w.model.opt.iterations), "mean": round(float(niter.mean()), 2),
+          "p99": float(np.percentile(niter, 99)), "max": int(niter.max()),
+          "slowest_world_median": float(np.median(slowest)),
+          "steps_with_a_world_at_cap_pct": round(100 * float(
+              (slowest >= w.model.opt.iterations).mean()), 1)}
+
+
 # Warp's contact pool and constraint rows per world, smaller than the caps training uses
 # (`mjx_worlds.NACON_PER_WORLD` / `NJMAX`, 32 / 160): the measured worst world held 18 / 72
 # (benchmarks/contact_budget.py). What the caps cost is what these rows save.
@@ -88,6 +117,9 @@ def main() -> None:
   p.add_argument("--only", nargs="+", default=None, metavar="WORD",
                  help="time only the variants whose name holds one of these words (the "
                  "trained one always: the others are relative to it)")
+  p.add_argument("--solver-iterations", action="store_true",
+                 help="also report the trained model's Newton iterations per world and the "
+                 "slowest world's per step")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
@@ -141,6 +173,12 @@ def main() -> None:
     w.mx = own_mx
   if a.results:
     common.append_results(a.results, f"physics profile (mjx, {worlds.impl})", rows)
+  if a.solver_iterations:
+    niter = solver_iterations(worlds, geom_pos, ctrl, data_for(worlds, data), a.ticks)
+    row = iterations_row(worlds, niter)
+    print(row, flush=True)
+    if a.results:
+      common.append_results(a.results, f"solver iterations (mjx, {worlds.impl})", [row])
 
 
 if __name__ == "__main__":

@@ -115,8 +115,10 @@ class RobotConfig:
   flipper_range_deg: tuple[float, float] = (-70.0, 90.0)
   timestep: float = 0.005
   # Newton to convergence: the outcomes at 10 iterations equal those at 50 with tolerance
-  # 1e-10 on 40 of 40 (stair, pose) pairs (at 4: 39 of 40; tests/test_robot.py); converged
-  # steps take 1-3 iterations, so the cap costs only where contacts change.
+  # 1e-10 on 40 of 40 (stair, pose) pairs (also at 6 and 5; at 4: 37 of 40;
+  # benchmarks/solver_outcomes.py, tests/test_robot.py); a world's step takes 1.4 iterations
+  # on average, so the cap costs only where contacts change, except that a GPU batch waits
+  # for its slowest world (6-7 of 1,024: benchmarks/profile_step.py --solver-iterations).
   solver_iterations: int = 10
   ls_iterations: int = 10
   solver_tolerance: float = 1e-8  # MuJoCo's default.

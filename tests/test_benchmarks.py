@@ -102,3 +102,42 @@ def test_contact_budget_counts_a_worlds_contacts_under_the_warp_caps(tmp_path):
   assert episodes == 2  # One climb and one descent, one pose.
   # Standing on its tracks a world holds several contacts; none nears the caps.
   assert 4 <= most < mjx_worlds.NACON_PER_WORLD and 4 * most <= rows_most < mjx_worlds.NJMAX
+
+
+def test_iterations_row_summarises_each_worlds_and_the_slowest_worlds_iterations():
+  """Hand-computed: 2 ticks x 2 worlds, cap 10."""
+  import types
+
+  import numpy as np
+  import profile_step
+  w = types.SimpleNamespace(impl="warp", model=types.SimpleNamespace(
+      opt=types.SimpleNamespace(iterations=10)))
+  row = profile_step.iterations_row(w, np.array([[1, 3], [2, 10]]))
+  assert (row["num_envs"], row["ticks"], row["cap"], row["mean"], row["max"]) == (2, 2, 10, 4.0, 10)
+  assert row["slowest_world_median"] == 6.5  # The median of 3 and 10.
+  assert row["steps_with_a_world_at_cap_pct"] == 50.0
+
+
+@pytest.mark.slow
+def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
+  """Robots at a step's foot swinging their flippers to 40 deg: each world's solve takes at
+  least one iteration and at most the model's cap, 10, where one step takes more than 2; with
+  the cap at 2, no step takes more."""
+  pytest.importorskip("warp")
+  import copy
+
+  import jax.numpy as jnp
+  import profile_step
+
+  from mjx_flipper import mjx_worlds, randomize, task
+  worlds = mjx_worlds.Worlds(task.EnvConfig(), 2, impl="warp")
+  stair = randomize.stairs_of([stairs.stairs(1, 0.15, 0.3)] * 2)
+  geom_pos, ctrl = worlds.geom_pos(stair), worlds.flipper_ctrl(jnp.full(2, 40.0), jnp.zeros(2))
+  free = profile_step.solver_iterations(worlds, geom_pos, ctrl, worlds.fresh_data(stair), 4)
+  capped_model = copy.copy(worlds.model)
+  capped_model.opt.iterations = 2
+  worlds.mx = worlds.put(capped_model)
+  capped = profile_step.solver_iterations(worlds, geom_pos, ctrl, worlds.fresh_data(stair), 4)
+  assert free.shape == capped.shape == (4, 2)
+  assert free.min() >= 1 and 2 < free.max() <= 10, free  # Some step needs more than 2.
+  assert capped.min() >= 1 and capped.max() <= 2, capped

@@ -1,5 +1,7 @@
 """The crawler drives, climbs and descends in C MuJoCo; MJX agrees; sensors read true."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -149,27 +151,17 @@ def test_building_stairs_45_deg_descends_them_and_front_up_climbs_them():
 
 
 def test_outcomes_do_not_depend_on_solver_noise():
-  # 40 (stair, pose) pairs: the default Newton settings against 50 iterations at 1e-10.
+  # 40 (stair, pose) pairs: the default Newton settings against 50 iterations at 1e-10
+  # (benchmarks/solver_outcomes.py, which also tries other caps).
   import dataclasses
-  rng = np.random.default_rng(0)
-  poses = [(45, 45), (40, 0), (20, -20), (0, 0)]
-  pairs = [(stairs.stairs(1, float(rng.uniform(0.1, 0.45)), 0.3), p) for _ in range(6)
-           for p in poses]
-  for _ in range(4):
-    rise, tread = float(rng.uniform(0.12, 0.2)), float(rng.uniform(0.25, 0.32))
-    pairs += [(stairs.stairs(5, rise, tread, d), p) for d in ("climb", "descend")
-              for p in poses[:2]]
+  import sys
+  sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+  import solver_outcomes
+  pairs = solver_outcomes.forty_pairs()
   assert len(pairs) == 40
-  converged = dataclasses.replace(robot.RobotConfig(), solver_iterations=50, ls_iterations=50,
-                                  solver_tolerance=1e-10)
-
-  def outcome(stair, pose, rc):
-    cs = sim.CpuSim(stair, world.WorldConfig(robot=rc, n_boxes=stair.n_boxes))
-    tr = cs.run(sim.fixed(*pose), 40.0, stop=cs.reached_goal)
-    return "tip" if _tipped(tr) else ("success" if cs.reached_goal(cs.measurement()) else "stall")
-
-  default = [outcome(s, p, robot.RobotConfig()) for s, p in pairs]
-  agree = sum(a == outcome(s, p, converged) for a, (s, p) in zip(default, pairs))
+  converged = dataclasses.replace(robot.RobotConfig(), **solver_outcomes.CONVERGED)
+  default = [solver_outcomes.outcome(s, p, robot.RobotConfig()) for s, p in pairs]
+  agree = sum(a == solver_outcomes.outcome(s, p, converged) for a, (s, p) in zip(default, pairs))
   assert agree >= 0.95 * len(pairs)
   assert len(set(default)) > 1  # Passes and failures both: the check can tell them apart.
 

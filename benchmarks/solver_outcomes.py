@@ -1,0 +1,74 @@
+"""Whether a cheaper constraint solve changes what the robot does: the outcomes (success, stall,
+tip) of 40 (stair, pose) pairs in C MuJoCo under other Newton caps, against a converged solve.
+
+  python benchmarks/solver_outcomes.py --caps 10 6 5 4 [--results benchmarks/RESULTS.md]
+
+A cap N runs N solver and N line-search iterations at the robot's tolerance; "converged" is 50
+and 50 at 1e-10. On a GPU a batch's step waits for its slowest world's solve
+(`profile_step.py --solver-iterations`), so a smaller cap is the lever on the solve's share;
+it is admissible only where its outcomes, and its neighbours', are the converged ones.
+tests/test_robot.py checks the robot's own cap on these pairs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import common
+from mjx_flipper import cli, outdir  # noqa: E402
+import numpy as np
+
+from mjx_flipper import reward, robot, sim, world
+from terrains import stairs
+
+POSES = ((45, 45), (40, 0), (20, -20), (0, 0))
+CONVERGED = {"solver_iterations": 50, "ls_iterations": 50, "solver_tolerance": 1e-10}
+
+
+def forty_pairs() -> list[tuple[stairs.Stair, tuple[int, int]]]:
+  """24 single steps 0.10-0.45 m at 4 fixed poses, 16 five-step stairs climbed and descended
+  at 45/45 and 40/0: (stair, (front, rear) deg)."""
+  rng = np.random.default_rng(0)
+  pairs = [(stairs.stairs(1, float(rng.uniform(0.1, 0.45)), 0.3), p) for _ in range(6)
+           for p in POSES]
+  for _ in range(4):
+    rise, tread = float(rng.uniform(0.12, 0.2)), float(rng.uniform(0.25, 0.32))
+    pairs += [(stairs.stairs(5, rise, tread, d), p) for d in ("climb", "descend")
+              for p in POSES[:2]]
+  return pairs
+
+
+def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig) -> str:
+  """'success', 'stall' or 'tip' of one 40 s run at a fixed pose (the task's tip rule at any
+  tick)."""
+  cs = sim.CpuSim(stair, world.WorldConfig(robot=rc, n_boxes=stair.n_boxes))
+  trace = cs.run(sim.fixed(*pose), 40.0, stop=cs.reached_goal)
+  if np.any(reward.tipped(reward.RewardConfig(), trace.roll, trace.pitch)):
+    return "tip"
+  return "success" if cs.reached_goal(cs.measurement()) else "stall"
+
+
+def main() -> None:
+  p = cli.Parser()
+  p.add_argument("--caps", type=common.positive_int, nargs="+", default=[10, 6, 5, 4])
+  p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
+  a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)
+  pairs = forty_pairs()
+  own = robot.RobotConfig()
+  ref = [outcome(s, pose, dataclasses.replace(own, **CONVERGED)) for s, pose in pairs]
+  rows = []
+  for cap in a.caps:
+    rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap)
+    got = [outcome(s, pose, rc) for s, pose in pairs]
+    rows.append({"cap": f"{cap}/{cap}", "agree_with_converged": sum(map(str.__eq__, got, ref)),
+                 "pairs": len(pairs), **{k: got.count(k) for k in ("success", "stall", "tip")}})
+    print(rows[-1], flush=True)
+  if a.results:
+    common.append_results(a.results, "solver caps against a converged solve (C MuJoCo, 40 "
+                          "stair-pose pairs)", rows)
+
+
+if __name__ == "__main__":
+  main()
