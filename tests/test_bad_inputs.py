@@ -386,7 +386,8 @@ def test_scripts_refuse_an_out_dir_of_a_users_files(notes, script):
 
 def test_scripts_check_results_paths_before_measuring(tmp_path):
   (tmp_path / "dir.md").mkdir()
-  for script in ("benchmarks/throughput.py", "benchmarks/vs_cpu.py", "benchmarks/scaling.py"):
+  for script in ("benchmarks/throughput.py", "benchmarks/vs_cpu.py", "benchmarks/scaling.py",
+                 "benchmarks/profile_step.py", "benchmarks/solver_outcomes.py"):
     _refused(_run(script, "--results", str(tmp_path / "dir.md"), cwd=tmp_path),
              "not a regular file")
   _refused(_run("benchmarks/time_to_skill.py", "--climbable-cache", str(tmp_path / "dir.md"),
