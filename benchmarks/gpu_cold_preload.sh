@@ -12,7 +12,7 @@
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 mkdir -p "$out"
-quiet() { grep -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
 run() {  # name, cache dir, preload 0/1
   s=$(date +%s%N)
   MJX_FLIPPER_CACHE=$2 MJX_FLIPPER_WARP_PRELOAD=$3 timeout 200 python3 -m mjx_flipper.train \

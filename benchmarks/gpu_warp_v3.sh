@@ -11,7 +11,8 @@
 #        (profile_step.py --only; e.g. ONLY="no buffers": sensors, solve and contacts off, and
 #        the buffer caps, none of which builds new kernels); then the Newton iterations per
 #        world and the slowest world's per step (--solver-iterations)
-# Each row is printed and written under OUTDIR as it is measured: a cut call keeps its rows.
+# Each row is printed (the filter is line-buffered) and written under OUTDIR as it is measured:
+# a cut call keeps its rows, on screen and on disk.
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 part=${2:-cold}; shift 2 || true
@@ -19,7 +20,7 @@ sizes=${*:-4096 16384 32768 65536}
 mkdir -p "$out"
 export MJX_FLIPPER_CACHE=${MJX_FLIPPER_CACHE:-/tmp/mfc}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$out/gpu.txt"
-quiet() { grep -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
 if [ "$part" = cold ]; then
   for k in bare warm; do
     s=$(date +%s%N)
