@@ -15,6 +15,10 @@ CFG = task.EnvConfig()
 N_STAIRS = 10
 POSES = ((45.0, 45.0), (40.0, 0.0))
 EPISODE_S = 20.0
+# The 40 pairs' episodes: every C success reaches the goal by 9.4 s and every tip comes by
+# 4.5 s, and no stall reaches it by 20 s, so 12 s leaves each C outcome as it is at 20 s
+# (MJX's run is most of what this test costs).
+PAIR_EPISODE_S = 12.0
 
 
 def _pairs():
@@ -88,8 +92,8 @@ def test_base_and_rangefinders_match_c_mujoco_after_one_second(impl):
 def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
   rows = _pairs()
   assert len(rows) == 40
-  mjx_out, _, _ = _mjx_outcomes(impl, rows, EPISODE_S)
-  c_out = [_c_outcome(*r, EPISODE_S) for r in rows]
+  mjx_out, _, _ = _mjx_outcomes(impl, rows, PAIR_EPISODE_S)
+  c_out = [_c_outcome(*r, PAIR_EPISODE_S) for r in rows]
   agree = sum(a == b for a, b in zip(mjx_out, c_out))
   print(f"{impl} vs C: {agree} of {len(rows)} (stair, pose) outcomes agree; C: "
         f"{ {o: c_out.count(o) for o in set(c_out)} }")
