@@ -13,13 +13,18 @@ The iteration-cap and CG variants time the candidate solver levers; under Warp, 
 smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short.
 `--solver-iterations` also reports how many Newton iterations the trained model's solve takes
 per world and, what a GPU's step waits for, the slowest world's per step (`solver_iterations`).
+`--prebuild 90` times nothing: it steps the variants asked for on Warp's CPU device and builds
+their CUDA kernels for sm_90 into the per-user cache (as `python -m mjx_flipper.prebuild`
+does for training), so that a GPU call of the same variants only times them.
 Variants that change the physics (iterations, solver, no contact) are for profiling only; solver settings that training uses
 must also pass tests/test_robot.py.
 """
 
 from __future__ import annotations
 
+import argparse
 import copy
+import sys
 import time
 from pathlib import Path
 
@@ -31,7 +36,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_flipper import mjx_worlds, randomize, spec, task
+from mjx_flipper import mjx_worlds, prebuild, randomize, spec, task
 
 OFF = mujoco.mjtDisableBit
 
@@ -121,8 +126,24 @@ def main() -> None:
                  help="also report the trained model's Newton iterations per world and the "
                  "slowest world's per step")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
+  p.add_argument("--prebuild", type=prebuild.parse_archs, default=None, metavar="ARCH",
+                 help="time nothing: build the CUDA kernels of the variants asked for these "
+                 "architectures (e.g. 90) on this machine's CPU, into the per-user cache a GPU "
+                 "run of this command reads (as python -m mjx_flipper.prebuild does for "
+                 "training: the kernels do not depend on --num-envs)")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
+  if a.prebuild:
+    if a.physics_impl != "warp":
+      p.error("--prebuild builds MJX-Warp's kernels: give --physics-impl warp")
+    small = argparse.Namespace(**{**vars(a), "num_envs": 2, "ticks": 1, "results": None})
+    sys.exit(prebuild.prebuild_program(a.prebuild, lambda: profile(small), p.error,
+                                       "the profile"))
+  profile(a)
+
+
+def profile(a: argparse.Namespace) -> None:
+  """Times the variants `a` asks for (main's flags) and prints / appends their rows."""
   cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
   worlds = mjx_worlds.Worlds(cfg, a.num_envs, impl=a.physics_impl)
   stair = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), a.num_envs, jnp.zeros((), int))

@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 import types
+from collections.abc import Callable
 
 from mjx_flipper import cli
 
@@ -137,40 +138,56 @@ def main(argv=None) -> int:
   for flag in train_argv:
     if flag.split("=")[0] in _OWN:
       p.error(f"{flag.split('=')[0]} is set by prebuild (one MJX-Warp tick in a temporary dir)")
-  from mjx_flipper import cache, mjx_worlds, train
+  from mjx_flipper import train
   # Two worlds unless told: MuJoCo Warp's kernels do not depend on the count (2 and 8 worlds
   # built the same modules).
   train_argv = ["--num-envs", "2", *train_argv, "--backend", "mjx", "--physics-impl", "warp",
                 "--steps", "1", "--heldout-every", "0", "--no-progress"]
   train.parser().parse_args(train_argv)  # A bad train flag: its one line, before any build.
-  os.environ["JAX_PLATFORMS"] = "cpu"  # Warp follows JAX's device: its CPU, never a GPU.
+  with tempfile.TemporaryDirectory(prefix="mjx_flipper_prebuild_") as tmp:
+    return prebuild_program(args.arch, lambda: train.main([*train_argv, "--out", f"{tmp}/run"]),
+                            p.error, "the training tick")
+
+
+def prebuild_program(archs: tuple[int, ...], program: Callable[[], int | None],
+                     error: Callable[[str], None], what: str) -> int:
+  """Runs `program` (MJX-Warp, on Warp's CPU device) and builds, for each CUDA architecture in
+  `archs`, every Warp module it launches, into the per-user cache; prints what it built.
+  `error(message)` reports an architecture this Warp cannot build (and exits); `what` names
+  the program in messages. Returns the program's exit code (0 once built)."""
+  import jax
+
+  from mjx_flipper import cache, mjx_worlds
+  # Warp follows JAX's device: its CPU, never a GPU. JAX has been imported by now and read
+  # JAX_PLATFORMS then, so setting that variable here would change nothing (a user's
+  # JAX_PLATFORMS=cuda stood); its config, read when the first backend starts, does.
+  jax.config.update("jax_platforms", "cpu")
   cache.enable_warp_cache()  # Before Warp initialises.
   import warp
   warp.init()
   supported = set(warp._src.context.runtime.nvrtc_supported_archs)  # noqa: SLF001
-  if not set(args.arch) <= supported:
+  if not set(archs) <= supported:
     names = lambda archs: ", ".join(f"sm_{a}" for a in sorted(archs))
-    p.error(f"this Warp's NVRTC cannot build {names(set(args.arch) - supported)}; it builds "
-            f"{names(supported)}")
+    error(f"this Warp's NVRTC cannot build {names(set(archs) - supported)}; it builds "
+          f"{names(supported)}")
 
-  prebuilder = Prebuilder(args.arch)
+  prebuilder = Prebuilder(archs)
   from mujoco.mjx import warp as _  # noqa: F401  The modules a GPU run preloads.
   for name in mjx_worlds.STEP_MODULES:  # As they are when a GPU run preloads them.
     prebuilder.module(warp.get_module(name))
-  with tempfile.TemporaryDirectory(prefix="mjx_flipper_prebuild_") as tmp, prebuilder.launches():
-    rc = train.main([*train_argv, "--out", f"{tmp}/run"])
+  with prebuilder.launches():
+    rc = program() or 0
   seconds = prebuilder.finish()
   if rc:
     return rc
-  for name, error in prebuilder.failed:
-    print(f"warning: {name} not prebuilt ({error}); a GPU builds it on first use",
+  for name, message in prebuilder.failed:
+    print(f"warning: {name} not prebuilt ({message}); a GPU builds it on first use",
           file=sys.stderr)
   if not prebuilder.built and not prebuilder.cached:
-    raise SystemExit("error: the training tick launched no Warp kernel; nothing was prebuilt")
-  archs = ", ".join(f"sm_{a}" for a in args.arch)
-  print(f"prebuilt {len(prebuilder.built)} Warp kernel modules for {archs} in "
-        f"{seconds:.0f} s ({len(prebuilder.cached)} were cached already) into "
-        f"{warp.config.kernel_cache_dir}")
+    raise SystemExit(f"error: {what} launched no Warp kernel; nothing was prebuilt")
+  print(f"prebuilt {len(prebuilder.built)} Warp kernel modules for "
+        f"{', '.join(f'sm_{a}' for a in archs)} in {seconds:.0f} s ({len(prebuilder.cached)} "
+        f"were cached already) into {warp.config.kernel_cache_dir}")
   return 0
 
 

@@ -394,6 +394,15 @@ def test_scripts_check_results_paths_before_measuring(tmp_path):
                 "--out", str(tmp_path / "o"), cwd=tmp_path), "not a regular file")
 
 
+@pytest.mark.parametrize("args, words", [(("--prebuild", "90"), ("--physics-impl warp",)),
+                                         (("--physics-impl", "warp", "--prebuild", "37"),
+                                          ("--prebuild", "37"))])
+def test_profile_prebuild_refuses_what_it_cannot_build_in_one_line(tmp_path, args, words):
+  """MJX-JAX has no Warp kernels; sm_37 is no architecture this Warp builds."""
+  _refused(_run("benchmarks/profile_step.py", *args, cwd=tmp_path), *words)
+  assert not list(tmp_path.iterdir())
+
+
 def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):
   from mjx_flipper import outdir
   out = tmp_path / "study"

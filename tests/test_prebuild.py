@@ -138,10 +138,13 @@ def test_prebuild_then_a_second_prebuild_builds_nothing(tmp_path):
   """The training program's tick (MJX-Warp on Warp's CPU device) launches MuJoCo Warp's
   modules and the kernels it makes for this model; all are built for sm_90 once, and the
   same command again finds every one cached: the kernels and their names depend on the
-  program, not on the process."""
+  program, not on the process. A user's JAX_PLATFORMS naming a GPU (this machine has none)
+  does not reach the tick, which runs on the CPU. Then `benchmarks/profile_step.py
+  --prebuild` finds the profile's trained model all built, and builds its 2-iteration
+  variant's own."""
   (tmp_path / "tmp").mkdir()
   env = {**os.environ, "MJX_FLIPPER_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT),
-         "TMPDIR": str(tmp_path / "tmp")}
+         "TMPDIR": str(tmp_path / "tmp"), "JAX_PLATFORMS": "cuda"}
   cmd = [sys.executable, "-m", "mjx_flipper.prebuild", "--arch", "90", "--state-spec", "tiny"]
   lines = []
   for _ in range(2):
@@ -154,3 +157,10 @@ def test_prebuild_then_a_second_prebuild_builds_nothing(tmp_path):
   cubins = list((tmp_path / "cache" / "warp").rglob("*.sm90.cubin"))
   assert len(cubins) == int(words[1]), len(cubins)
   assert not list((tmp_path / "tmp").iterdir())  # Its run dir was temporary, and is gone.
+  res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "profile_step.py"),
+                        "--physics-impl", "warp", "--only", "2/2", "--prebuild", "90"],
+                       capture_output=True, text=True, env=env, timeout=1200, cwd=tmp_path)
+  assert res.returncode == 0, res.stderr[-3000:]
+  profile = res.stdout.strip().splitlines()[-1].split()
+  assert profile[0] == "prebuilt" and int(profile[1]) >= 1, profile
+  assert f"({words[1]} were cached already)" in " ".join(profile), (profile, words)
