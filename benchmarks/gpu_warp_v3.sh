@@ -11,6 +11,9 @@
 #        (profile_step.py --only; e.g. ONLY="no buffers": sensors, solve and contacts off, and
 #        the buffer caps, none of which builds new kernels); then the Newton iterations per
 #        world and the slowest world's per step (--solver-iterations)
+# PREBUILT=FILE (a tar.xz of a cache's warp/ directory, e.g. from `python -m mjx_flipper.prebuild`
+# and `profile_step.py --prebuild`, built without a GPU) is unpacked into the cache first; the
+# call then also prints how many CUDA binaries the GPU still built.
 # Each row is printed (the filter is line-buffered) and written under OUTDIR as it is measured:
 # a cut call keeps its rows, on screen and on disk.
 set -u
@@ -18,8 +21,14 @@ out=$(realpath -m "${1:-benchmarks/out}")
 part=${2:-cold}; shift 2 || true
 sizes=${*:-4096 16384 32768 65536}
 mkdir -p "$out"
-export MJX_FLIPPER_CACHE=${MJX_FLIPPER_CACHE:-/tmp/mfc}
+export MJX_FLIPPER_CACHE=$(realpath -m "${MJX_FLIPPER_CACHE:-/tmp/mfc}")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$out/gpu.txt"
+bins() { find "$MJX_FLIPPER_CACHE/warp" -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" 2>/dev/null | wc -l; }
+if [ -n "${PREBUILT:-}" ]; then
+  mkdir -p "$MJX_FLIPPER_CACHE/warp" && tar -xJf "$PREBUILT" -C "$MJX_FLIPPER_CACHE/warp" || exit 3
+fi
+shipped=$(bins)
+trap 'echo "CUDA binaries: $shipped in the cache at the start, $(( $(bins) - shipped )) built on the GPU" | tee -a "$out/binaries.txt"' EXIT
 quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
 if [ "$part" = cold ]; then
   for k in bare warm; do
