@@ -12,7 +12,7 @@
 set -u
 out=$(realpath -m "${1:-benchmarks/out}")
 mkdir -p "$out"
-quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+. "$(dirname "$0")/gpu_lib.sh"
 run() {  # name, cache dir, preload 0/1
   s=$(date +%s%N)
   MJX_FLIPPER_CACHE=$2 MJX_FLIPPER_WARP_PRELOAD=$3 timeout 200 python3 -m mjx_flipper.train \
@@ -29,10 +29,9 @@ for r in $rows; do
     warm_preload) run warm_preload /tmp/c1 1 ;;
     bare_serial) run bare_serial /tmp/c2 0 ;;
     prebuilt)
-      mkdir -p /tmp/c3/warp && tar -xJf "${PREBUILT:?set PREBUILT to the prebuilt tar.xz}" -C /tmp/c3/warp
-      bins() { find /tmp/c3/warp -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" | wc -l; }
-      before=$(bins); run prebuilt /tmp/c3 1
-      echo "prebuilt,binaries shipped $before, built on the GPU $(( $(bins) - before ))" | tee -a "$out/cold_preload.csv" ;;
+      unpack_prebuilt "${PREBUILT:?set PREBUILT to the prebuilt tar.xz}" /tmp/c3 || exit 3
+      before=$(cuda_binaries /tmp/c3); run prebuilt /tmp/c3 1
+      echo "prebuilt,binaries shipped $before, built on the GPU $(( $(cuda_binaries /tmp/c3) - before ))" | tee -a "$out/cold_preload.csv" ;;
     warm_prebuilt) run warm_prebuilt /tmp/c3 1 ;;  # After prebuilt: its cache, now warm.
     *) echo "unknown row $r" >&2; exit 2 ;;
   esac

@@ -23,13 +23,10 @@ sizes=${*:-4096 16384 32768 65536}
 mkdir -p "$out"
 export MJX_FLIPPER_CACHE=$(realpath -m "${MJX_FLIPPER_CACHE:-/tmp/mfc}")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$out/gpu.txt"
-bins() { find "$MJX_FLIPPER_CACHE/warp" -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" 2>/dev/null | wc -l; }
-if [ -n "${PREBUILT:-}" ]; then
-  mkdir -p "$MJX_FLIPPER_CACHE/warp" && tar -xJf "$PREBUILT" -C "$MJX_FLIPPER_CACHE/warp" || exit 3
-fi
-shipped=$(bins)
-trap 'echo "CUDA binaries: $shipped in the cache at the start, $(( $(bins) - shipped )) built on the GPU" | tee -a "$out/binaries.txt"' EXIT
-quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+. "$(dirname "$0")/gpu_lib.sh"
+if [ -n "${PREBUILT:-}" ]; then unpack_prebuilt "$PREBUILT" "$MJX_FLIPPER_CACHE" || exit 3; fi
+shipped=$(cuda_binaries "$MJX_FLIPPER_CACHE")
+trap 'echo "CUDA binaries: $shipped in the cache at the start, $(( $(cuda_binaries "$MJX_FLIPPER_CACHE") - shipped )) built on the GPU" | tee -a "$out/binaries.txt"' EXIT
 if [ "$part" = cold ]; then
   for k in bare warm; do
     s=$(date +%s%N)

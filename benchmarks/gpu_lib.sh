@@ -1,0 +1,9 @@
+# Shell helpers the GPU scripts source (benchmarks/gpu_*.sh).
+# quiet: drops Warp's build and device chatter, line-buffered so a call cut by its time limit
+# still prints the rows it measured.
+quiet() { grep --line-buffered -v "^Module \|^Warp \|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda:0\"\|Kernel cache"; }
+# cuda_binaries CACHE: the CUDA binaries (CUBIN and PTX) in a cache's warp/ directory.
+cuda_binaries() { find "$1/warp" -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.ptx" 2>/dev/null | wc -l; }
+# unpack_prebuilt FILE CACHE: kernels built without a GPU (a tar.xz of a cache's warp/
+# directory, from `python -m mjx_flipper.prebuild` or `profile_step.py --prebuild`) into CACHE.
+unpack_prebuilt() { mkdir -p "$2/warp" && tar -xJf "$1" -C "$2/warp"; }
