@@ -2,9 +2,11 @@
 tip) of 40 (stair, pose) pairs in C MuJoCo under other Newton caps, against a converged solve.
 
   python benchmarks/solver_outcomes.py --caps 10 6 5 4 [--results benchmarks/RESULTS.md]
+  python benchmarks/solver_outcomes.py --solver cg --caps 10 20 50   # CG instead of Newton
 
-A cap N runs N solver and N line-search iterations at the robot's tolerance; "converged" is 50
-and 50 at 1e-10. On a GPU a batch's step waits for its slowest world's solve
+A cap N runs N solver and N line-search iterations at the robot's tolerance (`--solver cg`:
+with MuJoCo's conjugate-gradient solver, cheaper per iteration on a GPU, no Hessian to factor);
+"converged" is Newton at 50 and 50 and 1e-10. On a GPU a batch's step waits for its slowest world's solve
 (`profile_step.py --solver-iterations`), so a smaller cap is the lever on the solve's share;
 it is admissible only where its outcomes, and its neighbours', are the converged ones.
 tests/test_robot.py checks the robot's own cap on these pairs.
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import common
 from mjx_flipper import cli, outdir  # noqa: E402
+import mujoco
 import numpy as np
 
 from mjx_flipper import reward, robot, sim, world
@@ -39,10 +42,15 @@ def forty_pairs() -> list[tuple[stairs.Stair, tuple[int, int]]]:
   return pairs
 
 
-def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig) -> str:
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+
+def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig,
+            solver: str = "newton") -> str:
   """'success', 'stall' or 'tip' of one 40 s run at a fixed pose (the task's tip rule at any
-  tick)."""
+  tick) with `solver` (a key of SOLVERS)."""
   cs = sim.CpuSim(stair, world.WorldConfig(robot=rc, n_boxes=stair.n_boxes))
+  cs.model.opt.solver = SOLVERS[solver]  # An option of the solve only: C reads it every step.
   trace = cs.run(sim.fixed(*pose), 40.0, stop=cs.reached_goal)
   if np.any(reward.tipped(reward.RewardConfig(), trace.roll, trace.pitch)):
     return "tip"
@@ -52,6 +60,8 @@ def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig) -
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--caps", type=common.positive_int, nargs="+", default=[10, 6, 5, 4])
+  p.add_argument("--solver", choices=sorted(SOLVERS), default="newton",
+                 help="the solver the caps are run with (the reference is Newton, converged)")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
@@ -61,8 +71,8 @@ def main() -> None:
   rows = []
   for cap in a.caps:
     rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap)
-    got = [outcome(s, pose, rc) for s, pose in pairs]
-    rows.append({"cap": f"{cap}/{cap}", "agree_with_converged": sum(map(str.__eq__, got, ref)),
+    got = [outcome(s, pose, rc, a.solver) for s, pose in pairs]
+    rows.append({"solver": a.solver, "cap": f"{cap}/{cap}", "agree_with_converged": sum(map(str.__eq__, got, ref)),
                  "pairs": len(pairs), **{k: got.count(k) for k in ("success", "stall", "tip")}})
     print(rows[-1], flush=True)
   if a.results:
