@@ -5,7 +5,9 @@
 Full tick = physics (20 MJX steps) + sensors + discretize + reward + Q-update + resets. Compile
 time (first call minus a steady call) is printed apart from steady-state speed. Each
 (impl, size) row is printed and appended to DIR/throughput.csv as soon as it is measured;
-DIR/throughput.png (log-x) and the --results table come at the end.
+DIR/throughput.png (log-x) and the --results table come at the end. On a GPU each row has its
+memory (`memory_columns`): what its worlds and carry hold at its end, and its peak where the
+peak is its own (JAX keeps one peak per process, so a row below an earlier row's peak has none).
 """
 
 from __future__ import annotations
@@ -94,6 +96,22 @@ def qupdate_only(cfg_spec, n, ticks) -> float:
   return steady / ticks
 
 
+def memory_columns(peak_before: int, stats: dict) -> dict:
+  """MiB columns of a row from the device's `memory_stats()` after it and the process's peak
+  before it: `live_mem_mib` (bytes in use, the row's backend and carry alive) and
+  `peak_mem_mib`, blank (None) unless the row raised the process's peak. {} where the device
+  keeps no statistics (XLA CPU)."""
+  if "peak_bytes_in_use" not in stats:
+    return {}
+  peak = stats["peak_bytes_in_use"]
+  return {"live_mem_mib": round(stats["bytes_in_use"] / 2**20),
+          "peak_mem_mib": round(peak / 2**20) if peak > peak_before else None}
+
+
+def _device_stats() -> dict:
+  return jax.devices()[0].memory_stats() or {}  # XLA CPU keeps none.
+
+
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
@@ -117,6 +135,7 @@ def main() -> None:
   runs = [(i, g, n) for i in impls for g in (a.graph_mode if i == "warp" else [None])
           for n in a.num_envs]
   for impl, graph, n in runs:
+    peak_before = _device_stats().get("peak_bytes_in_use", 0)
     try:
       r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl, graph)
     except Exception as e:  # Out of device memory ends the sweep, it is a result too.
@@ -128,9 +147,7 @@ def main() -> None:
       r["physics_steps_per_s"] = round(n * r["_backend"].cfg.substeps / phys)
       r["qupdate_share_pct"] = round(100 * qup / r["_tick_s"], 2)
       r["physics_share_pct"] = round(100 * phys / r["_tick_s"], 1)
-    stats = jax.devices()[0].memory_stats() or {}  # XLA CPU keeps none: no column then.
-    if "peak_bytes_in_use" in stats:
-      r["peak_mem_mib"] = round(stats["peak_bytes_in_use"] / 2**20)
+    r.update(memory_columns(peak_before, _device_stats()))
     r = {k: v for k, v in r.items() if not k.startswith("_")}
     r.update(common.versions())
     print(r, flush=True)

@@ -48,6 +48,20 @@ def test_throughput_refuses_bad_flags_in_one_line(args, tmp_path):
   assert not (tmp_path / "throughput.csv").exists()
 
 
+def test_a_rows_peak_memory_is_reported_only_where_it_is_the_rows_own():
+  import throughput
+  mib = 2**20
+  # A row that raised the process's peak (3 GiB -> 4 GiB) owns it; one that ran below an
+  # earlier row's 4 GiB peak has only what it holds.
+  assert throughput.memory_columns(3 * 1024 * mib, {"peak_bytes_in_use": 4096 * mib,
+                                                    "bytes_in_use": 2048 * mib}) == \
+      {"live_mem_mib": 2048, "peak_mem_mib": 4096}
+  assert throughput.memory_columns(4096 * mib, {"peak_bytes_in_use": 4096 * mib,
+                                                "bytes_in_use": 300 * mib}) == \
+      {"live_mem_mib": 300, "peak_mem_mib": None}
+  assert throughput.memory_columns(0, {}) == {}  # XLA CPU keeps no statistics.
+
+
 def test_steady_rate_is_episodes_between_first_and_last_evaluation():
   rows = [{"train_s": 63.8, "episodes": 7254}, {"train_s": 120.2, "episodes": 18975},
           {"train_s": 240.9, "episodes": 45974}]
