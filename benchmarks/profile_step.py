@@ -11,8 +11,9 @@ variants give the shares: collision = no-constraint - no-contact, solver = train
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
 The iteration-cap and CG variants time the candidate solver levers; under Warp, the buffer variants time
 smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short.
-`--solver-iterations` also reports how many Newton iterations the trained model's solve takes
-per world and, what a GPU's step waits for, the slowest world's per step (`solver_iterations`).
+`--solver-iterations` also reports how many iterations the solve takes per world and, what a
+GPU's step waits for, the slowest world's per step (`solver_iterations`), for the trained model
+and each solver variant timed (caps, tolerances, CG).
 `--prebuild 90` times nothing: it steps the variants asked for on Warp's CPU device and builds
 their CUDA kernels for sm_90 into the per-user cache (as `python -m mjx_flipper.prebuild`
 does for training), so that a GPU call of the same variants only times them.
@@ -60,6 +61,11 @@ def variants(model: mujoco.MjModel) -> dict[str, tuple[mujoco.MjModel, bool]]:
       "CG solver instead of Newton": (opt(solver=mujoco.mjtSolver.mjSOL_CG), False),
       "CG solver, iterations 8/8": (opt(solver=mujoco.mjtSolver.mjSOL_CG, iterations=8,
                                         ls_iterations=8), False),
+      # A looser stop: the tolerance is a model value, not baked into a kernel (no new
+      # kernels to build); 1e-5 to 1e-3 keep the converged outcomes (solver_outcomes.py).
+      "solver tolerance 1e-5": (opt(tolerance=1e-5), False),
+      "solver tolerance 1e-4": (opt(tolerance=1e-4), False),
+      "solver tolerance 1e-3": (opt(tolerance=1e-3), False),
       "solver iterations 2/2": (opt(iterations=2, ls_iterations=2), False),
       "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
       "no constraint solve (collision kept)": (
@@ -86,23 +92,29 @@ def solver_iterations(w: mjx_worlds.Worlds, geom_pos, ctrl, start: mjx.Data,
   each control tick from `start`. A world stops iterating once it has converged (to
   `opt.tolerance`) or reached `opt.iterations`; MuJoCo Warp, under the graph-conditional loop
   MJX puts it in, stops launching iterations once every world has: a batch's step costs the
-  iterations of its slowest world."""
-  def tick(d, _):
-    d = w.step(geom_pos, d, ctrl)
-    return d, d._impl.solver_niter  # Data.solver_niter is deprecated.
-  run = jax.jit(lambda d: jax.lax.scan(tick, d, None, length=ticks)[1])
-  return np.asarray(run(start))
+  iterations of its slowest world.
+
+  One jitted tick per call, read on the host: on CUDA the Warp fields a `lax.scan` of ticks
+  returns (`_impl.solver_niter`, `_impl.nefc`) read all zeros (H200, seventeenth session),
+  while the same tick jitted alone reads them (256 worlds: mean 1.47, max 7)."""
+  tick = jax.jit(lambda d: w.step(geom_pos, d, ctrl))
+  niter, d = [], start
+  for _ in range(ticks):
+    d = tick(d)
+    niter.append(np.asarray(d._impl.solver_niter))  # Data.solver_niter is deprecated.
+  return np.stack(niter)
 
 
-def iterations_row(w: mjx_worlds.Worlds, niter: np.ndarray) -> dict:
-  """The summary `--solver-iterations` prints of `solver_iterations`' (ticks, n) array."""
-  slowest = niter.max(axis=1)
-  return {"impl": w.impl, "num_envs": niter.shape[1], "ticks": niter.shape[0],
-          "cap": int(w.model.opt.iterations), "mean": round(float(niter.mean()), 2),
+def iterations_row(variant: str, impl: str, model: mujoco.MjModel, niter: np.ndarray) -> dict:
+  """The summary `--solver-iterations` prints of `solver_iterations`' (ticks, n) array, the
+  solve of `model` (the variant's C model)."""
+  slowest, cap = niter.max(axis=1), int(model.opt.iterations)
+  return {"variant": variant, "impl": impl, "num_envs": niter.shape[1], "ticks": niter.shape[0],
+          "cap": cap, "tolerance": float(model.opt.tolerance),
+          "mean": round(float(niter.mean()), 2),
           "p99": float(np.percentile(niter, 99)), "max": int(niter.max()),
           "slowest_world_median": float(np.median(slowest)),
-          "steps_with_a_world_at_cap_pct": round(100 * float(
-              (slowest >= w.model.opt.iterations).mean()), 1)}
+          "steps_with_a_world_at_cap_pct": round(100 * float((slowest >= cap).mean()), 1)}
 
 
 # Warp's contact pool and constraint rows per world, smaller than the caps training uses
@@ -123,8 +135,8 @@ def main() -> None:
                  help="time only the variants whose name holds one of these words (the "
                  "trained one always: the others are relative to it)")
   p.add_argument("--solver-iterations", action="store_true",
-                 help="also report the trained model's Newton iterations per world and the "
-                 "slowest world's per step")
+                 help="also report the solve's iterations per world and the slowest world's "
+                 "per step, of the trained model and of each solver variant timed")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   p.add_argument("--prebuild", type=prebuild.parse_archs, default=None, metavar="ARCH",
                  help="time nothing: build the CUDA kernels of the variants asked for these "
@@ -195,11 +207,17 @@ def profile(a: argparse.Namespace) -> None:
   if a.results:
     common.append_results(a.results, f"physics profile (mjx, {worlds.impl})", rows)
   if a.solver_iterations:
-    niter = solver_iterations(worlds, geom_pos, ctrl, data_for(worlds, data), a.ticks)
-    row = iterations_row(worlds, niter)
-    print(row, flush=True)
+    rows = []
+    for name, (w, model, _, own_start) in runs.items():
+      if not name.startswith(("trained", "solver")) or own_start is not None:
+        continue  # Those that change only the solve's options, from the trained start.
+      own_mx, w.mx = w.mx, w.put(model)
+      niter = solver_iterations(w, geom_pos, ctrl, data_for(w, data), a.ticks)
+      w.mx = own_mx
+      rows.append(iterations_row(name, w.impl, model, niter))
+      print(rows[-1], flush=True)
     if a.results:
-      common.append_results(a.results, f"solver iterations (mjx, {worlds.impl})", [row])
+      common.append_results(a.results, f"solver iterations (mjx, {worlds.impl})", rows)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@ tip) of 40 (stair, pose) pairs in C MuJoCo under other Newton caps, against a co
 
   python benchmarks/solver_outcomes.py --caps 10 6 5 4 [--results benchmarks/RESULTS.md]
   python benchmarks/solver_outcomes.py --solver cg --caps 10 20 50   # CG instead of Newton
+  python benchmarks/solver_outcomes.py --caps 10 --tolerance 1e-6 1e-5   # looser stops
 
-A cap N runs N solver and N line-search iterations at the robot's tolerance (`--solver cg`:
+A cap N runs N solver and N line-search iterations at the robot's tolerance (or at each
+`--tolerance`: the solve stops when its cost improves by less; `--solver cg`:
 with MuJoCo's conjugate-gradient solver, cheaper per iteration on a GPU, no Hessian to factor);
 "converged" is Newton at 50 and 50 and 1e-10. On a GPU a batch's step waits for its slowest world's solve
 (`profile_step.py --solver-iterations`), so a smaller cap is the lever on the solve's share;
@@ -62,6 +64,8 @@ def main() -> None:
   p.add_argument("--caps", type=common.positive_int, nargs="+", default=[10, 6, 5, 4])
   p.add_argument("--solver", choices=sorted(SOLVERS), default="newton",
                  help="the solver the caps are run with (the reference is Newton, converged)")
+  p.add_argument("--tolerance", type=common.positive_float, nargs="+", default=[None],
+                 help="the solver tolerances tried at each cap (default the robot's)")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
@@ -69,11 +73,13 @@ def main() -> None:
   own = robot.RobotConfig()
   ref = [outcome(s, pose, dataclasses.replace(own, **CONVERGED)) for s, pose in pairs]
   rows = []
-  for cap in a.caps:
-    rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap)
+  for cap, tol in ((c, t) for c in a.caps for t in a.tolerance):
+    rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap,
+                             solver_tolerance=tol or own.solver_tolerance)
     got = [outcome(s, pose, rc, a.solver) for s, pose in pairs]
-    rows.append({"solver": a.solver, "cap": f"{cap}/{cap}", "agree_with_converged": sum(map(str.__eq__, got, ref)),
-                 "pairs": len(pairs), **{k: got.count(k) for k in ("success", "stall", "tip")}})
+    rows.append({"solver": a.solver, "cap": f"{cap}/{cap}", "tolerance": rc.solver_tolerance,
+                 "agree_with_converged": sum(map(str.__eq__, got, ref)), "pairs": len(pairs),
+                 **{k: got.count(k) for k in ("success", "stall", "tip")}})
     print(rows[-1], flush=True)
   if a.results:
     common.append_results(a.results, "solver caps against a converged solve (C MuJoCo, 40 "

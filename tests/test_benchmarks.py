@@ -124,10 +124,11 @@ def test_iterations_row_summarises_each_worlds_and_the_slowest_worlds_iterations
 
   import numpy as np
   import profile_step
-  w = types.SimpleNamespace(impl="warp", model=types.SimpleNamespace(
-      opt=types.SimpleNamespace(iterations=10)))
-  row = profile_step.iterations_row(w, np.array([[1, 3], [2, 10]]))
+  model = types.SimpleNamespace(opt=types.SimpleNamespace(iterations=10, tolerance=1e-4))
+  row = profile_step.iterations_row("solver tolerance 1e-4", "warp", model,
+                                    np.array([[1, 3], [2, 10]]))
   assert (row["num_envs"], row["ticks"], row["cap"], row["mean"], row["max"]) == (2, 2, 10, 4.0, 10)
+  assert (row["variant"], row["tolerance"]) == ("solver tolerance 1e-4", 1e-4)
   assert row["slowest_world_median"] == 6.5  # The median of 3 and 10.
   assert row["steps_with_a_world_at_cap_pct"] == 50.0
 
