@@ -118,7 +118,8 @@ class RobotConfig:
   # 1e-10 on 40 of 40 (stair, pose) pairs (also at 6 and 5; at 4: 37 of 40;
   # benchmarks/solver_outcomes.py, tests/test_robot.py); a world's step takes 1.4 iterations
   # on average, so the cap costs only where contacts change, except that a GPU batch waits
-  # for its slowest world (6-7 of 1,024: benchmarks/profile_step.py --solver-iterations).
+  # for its slowest world (8 of 32,768 on an H200: benchmarks/profile_step.py
+  # --solver-iterations); a cap of 6 or 5 saves only 4-9 % there (benchmarks/RESULTS.md).
   solver_iterations: int = 10
   ls_iterations: int = 10
   solver_tolerance: float = 1e-8  # MuJoCo's default.
