@@ -9,8 +9,9 @@ flipper targets; each is its own compile (the C model with other options, put on
 as training puts it: `mjx_worlds.Worlds.put`), the time is steady state. Differences between
 variants give the shares: collision = no-constraint - no-contact, solver = trained -
 no-constraint, rangefinders (when read every substep) = sensors-every-substep - trained.
-The iteration-cap and CG variants time the candidate solver levers; under Warp, the buffer variants time
-smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...` keeps a call short.
+The iteration-cap, tolerance and CG variants time the candidate solver levers; under Warp,
+the buffer variants time smaller contact / constraint-row caps (`BUFFERS`). `--only WORD...`
+keeps a call short.
 `--solver-iterations` also reports how many iterations the solve takes per world and, what a
 GPU's step waits for, the slowest world's per step (`solver_iterations`), for the trained model
 and each solver variant timed (caps, tolerances, CG).

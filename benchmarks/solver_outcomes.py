@@ -6,9 +6,9 @@ tip) of 40 (stair, pose) pairs in C MuJoCo under other Newton caps, against a co
   python benchmarks/solver_outcomes.py --caps 10 --tolerance 1e-6 1e-5   # looser stops
 
 A cap N runs N solver and N line-search iterations at the robot's tolerance (or at each
-`--tolerance`: the solve stops when its cost improves by less; `--solver cg`:
-with MuJoCo's conjugate-gradient solver, cheaper per iteration on a GPU, no Hessian to factor);
-"converged" is Newton at 50 and 50 and 1e-10. On a GPU a batch's step waits for its slowest world's solve
+`--tolerance`: the solve stops when its cost improves by less; `--solver cg`: with MuJoCo's
+conjugate-gradient solver, cheaper per iteration on a GPU, no Hessian to factor); "converged"
+is Newton at 50 and 50 and 1e-10. On a GPU a batch's step waits for its slowest world's solve
 (`profile_step.py --solver-iterations`), so a smaller cap is the lever on the solve's share;
 it is admissible only where its outcomes, and its neighbours', are the converged ones.
 tests/test_robot.py checks the robot's own cap on these pairs.
