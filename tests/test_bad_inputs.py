@@ -403,6 +403,13 @@ def test_profile_prebuild_refuses_what_it_cannot_build_in_one_line(tmp_path, arg
   assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("args, words", [(("--tolerance", "0"), ("--tolerance", "0")),
+                                         (("--solver", "newtonish"), ("--solver",))])
+def test_solver_outcomes_refuses_a_bad_solver_setting_in_one_line(tmp_path, args, words):
+  _refused(_run("benchmarks/solver_outcomes.py", *args, cwd=tmp_path), *words)
+  assert not list(tmp_path.iterdir())
+
+
 def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):
   from mjx_flipper import outdir
   out = tmp_path / "study"
