@@ -180,7 +180,7 @@ def profile(a: argparse.Namespace) -> None:
     if worlds.impl == "warp" and wanted(name):
       w = mjx_worlds.Worlds(cfg, a.num_envs, impl="warp", nacon_per_world=nacon, njmax=njmax)
       runs[name] = (w, w.model, False, at_first_step(w))
-  rows, base = [], None
+  rows, iteration_rows, base = [], [], None
   for name, (w, model, every, own_start) in runs.items():
     own_mx = w.mx  # The worlds' trained model, back after this variant.
     if model is not w.model:
@@ -204,21 +204,20 @@ def profile(a: argparse.Namespace) -> None:
                  "ms_per_step": round(1e3 * steady / (cfg.substeps * a.ticks), 3),
                  "env_steps_per_s": round(steps_per_s), "time_vs_trained": round(steady / base, 3)})
     print(rows[-1], flush=True)
+    # The trained model and the variants that change only its solve (caps, tolerances, CG):
+    # same worlds, same start, same disable flags.
+    solve_only = own_start is None and not every and (
+        model.opt.disableflags == worlds.model.opt.disableflags)
+    if a.solver_iterations and solve_only:
+      niter = solver_iterations(w, geom_pos, ctrl, data_for(w, data), a.ticks)
+      iteration_rows.append(iterations_row(name, w.impl, model, niter))
+      print(iteration_rows[-1], flush=True)
     w.mx = own_mx
   if a.results:
     common.append_results(a.results, f"physics profile (mjx, {worlds.impl})", rows)
-  if a.solver_iterations:
-    rows = []
-    for name, (w, model, _, own_start) in runs.items():
-      if not name.startswith(("trained", "solver")) or own_start is not None:
-        continue  # Those that change only the solve's options, from the trained start.
-      own_mx, w.mx = w.mx, w.put(model)
-      niter = solver_iterations(w, geom_pos, ctrl, data_for(w, data), a.ticks)
-      w.mx = own_mx
-      rows.append(iterations_row(name, w.impl, model, niter))
-      print(rows[-1], flush=True)
-    if a.results:
-      common.append_results(a.results, f"solver iterations (mjx, {worlds.impl})", rows)
+    if iteration_rows:
+      common.append_results(a.results, f"solver iterations (mjx, {worlds.impl})",
+                            iteration_rows)
 
 
 if __name__ == "__main__":

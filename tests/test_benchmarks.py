@@ -62,6 +62,27 @@ def test_a_rows_peak_memory_is_reported_only_where_it_is_the_rows_own():
   assert throughput.memory_columns(0, {}) == {}  # XLA CPU keeps no statistics.
 
 
+def test_solver_outcomes_steps_with_the_solver_it_is_asked_for(monkeypatch):
+  import mujoco
+  import numpy as np
+  import solver_outcomes
+
+  from mjx_flipper import robot, sim
+  used = []
+
+  def run(self, controller, duration, **kw):
+    used.append((self.model.opt.solver, self.model.opt.iterations))
+    zero = np.zeros(1)
+    return sim.Trace(t=zero, pos=np.zeros((1, 3)), roll=zero, pitch=zero, yaw=zero)
+
+  monkeypatch.setattr(sim.CpuSim, "run", run)
+  stair, pose = solver_outcomes.forty_pairs()[0]
+  rc = robot.RobotConfig(solver_iterations=7, ls_iterations=7)
+  for name in ("cg", "newton"):
+    solver_outcomes.outcome(stair, pose, rc, name)
+  assert used == [(mujoco.mjtSolver.mjSOL_CG, 7), (mujoco.mjtSolver.mjSOL_NEWTON, 7)]
+
+
 def test_steady_rate_is_episodes_between_first_and_last_evaluation():
   rows = [{"train_s": 63.8, "episodes": 7254}, {"train_s": 120.2, "episodes": 18975},
           {"train_s": 240.9, "episodes": 45974}]

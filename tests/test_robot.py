@@ -2,7 +2,6 @@
 
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -165,25 +164,6 @@ def test_outcomes_do_not_depend_on_solver_noise():
   agree = sum(a == solver_outcomes.outcome(s, p, converged) for a, (s, p) in zip(default, pairs))
   assert agree >= 0.95 * len(pairs)
   assert len(set(default)) > 1  # Passes and failures both: the check can tell them apart.
-
-
-def test_solver_outcomes_steps_with_the_solver_it_is_asked_for(monkeypatch):
-  import sys
-  sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-  import solver_outcomes
-  used = []
-
-  def run(self, controller, duration, **kw):
-    used.append((self.model.opt.solver, self.model.opt.iterations))
-    zero = np.zeros(1)
-    return sim.Trace(t=zero, pos=np.zeros((1, 3)), roll=zero, pitch=zero, yaw=zero)
-
-  monkeypatch.setattr(sim.CpuSim, "run", run)
-  stair, pose = solver_outcomes.forty_pairs()[0]
-  rc = robot.RobotConfig(solver_iterations=7, ls_iterations=7)
-  for name in ("cg", "newton"):
-    solver_outcomes.outcome(stair, pose, rc, name)
-  assert used == [(mujoco.mjtSolver.mjSOL_CG, 7), (mujoco.mjtSolver.mjSOL_NEWTON, 7)]
 
 
 def test_flippers_cannot_lift_the_robot_onto_all_four_and_turn_at_absolems_speed():
