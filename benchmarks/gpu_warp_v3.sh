@@ -11,6 +11,10 @@
 #        (profile_step.py --only; e.g. ONLY="no buffers": sensors, solve and contacts off, and
 #        the buffer caps, none of which builds new kernels); then the Newton iterations per
 #        world and the slowest world's per step (--solver-iterations)
+#   bash benchmarks/gpu_warp_v3.sh OUTDIR trace [sizes...]   where a physics step's GPU time
+#        goes, function by function, from MuJoCo Warp's own CUDA events, and each function's
+#        fixed and per-world parts (benchmarks/step_trace.py; 8192 32768 65536 worlds unless
+#        given; its kernels are the training tick's: prebuilt by `prebuild --arch 90`)
 # PREBUILT=FILE (a tar.xz of a cache's warp/ directory, e.g. from `python -m mjx_flipper.prebuild`
 # and `profile_step.py --prebuild`, built without a GPU) is unpacked into the cache first; the
 # call then also prints how many CUDA binaries the GPU still built.
@@ -40,6 +44,10 @@ elif [ "$part" = profile ]; then
   timeout 400 python3 profile_step.py --physics-impl warp --num-envs ${1:-32768} --ticks 10 \
     ${ONLY:+--only $ONLY} --solver-iterations --results "$out/profile.md" 2>&1 | quiet \
     | tee -a "$out/profile.log"
+elif [ "$part" = trace ]; then
+  cd "$(dirname "$0")"
+  timeout 300 python3 step_trace.py --num-envs ${*:-8192 32768 65536} --steps 20 \
+    --csv "$out/trace.csv" --results "$out/trace.md" 2>&1 | quiet | tee -a "$out/trace.log"
 else
   cd "$(dirname "$0")"
   timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \

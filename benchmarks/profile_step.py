@@ -155,11 +155,16 @@ def main() -> None:
   profile(a)
 
 
+def profiled_worlds(n: int, impl: str) -> tuple[task.EnvConfig, mjx_worlds.Worlds, task.Stairs]:
+  """The profile's `n` worlds (`impl`): the mixed schedule's random stairs, seed 0."""
+  cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
+  worlds = mjx_worlds.Worlds(cfg, n, impl=impl)
+  return cfg, worlds, randomize.sample_stairs(cfg, jax.random.PRNGKey(0), n, jnp.zeros((), int))
+
+
 def profile(a: argparse.Namespace) -> None:
   """Times the variants `a` asks for (main's flags) and prints / appends their rows."""
-  cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
-  worlds = mjx_worlds.Worlds(cfg, a.num_envs, impl=a.physics_impl)
-  stair = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), a.num_envs, jnp.zeros((), int))
+  cfg, worlds, stair = profiled_worlds(a.num_envs, a.physics_impl)
   geom_pos = worlds.geom_pos(stair)
   ctrl = worlds.flipper_ctrl(jnp.full((a.num_envs,), 20.0), jnp.zeros((a.num_envs,)))
 

@@ -177,3 +177,51 @@ def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
   assert free.shape == capped.shape == (4, 2)
   assert free.min() >= 1 and 2 < free.max() <= 10, free  # Some step needs more than 2.
   assert capped.min() >= 1 and capped.max() <= 2, capped
+
+
+def test_step_trace_sums_each_functions_calls_under_the_path_it_ran_in():
+  """Hand-made EventTracer tree: step (two calls) holding forward, which holds collision."""
+  import step_trace
+  trace = {"step": ((1.0, 1.5), {"forward": ((0.75, 1.0), {"collision": ((0.25,), {})}),
+                                 "implicit": ((0.125,), {})})}
+  assert step_trace.flatten(trace) == {"step": 2.5, "step/forward": 1.75,
+                                       "step/forward/collision": 0.25, "step/implicit": 0.125}
+
+
+def test_step_trace_splits_each_functions_time_into_fixed_and_per_world_parts():
+  """Hand-computed: the step takes 1.5 ms at 1,000 worlds and 2.5 ms at 3,000, i.e. 1.0 ms
+  fixed + 0.5 us a world (a bound of 2 M env-steps/s); a function seen at one size only has
+  no fit, and the wall-clock row is not a function."""
+  import step_trace
+  rows = [{"function": "step", "num_envs": 1000, "ms_quiet_step": 1.5},
+          {"function": "step", "num_envs": 3000, "ms_quiet_step": 2.5},
+          {"function": "step/solve", "num_envs": 3000, "ms_quiet_step": 1.0},
+          {"function": "(wall clock, graph replay + sync)", "num_envs": 1000,
+           "ms_quiet_step": 1.6},
+          {"function": "(wall clock, graph replay + sync)", "num_envs": 3000,
+           "ms_quiet_step": 2.6}]
+  assert step_trace.fit_rows(rows) == [{"function": "step", "sizes": 2, "fixed_us": 1000.0,
+                                        "ns_per_world": 500.0,
+                                        "env_steps_per_s_bound": 2_000_000}]
+
+
+@pytest.mark.slow
+def test_the_traced_worlds_step_as_mjx_warp_steps_them_in_training():
+  """The trace measures training's physics: its worlds, put into MuJoCo Warp directly, move
+  through one control tick as the same worlds under MJX-Warp (`mjx_worlds.Worlds.step`) do
+  from the same start, robots and flipper targets, and the robots drove forward."""
+  pytest.importorskip("warp")
+  import jax.numpy as jnp
+  import numpy as np
+  import profile_step
+  import step_trace
+  traced = step_trace.traced_worlds(2)
+  start = traced.data.qpos.numpy().copy()
+  step_trace.tick(traced)
+  _, worlds, stair = profile_step.profiled_worlds(2, "warp")
+  ctrl = worlds.flipper_ctrl(jnp.full(2, 20.0), jnp.zeros(2))
+  data = worlds.fresh_data(stair)
+  np.testing.assert_allclose(np.asarray(data.qpos), start, atol=1e-6)
+  moved = worlds.step(worlds.geom_pos(stair), data, ctrl)
+  np.testing.assert_allclose(traced.data.qpos.numpy(), np.asarray(moved.qpos), atol=1e-4)
+  assert (traced.data.qpos.numpy()[:, 0] - start[:, 0] > 0.005).all()  # 0.1 s at 0.3 m/s.
