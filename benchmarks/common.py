@@ -54,9 +54,11 @@ def plot(path: Path, rows: list[dict], x: str, ys: list[str], title: str, ylabel
   plt.close(fig)
 
 
-def append_results(path: Path, title: str, rows: list[dict]) -> None:
-  """Appends a dated Markdown table (device and versions in the heading)."""
+def append_results(path: Path, title: str, rows: list[dict], device: str | None = None) -> None:
+  """Appends a dated Markdown table (device and versions in the heading). `device`: the one
+  measured where it is not JAX's (a script that steps MuJoCo Warp directly)."""
   v = versions()
+  v["device"] = device or v["device"]
   cols = list(rows[0])
   lines = [f"\n## {datetime.date.today()} — {title}: {v['device']}, jax {v['jax']}, "
            f"mujoco {v['mujoco']}, warp-lang {v['warp']}, {v['host_cpus']} host CPUs\n",

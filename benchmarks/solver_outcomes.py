@@ -4,6 +4,7 @@ tip) of 40 (stair, pose) pairs in C MuJoCo under other Newton caps, against a co
   python benchmarks/solver_outcomes.py --caps 10 6 5 4 [--results benchmarks/RESULTS.md]
   python benchmarks/solver_outcomes.py --solver cg --caps 10 20 50   # CG instead of Newton
   python benchmarks/solver_outcomes.py --caps 10 --tolerance 1e-6 1e-5   # looser stops
+  python benchmarks/solver_outcomes.py --caps 10 --jacobian sparse   # the rows stored sparse
 
 A cap N runs N solver and N line-search iterations at the robot's tolerance (or at each
 `--tolerance`: the solve stops when its cost improves by less; `--solver cg`: with MuJoCo's
@@ -45,14 +46,20 @@ def forty_pairs() -> list[tuple[stairs.Stair, tuple[int, int]]]:
 
 
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+# How the constraint Jacobian and the mass matrix are stored: the same rows either way, so the
+# same solve up to rounding ("auto", the robot's: dense below 60 dofs in C, 33 in MuJoCo Warp).
+JACOBIANS = {"auto": mujoco.mjtJacobian.mjJAC_AUTO, "dense": mujoco.mjtJacobian.mjJAC_DENSE,
+             "sparse": mujoco.mjtJacobian.mjJAC_SPARSE}
 
 
 def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig,
-            solver: str = "newton") -> str:
+            solver: str = "newton", jacobian: str = "auto") -> str:
   """'success', 'stall' or 'tip' of one 40 s run at a fixed pose (the task's tip rule at any
-  tick) with `solver` (a key of SOLVERS)."""
+  tick) with `solver` (a key of SOLVERS) and `jacobian` (of JACOBIANS)."""
   cs = sim.CpuSim(stair, world.WorldConfig(robot=rc, n_boxes=stair.n_boxes))
-  cs.model.opt.solver = SOLVERS[solver]  # An option of the solve only: C reads it every step.
+  # Options of the solve only: C reads them every step (mj_isSparse for the Jacobian).
+  cs.model.opt.solver = SOLVERS[solver]
+  cs.model.opt.jacobian = JACOBIANS[jacobian]
   trace = cs.run(sim.fixed(*pose), 40.0, stop=cs.reached_goal)
   if np.any(reward.tipped(reward.RewardConfig(), trace.roll, trace.pitch)):
     return "tip"
@@ -66,6 +73,9 @@ def main() -> None:
                  help="the solver the caps are run with (the reference is Newton, converged)")
   p.add_argument("--tolerance", type=common.positive_float, nargs="+", default=[None],
                  help="the solver tolerances tried at each cap (default the robot's)")
+  p.add_argument("--jacobian", choices=list(JACOBIANS), default="auto",
+                 help="how the caps' solves store the constraint Jacobian (the reference: "
+                 "the robot's, auto)")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
@@ -76,8 +86,8 @@ def main() -> None:
   for cap, tol in ((c, t) for c in a.caps for t in a.tolerance):
     rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap,
                              solver_tolerance=tol or own.solver_tolerance)
-    got = [outcome(s, pose, rc, a.solver) for s, pose in pairs]
-    rows.append({"solver": a.solver, "cap": f"{cap}/{cap}", "tolerance": rc.solver_tolerance,
+    got = [outcome(s, pose, rc, a.solver, a.jacobian) for s, pose in pairs]
+    rows.append({"solver": a.solver, "jacobian": a.jacobian, "cap": f"{cap}/{cap}", "tolerance": rc.solver_tolerance,
                  "agree_with_converged": sum(map(str.__eq__, got, ref)), "pairs": len(pairs),
                  **{k: got.count(k) for k in ("success", "stall", "tip")}})
     print(rows[-1], flush=True)

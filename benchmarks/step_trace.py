@@ -26,6 +26,7 @@ what the tests and `--prebuild` use.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import statistics
 import sys
@@ -37,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import profile_step
+import solver_outcomes
 
 from mjx_flipper import cli, mjx_worlds, outdir, prebuild, randomize
 
@@ -71,19 +73,23 @@ class TracedWorlds:
   substeps: int
 
 
-def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0) -> TracedWorlds:
+def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0,
+                  jacobian: str = "auto") -> TracedWorlds:
   """profile_step.py's `n` worlds at their start, in MuJoCo Warp on its current device, with
-  the flippers' targets set."""
+  the flippers' targets set; `jacobian` (a key of solver_outcomes.JACOBIANS): how the
+  constraint rows are stored (the robot's: auto)."""
   from mujoco.mjx.third_party import mujoco_warp as mjw
 
   # MJX-JAX's worlds: only their C model, terrain and start poses are used.
   cfg, worlds, stair = profile_step.profiled_worlds(n, "jax")
   terrain = worlds.terrain(stair)
-  model = mjw.put_model(worlds.model)
+  c_model = copy.copy(worlds.model)
+  c_model.opt.jacobian = solver_outcomes.JACOBIANS[jacobian]
+  model = mjw.put_model(c_model)
   model.opt.warn_overflow = 0  # As mjx_worlds.Worlds.put: a printf per world and step.
   quiet = dataclasses.replace(model, opt=dataclasses.replace(model.opt))
   quiet.opt.disableflags = model.opt.disableflags | int(mjw.DisableBit.SENSOR)
-  data = mjw.make_data(worlds.model, nworld=n, naconmax=mjx_worlds.NACON_PER_WORLD * n,
+  data = mjw.make_data(c_model, nworld=n, naconmax=mjx_worlds.NACON_PER_WORLD * n,
                        njmax=mjx_worlds.NJMAX)
   data.qpos.assign(np.asarray(worlds.start_qpos(stair), np.float32))
   # World-body geoms are static under Warp: their poses are data (mjx_worlds.fresh_data).
@@ -109,14 +115,15 @@ def tick(w: TracedWorlds) -> None:
   mjw.step(w.model, w.data)
 
 
-def trace_size(n: int, steps: int, warmup_ticks: int = 20) -> list[dict]:
+def trace_size(n: int, steps: int, warmup_ticks: int = 20, jacobian: str = "auto") -> list[dict]:
   """Rows {function, num_envs, quiet / sensor step ms (median of `steps` replays), ...} of
-  one size, on CUDA; the whole step only (`function` "step") on Warp's CPU device."""
+  one size (`traced_worlds(n, jacobian=jacobian)`), on CUDA; the whole step only (`function`
+  "step") on Warp's CPU device."""
   import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
   from mujoco.mjx.third_party.mujoco_warp._src import warp_util
 
-  w = traced_worlds(n)
+  w = traced_worlds(n, jacobian=jacobian)
   cuda = wp.get_device().is_cuda
   if cuda:
     with wp.ScopedCapture(force_module_load=False) as capture:
@@ -152,12 +159,13 @@ def trace_size(n: int, steps: int, warmup_ticks: int = 20) -> list[dict]:
   step_ms = quiet["step"]
   rows = []
   for path in dict.fromkeys([*quiet, *sensor]):
-    rows.append({"function": path, "num_envs": n,
+    rows.append({"function": path, "num_envs": n, "jacobian": jacobian,
                  "ms_quiet_step": round(quiet.get(path, 0.0), 4),
                  "ms_sensor_step": round(sensor.get(path, 0.0), 4),
                  "share_of_quiet_step_pct": round(100 * quiet.get(path, 0.0) / step_ms, 1),
                  "slowest_world_iterations_median": ""})
   rows.append({"function": "(wall clock, graph replay + sync)", "num_envs": n,
+               "jacobian": jacobian,
                "ms_quiet_step": round(columns["quiet"][1], 4),
                "ms_sensor_step": round(columns["sensor"][1], 4),
                "share_of_quiet_step_pct": "",
@@ -177,11 +185,10 @@ def fit_rows(rows: list[dict]) -> list[dict]:
     if len(ms_by_size) < 2:
       continue
     fixed, per_world = fit(ms_by_size)
-    row = {"function": function, "sizes": len(ms_by_size), "fixed_us": round(1e3 * fixed, 1),
-           "ns_per_world": round(1e6 * per_world, 2)}
-    if function == "step":
-      row["env_steps_per_s_bound"] = round(1 / (per_world * 1e-3)) if per_world > 0 else ""
-    out.append(row)
+    bound = round(1 / (per_world * 1e-3)) if function == "step" and per_world > 0 else ""
+    out.append({"function": function, "sizes": len(ms_by_size),
+                "fixed_us": round(1e3 * fixed, 1), "ns_per_world": round(1e6 * per_world, 2),
+                "env_steps_per_s_bound": bound})
   return out
 
 
@@ -190,6 +197,8 @@ def main(argv=None) -> int:
   p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[32768, 65536])
   p.add_argument("--steps", type=common.positive_int, default=20,
                  help="replays of each traced step (the median is reported)")
+  p.add_argument("--jacobian", choices=list(solver_outcomes.JACOBIANS), default="auto",
+                 help="how the constraint rows are stored (the robot's: auto, i.e. dense)")
   p.add_argument("--csv", type=Path, default=None, help="append every row to this CSV")
   p.add_argument("--results", type=Path, default=None, help="append the tables to this .md")
   p.add_argument("--prebuild", type=prebuild.parse_archs, default=None, metavar="ARCH",
@@ -206,11 +215,11 @@ def main(argv=None) -> int:
   cache.enable_warp_cache()  # Before Warp initialises: the per-user kernel cache.
   if a.prebuild:
     def one_small_trace() -> None:
-      trace_size(2, 1, warmup_ticks=1)
+      trace_size(2, 1, warmup_ticks=1, jacobian=a.jacobian)
     return prebuild.prebuild_program(a.prebuild, one_small_trace, p.error, "the step trace")
   rows = []
   for n in a.num_envs:
-    size_rows = trace_size(n, a.steps)
+    size_rows = trace_size(n, a.steps, jacobian=a.jacobian)
     for r in size_rows:
       print(r, flush=True)
     if a.csv:
@@ -220,9 +229,12 @@ def main(argv=None) -> int:
   for r in fits:
     print(r, flush=True)
   if a.results:
-    common.append_results(a.results, "physics step trace (MuJoCo Warp events)", rows)
+    import warp as wp
+    device = wp.get_device().name  # JAX ran on the host; the steps ran on Warp's device.
+    common.append_results(a.results, "physics step trace (MuJoCo Warp events)", rows, device)
     if fits:
-      common.append_results(a.results, "physics step trace: fixed and per-world parts", fits)
+      common.append_results(a.results, "physics step trace: fixed and per-world parts", fits,
+                            device)
   return 0
 
 

@@ -71,16 +71,18 @@ def test_solver_outcomes_steps_with_the_solver_it_is_asked_for(monkeypatch):
   used = []
 
   def run(self, controller, duration, **kw):
-    used.append((self.model.opt.solver, self.model.opt.iterations))
+    used.append((self.model.opt.solver, self.model.opt.jacobian, self.model.opt.iterations))
     zero = np.zeros(1)
     return sim.Trace(t=zero, pos=np.zeros((1, 3)), roll=zero, pitch=zero, yaw=zero)
 
   monkeypatch.setattr(sim.CpuSim, "run", run)
   stair, pose = solver_outcomes.forty_pairs()[0]
   rc = robot.RobotConfig(solver_iterations=7, ls_iterations=7)
-  for name in ("cg", "newton"):
-    solver_outcomes.outcome(stair, pose, rc, name)
-  assert used == [(mujoco.mjtSolver.mjSOL_CG, 7), (mujoco.mjtSolver.mjSOL_NEWTON, 7)]
+  for name, jacobian in (("cg", "auto"), ("newton", "sparse")):
+    solver_outcomes.outcome(stair, pose, rc, name, jacobian)
+  solver, jac = mujoco.mjtSolver, mujoco.mjtJacobian
+  assert used == [(solver.mjSOL_CG, jac.mjJAC_AUTO, 7),
+                  (solver.mjSOL_NEWTON, jac.mjJAC_SPARSE, 7)]
 
 
 def test_steady_rate_is_episodes_between_first_and_last_evaluation():
@@ -200,9 +202,14 @@ def test_step_trace_splits_each_functions_time_into_fixed_and_per_world_parts():
            "ms_quiet_step": 1.6},
           {"function": "(wall clock, graph replay + sync)", "num_envs": 3000,
            "ms_quiet_step": 2.6}]
-  assert step_trace.fit_rows(rows) == [{"function": "step", "sizes": 2, "fixed_us": 1000.0,
-                                        "ns_per_world": 500.0,
-                                        "env_steps_per_s_bound": 2_000_000}]
+  step, solve = step_trace.fit_rows(rows + [
+      {"function": "step/solve", "num_envs": 1000, "ms_quiet_step": 0.5}])
+  assert step == {"function": "step", "sizes": 2, "fixed_us": 1000.0, "ns_per_world": 500.0,
+                  "env_steps_per_s_bound": 2_000_000}
+  # Rows of one table share their columns (a Markdown table, a CSV): the bound is the step's.
+  assert solve == {"function": "step/solve", "sizes": 2, "fixed_us": 250.0,
+                   "ns_per_world": 250.0, "env_steps_per_s_bound": ""}
+  assert step_trace.fit_rows(rows) == [step]  # step/solve at one size only: no fit.
 
 
 @pytest.mark.slow
