@@ -16,7 +16,8 @@
 #        fixed and per-world parts (benchmarks/step_trace.py; 8192 32768 65536 worlds unless
 #        given; its kernels are the training tick's: prebuilt by `prebuild --arch 90`);
 #        JACOBIAN=sparse traces the same rows stored sparse (`step_trace.py --prebuild 90
-#        --jacobian sparse` builds its kernels)
+#        --jacobian sparse` builds its kernels); UNROLLED=1 launches the solve's iterations
+#        one by one, so that the trace sees inside the solve (no new kernels)
 # PREBUILT=FILE (a tar.xz of a cache's warp/ directory, e.g. from `python -m mjx_flipper.prebuild`
 # and `profile_step.py --prebuild`, built without a GPU) is unpacked into the cache first; the
 # call then also prints how many CUDA binaries the GPU still built.
@@ -49,7 +50,7 @@ elif [ "$part" = profile ]; then
 elif [ "$part" = trace ]; then
   cd "$(dirname "$0")"
   timeout 300 python3 step_trace.py --num-envs ${*:-8192 32768 65536} --steps 20 \
-    ${JACOBIAN:+--jacobian $JACOBIAN} --csv "$out/trace.csv" --results "$out/trace.md" 2>&1 | quiet | tee -a "$out/trace.log"
+    ${JACOBIAN:+--jacobian $JACOBIAN} ${UNROLLED:+--unrolled-solve} --csv "$out/trace.csv" --results "$out/trace.md" 2>&1 | quiet | tee -a "$out/trace.log"
 else
   cd "$(dirname "$0")"
   timeout 400 python3 throughput.py --backend mjx --physics-impl warp jax \

@@ -74,10 +74,12 @@ class TracedWorlds:
 
 
 def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0,
-                  jacobian: str = "auto") -> TracedWorlds:
+                  jacobian: str = "auto", unrolled_solve: bool = False) -> TracedWorlds:
   """profile_step.py's `n` worlds at their start, in MuJoCo Warp on its current device, with
   the flippers' targets set; `jacobian` (a key of solver_outcomes.JACOBIANS): how the
-  constraint rows are stored (the robot's: auto)."""
+  constraint rows are stored (the robot's: auto). `unrolled_solve`: every one of the cap's
+  solver iterations launched in turn (MuJoCo Warp without a graph-conditional loop), so a
+  trace sees inside the solve; training's loop stops once every world has converged."""
   from mujoco.mjx.third_party import mujoco_warp as mjw
 
   # MJX-JAX's worlds: only their C model, terrain and start poses are used.
@@ -87,6 +89,7 @@ def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0,
   c_model.opt.jacobian = solver_outcomes.JACOBIANS[jacobian]
   model = mjw.put_model(c_model)
   model.opt.warn_overflow = 0  # As mjx_worlds.Worlds.put: a printf per world and step.
+  model.opt.graph_conditional = not unrolled_solve
   quiet = dataclasses.replace(model, opt=dataclasses.replace(model.opt))
   quiet.opt.disableflags = model.opt.disableflags | int(mjw.DisableBit.SENSOR)
   data = mjw.make_data(c_model, nworld=n, naconmax=mjx_worlds.NACON_PER_WORLD * n,
@@ -115,15 +118,17 @@ def tick(w: TracedWorlds) -> None:
   mjw.step(w.model, w.data)
 
 
-def trace_size(n: int, steps: int, warmup_ticks: int = 20, jacobian: str = "auto") -> list[dict]:
+def trace_size(n: int, steps: int, warmup_ticks: int = 20, **worlds_kw) -> list[dict]:
   """Rows {function, num_envs, quiet / sensor step ms (median of `steps` replays), ...} of
-  one size (`traced_worlds(n, jacobian=jacobian)`), on CUDA; the whole step only (`function`
+  one size (`traced_worlds(n, **worlds_kw)`), on CUDA; the whole step only (`function`
   "step") on Warp's CPU device."""
   import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
   from mujoco.mjx.third_party.mujoco_warp._src import warp_util
 
-  w = traced_worlds(n, jacobian=jacobian)
+  w = traced_worlds(n, **worlds_kw)
+  variant = f"{worlds_kw.get('jacobian', 'auto')} Jacobian" + (
+      ", unrolled solve" if worlds_kw.get("unrolled_solve") else "")
   cuda = wp.get_device().is_cuda
   if cuda:
     with wp.ScopedCapture(force_module_load=False) as capture:
@@ -159,13 +164,13 @@ def trace_size(n: int, steps: int, warmup_ticks: int = 20, jacobian: str = "auto
   step_ms = quiet["step"]
   rows = []
   for path in dict.fromkeys([*quiet, *sensor]):
-    rows.append({"function": path, "num_envs": n, "jacobian": jacobian,
+    rows.append({"function": path, "num_envs": n, "variant": variant,
                  "ms_quiet_step": round(quiet.get(path, 0.0), 4),
                  "ms_sensor_step": round(sensor.get(path, 0.0), 4),
                  "share_of_quiet_step_pct": round(100 * quiet.get(path, 0.0) / step_ms, 1),
                  "slowest_world_iterations_median": ""})
   rows.append({"function": "(wall clock, graph replay + sync)", "num_envs": n,
-               "jacobian": jacobian,
+               "variant": variant,
                "ms_quiet_step": round(columns["quiet"][1], 4),
                "ms_sensor_step": round(columns["sensor"][1], 4),
                "share_of_quiet_step_pct": "",
@@ -199,6 +204,11 @@ def main(argv=None) -> int:
                  help="replays of each traced step (the median is reported)")
   p.add_argument("--jacobian", choices=list(solver_outcomes.JACOBIANS), default="auto",
                  help="how the constraint rows are stored (the robot's: auto, i.e. dense)")
+  p.add_argument("--unrolled-solve", action="store_true",
+                 help="launch every one of the solve's iterations in turn (no graph-"
+                 "conditional loop), so that the trace splits the solve into its line "
+                 "searches and updates; slower than training's solve, which stops once every "
+                 "world has converged")
   p.add_argument("--csv", type=Path, default=None, help="append every row to this CSV")
   p.add_argument("--results", type=Path, default=None, help="append the tables to this .md")
   p.add_argument("--prebuild", type=prebuild.parse_archs, default=None, metavar="ARCH",
@@ -215,11 +225,11 @@ def main(argv=None) -> int:
   cache.enable_warp_cache()  # Before Warp initialises: the per-user kernel cache.
   if a.prebuild:
     def one_small_trace() -> None:
-      trace_size(2, 1, warmup_ticks=1, jacobian=a.jacobian)
+      trace_size(2, 1, warmup_ticks=1, jacobian=a.jacobian, unrolled_solve=a.unrolled_solve)
     return prebuild.prebuild_program(a.prebuild, one_small_trace, p.error, "the step trace")
   rows = []
   for n in a.num_envs:
-    size_rows = trace_size(n, a.steps, jacobian=a.jacobian)
+    size_rows = trace_size(n, a.steps, jacobian=a.jacobian, unrolled_solve=a.unrolled_solve)
     for r in size_rows:
       print(r, flush=True)
     if a.csv:

@@ -232,3 +232,21 @@ def test_the_traced_worlds_step_as_mjx_warp_steps_them_in_training():
   moved = worlds.step(worlds.geom_pos(stair), data, ctrl)
   np.testing.assert_allclose(traced.data.qpos.numpy(), np.asarray(moved.qpos), atol=1e-4)
   assert (traced.data.qpos.numpy()[:, 0] - start[:, 0] > 0.005).all()  # 0.1 s at 0.3 m/s.
+
+
+def test_step_trace_builds_the_variant_it_is_asked_for():
+  """`--jacobian sparse` stores the rows sparse and `--unrolled-solve` drops the
+  graph-conditional loop, in the sensor step's model and the quiet one alike; by default the
+  trace steps training's model (dense rows below 33 dofs, the loop on)."""
+  pytest.importorskip("warp")
+  import step_trace
+
+  from mujoco.mjx.third_party.mujoco_warp._src import types as warp_types
+  default = step_trace.traced_worlds(2)
+  variant = step_trace.traced_worlds(2, jacobian="sparse", unrolled_solve=True)
+  sensor_off = int(warp_types.DisableBit.SENSOR)
+  for model, sparse, loop in ((default.model, False, True), (default.quiet, False, True),
+                              (variant.model, True, False), (variant.quiet, True, False)):
+    assert (model.is_sparse, model.opt.graph_conditional) == (sparse, loop)
+  assert not default.model.opt.disableflags & sensor_off
+  assert default.quiet.opt.disableflags & sensor_off
