@@ -13,7 +13,11 @@ with MuJoCo Warp's `EventTracer` on, so the graph records a CUDA event around ev
 MuJoCo Warp marks (`event_scope`: kinematics, collision, make_constraint, solve, ...); each
 replay steps on from where the last left. Per function, the median over `--steps` replays.
 The solve's own iterations run inside a graph-conditional loop, which the tracer does not
-enter: the solve is one row, with the iterations its slowest world took beside it.
+enter: the solve is one row, with the iterations its slowest world took beside it
+(`--unrolled-solve` launches the cap's iterations one by one instead, so that the trace sees
+each line search and update, at the cost of iterating worlds that have converged).
+`--jacobian sparse` traces the same constraint rows stored sparse (MuJoCo Warp's dense
+layout below 33 dofs is the robot's).
 
 With two sizes or more, each function's time is fitted as fixed + per-world x worlds (least
 squares over the sizes): the fixed part (launch latency, the graph-conditional loop's
