@@ -224,7 +224,7 @@ def main(argv=None) -> int:
   # Warp (JAX would reserve most of it on first use).
   jax.config.update("jax_platforms", "cpu")
   outdir.check_appendable_or_exit(a.results)
-  outdir.check_appendable_or_exit(a.csv)
+  outdir.check_appendable_or_exit(a.csv, "--csv")
   from mjx_flipper import cache
   cache.enable_warp_cache()  # Before Warp initialises: the per-user kernel cache.
   if a.prebuild:
