@@ -87,7 +87,8 @@ def main() -> None:
     rc = dataclasses.replace(own, solver_iterations=cap, ls_iterations=cap,
                              solver_tolerance=tol or own.solver_tolerance)
     got = [outcome(s, pose, rc, a.solver, a.jacobian) for s, pose in pairs]
-    rows.append({"solver": a.solver, "jacobian": a.jacobian, "cap": f"{cap}/{cap}", "tolerance": rc.solver_tolerance,
+    rows.append({"solver": a.solver, "jacobian": a.jacobian, "cap": f"{cap}/{cap}",
+                 "tolerance": rc.solver_tolerance,
                  "agree_with_converged": sum(map(str.__eq__, got, ref)), "pairs": len(pairs),
                  **{k: got.count(k) for k in ("success", "stall", "tip")}})
     print(rows[-1], flush=True)

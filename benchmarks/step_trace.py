@@ -44,7 +44,7 @@ import numpy as np
 import profile_step
 import solver_outcomes
 
-from mjx_flipper import cli, mjx_worlds, outdir, prebuild, randomize
+from mjx_flipper import cli, mjx_worlds, outdir, prebuild
 
 
 def flatten(trace: dict, prefix: str = "") -> dict[str, float]:
@@ -88,7 +88,6 @@ def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0,
 
   # MJX-JAX's worlds: only their C model, terrain and start poses are used.
   cfg, worlds, stair = profile_step.profiled_worlds(n, "jax")
-  terrain = worlds.terrain(stair)
   c_model = copy.copy(worlds.model)
   c_model.opt.jacobian = solver_outcomes.JACOBIANS[jacobian]
   model = mjw.put_model(c_model)
@@ -99,16 +98,12 @@ def traced_worlds(n: int, front_deg: float = 20.0, rear_deg: float = 0.0,
   data = mjw.make_data(c_model, nworld=n, naconmax=mjx_worlds.NACON_PER_WORLD * n,
                        njmax=mjx_worlds.NJMAX)
   data.qpos.assign(np.asarray(worlds.start_qpos(stair), np.float32))
-  # World-body geoms are static under Warp: their poses are data (mjx_worlds.fresh_data).
   boxes = np.asarray(worlds.ids.box_geoms)
-  geom_xpos = data.geom_xpos.numpy()
-  geom_xpos[:, boxes] = np.asarray(terrain.box_pos)
-  data.geom_xpos.assign(geom_xpos)
-  if worlds.turns_boxes:
-    geom_xmat = data.geom_xmat.numpy()
-    geom_xmat[:, boxes] = np.asarray(randomize.quat_to_mat(terrain.box_quat)).reshape(
-        geom_xmat[:, boxes].shape)
-    data.geom_xmat.assign(geom_xmat)
+  for field, poses in zip(("geom_xpos", "geom_xmat"), worlds.box_poses(stair)):
+    if poses is not None:  # Written as mjx_worlds.Worlds.fresh_data writes them.
+      values = getattr(data, field).numpy()
+      values[:, boxes] = np.asarray(poses).reshape(values[:, boxes].shape)
+      getattr(data, field).assign(values)
   ctrl = worlds.flipper_ctrl(jnp.full((n,), front_deg), jnp.full((n,), rear_deg))
   data.ctrl.assign(np.asarray(ctrl, np.float32))
   return TracedWorlds(model, quiet, data, cfg.substeps)
@@ -122,17 +117,17 @@ def tick(w: TracedWorlds) -> None:
   mjw.step(w.model, w.data)
 
 
-def trace_size(n: int, steps: int, warmup_ticks: int = 20, **worlds_kw) -> list[dict]:
+def trace_size(n: int, steps: int, warmup_ticks: int = 20, jacobian: str = "auto",
+               unrolled_solve: bool = False) -> list[dict]:
   """Rows {function, num_envs, quiet / sensor step ms (median of `steps` replays), ...} of
-  one size (`traced_worlds(n, **worlds_kw)`), on CUDA; the whole step only (`function`
-  "step") on Warp's CPU device."""
+  one size (`traced_worlds(n, jacobian=..., unrolled_solve=...)`), on CUDA; the whole step
+  only (`function` "step") on Warp's CPU device."""
   import warp as wp
   from mujoco.mjx.third_party import mujoco_warp as mjw
   from mujoco.mjx.third_party.mujoco_warp._src import warp_util
 
-  w = traced_worlds(n, **worlds_kw)
-  variant = f"{worlds_kw.get('jacobian', 'auto')} Jacobian" + (
-      ", unrolled solve" if worlds_kw.get("unrolled_solve") else "")
+  w = traced_worlds(n, jacobian=jacobian, unrolled_solve=unrolled_solve)
+  variant = f"{jacobian} Jacobian" + (", unrolled solve" if unrolled_solve else "")
   cuda = wp.get_device().is_cuda
   if cuda:
     with wp.ScopedCapture(force_module_load=False) as capture:

@@ -226,16 +226,25 @@ class Worlds:
       data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), template)
       return data.replace(qpos=self.start_qpos(stair))
     data = self.template.replace(qpos=self.start_qpos(stair))
-    # World-body geoms are static under Warp: their poses are data, written here.
-    terrain = self.terrain(stair)
-    boxes, quats = terrain.box_pos, terrain.box_quat
+    box_pos, box_mat = self.box_poses(stair)
     data = data.replace(geom_xpos=data.geom_xpos.at[:, self.ids.box_geoms].set(
-        boxes.astype(data.geom_xpos.dtype)))
-    if not self.turns_boxes:
+        box_pos.astype(data.geom_xpos.dtype)))
+    if box_mat is None:
       return data
-    mats = randomize.quat_to_mat(quats).astype(data.geom_xmat.dtype)
+    at_boxes = data.geom_xmat[:, self.ids.box_geoms]
     return data.replace(geom_xmat=data.geom_xmat.at[:, self.ids.box_geoms].set(
-        mats.reshape(data.geom_xmat[:, self.ids.box_geoms].shape)))
+        box_mat.reshape(at_boxes.shape).astype(at_boxes.dtype)))
+
+  def box_poses(self, stair: task.Stairs):
+    """Each world's terrain boxes as MuJoCo Warp wants them: positions (n, n_boxes, 3) and,
+    where the terrain turns boxes, rotation matrices (n, n_boxes, 3, 3), else None. World-body
+    geoms are static under Warp: their poses are data (`geom_xpos` / `geom_xmat`), not the
+    model's, and are written once per episode (`fresh_data`)."""
+    terrain = self.terrain(stair)
+    if not self.turns_boxes:
+      return terrain.box_pos, None
+    mats = randomize.quat_to_mat(terrain.box_quat)
+    return terrain.box_pos, mats.reshape(terrain.box_quat.shape[:-1] + (3, 3))
 
   def pick(self, reset, fresh: mjx.Data, data: mjx.Data) -> mjx.Data:
     """`fresh` where `reset` (n,), else `data`; Warp's pooled contact buffer stays as it is."""
