@@ -126,9 +126,9 @@ def test_mjx_and_c_agree_on_gaps_ramps_rubble_and_blocks(impl):
   """Turned, spaced and sized boxes (`terrains.shapes`) are the same worlds in MJX as in C:
   every outcome agrees, the base heights after 2 s within 2 cm, and a robot stuck at a block
   got as far as C's did (a box of the model's size there would stop it elsewhere). Its
-  furthest x, not where it ends: stuck at 40/-20 deg, the float32 MJX-JAX robot rocks by up to
-  16 cm against the block on one dev CPU (AMD EPYC; ends at x -0.15, furthest -0.045), where
-  C's rests at -0.08 (furthest -0.074)."""
+  furthest x, not where it ends: stuck at 40/-20 deg, the float32 MJX-JAX robot rocks over
+  about 19 cm (x -0.23 to -0.045) against the block on one dev CPU (AMD EPYC; it ends at
+  -0.15), where C's rests at -0.08 (furthest -0.074)."""
   cfg = task.EnvConfig(terrain="blocks", world=world.WorldConfig(n_boxes=8))
   terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
   worlds = mjx_worlds.Worlds(cfg, len(terrains), impl=impl)
