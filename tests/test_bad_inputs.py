@@ -5,7 +5,6 @@ Each case hashes what was in its directory before the command and checks it afte
 
 import hashlib
 import os
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -22,15 +21,24 @@ TRAIN = ("--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec",
          "--no-progress")
 
 
+# The child caps its own address space, then runs the module as `-m` would: a preexec_fn would
+# run Python between fork and exec in this multithreaded (JAX) process, which can deadlock.
+_CAPPED = ("import resource, runpy, sys; cap = int(sys.argv.pop(1)); "
+           "resource.setrlimit(resource.RLIMIT_AS, (cap, cap)); "
+           "runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)")
+
+
 def _run(module_or_script, *args, cwd=ROOT, limit_bytes=None, timeout=600):
-  cmd = ([sys.executable, "-m", module_or_script] if not module_or_script.endswith(".py")
-         else [sys.executable, str(ROOT / module_or_script)])
-  pre = None
-  if limit_bytes:
-    pre = lambda: resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+  if module_or_script.endswith(".py"):
+    assert not limit_bytes, "a memory cap is for modules"
+    cmd = [sys.executable, str(ROOT / module_or_script)]
+  elif limit_bytes:
+    cmd = [sys.executable, "-c", _CAPPED, str(limit_bytes), module_or_script]
+  else:
+    cmd = [sys.executable, "-m", module_or_script]
   env = dict(os.environ, PYTHONPATH=str(ROOT))
   return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd,
-                        preexec_fn=pre, env=env)
+                        env=env)
 
 
 def _snapshot(root: Path) -> dict:
