@@ -102,6 +102,8 @@ def _read_pcd(path: Path) -> np.ndarray:
 
 def read(path) -> np.ndarray:
   path = Path(path)
+  if path.is_dir():
+    raise CloudError(f"{path}: is a directory, not a point-cloud file")
   if not path.is_file():
     raise CloudError(f"{path}: no such file")
   ext = path.suffix.lower()

@@ -62,6 +62,7 @@ def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
     (["--script", "jump 3s"], "bad script step"),
     (["--checkpoint", "{tmp}/no-such-run", "--script", "forward 1s"], "no such checkpoint"),
     (["--terrain", "{tmp}/mars.ply", "--script", "forward 1s", "--fixed"], "no such file"),
+    (["--terrain", "{tmp}", "--script", "forward 1s", "--fixed"], "is a directory"),
     (["--fixed", "--script", "forward 1s", "--record", "{tmp}/holiday.mp4"], "--overwrite"),
     (["--fixed", "--script", "forward 0.001s"], "0.1 s"),
     (["--fixed", "--script", "forward 99999999s"], "3600 s"),
