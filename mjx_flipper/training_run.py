@@ -260,7 +260,10 @@ def _record(out: Path, config: dict, cfg, backend, options: Options, primary: bo
       count, succ = int(np.sum(episodes.done)), []
     state["successes"] = (state["successes"] + succ)[-100:]
     rate = progress.run_ticks * steps_per_tick / progress.wall_s
-    bar.update(progress.ticks - state["ticks"] if o.steps else count)
+    done_now = progress.ticks - state["ticks"] if o.steps else count
+    # Envs finishing in the last tick may pass --episodes; the bar keeps its bar and counts them.
+    bar.total = max(bar.total, bar.n + done_now)
+    bar.update(done_now)
     state["ticks"] = progress.ticks
     bar.set_postfix(success=f"{np.mean(state['successes']) if state['successes'] else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
