@@ -15,6 +15,7 @@ import dataclasses
 import json
 import logging
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import agents, distributed, schema, spec, task, train_tick
+from mjx_flipper import agents, cli, distributed, outdir, schema, spec, task, train_tick
 
 
 class CheckpointError(ValueError):
@@ -189,18 +190,18 @@ def _orbax_quiet():
     absl_log.setLevel(level)
 
 
-def manager(run_dir: Path) -> ocp.CheckpointManager:
+def manager(run_dir: Path, writer: bool = False) -> ocp.CheckpointManager:
+  """`writer`: the run's one training process (it holds the run's lock), which also removes
+  what a save cut short (a full disk) left half-written; a reader never touches it."""
   with _orbax_quiet():  # It reads the existing checkpoints' metadata.
     return ocp.CheckpointManager(
         Path(run_dir).absolute() / "checkpoints",
-        options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True))
+        options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True,
+                                             cleanup_tmp_directories=writer))
 
 
 def write_config(run_dir: Path, config: dict) -> None:
-  path = Path(run_dir) / "config.json"
-  tmp = path.with_suffix(".json.tmp")
-  tmp.write_text(json.dumps(config, indent=2))
-  os.replace(tmp, path)  # Atomic: a full disk leaves the old file, never a half-written one.
+  outdir.write_atomic(Path(run_dir) / "config.json", json.dumps(config, indent=2))
 
 
 def read_config(run_dir: Path) -> dict:
@@ -231,8 +232,60 @@ def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
   # Host arrays, so that any machine can restore (and resume or evaluate) the checkpoint. With
   # several hosts the env-sharded leaves are gathered first; orbax then writes once.
   tree = jax.tree.map(distributed.to_host, _as_tree(train, env, physics))
-  mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
-  mgr.wait_until_finished()
+  _drop_the_noise_of_failed_saves()
+  try:
+    with _orbax_quiet():  # A failed write logs orbax's traceback from its thread; we raise.
+      mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
+      mgr.wait_until_finished()
+  except Exception as e:
+    code = _write_errno(e)
+    if code is None:
+      raise
+    with _orbax_quiet(), contextlib.suppress(Exception):
+      mgr.close()  # The run ends here.
+    # Orbax renames a checkpoint into place only once complete: the older ones are whole. What
+    # it left half-written goes when the resume's `manager(writer=True)` opens the run.
+    raise OSError(code, os.strerror(code), str(Path(str(mgr.directory)) / str(step))) from None
+
+
+def _drop_the_noise_of_failed_saves() -> None:
+  """Orbax gives up on a save at its first failed write and closes its asyncio loop while
+  tensorstore's other writes still run; as they end they report to that closed loop ("Event
+  loop is closed", unraisable) and to asyncio's log ("Task exception was never retrieved"),
+  dozens of tracebacks around the one line that says what happened. Only those go."""
+  global _NOISE_DROPPED
+  if _NOISE_DROPPED:
+    return
+  _NOISE_DROPPED = True
+  hook = sys.unraisablehook
+
+  def unraisable(u):
+    if not (isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed"):
+      hook(u)
+
+  sys.unraisablehook = unraisable
+  logging.getLogger("asyncio").addFilter(
+      lambda r: not (str(r.msg).startswith("Task exception was never retrieved")
+                     and "orbax" in r.getMessage()))
+
+
+_NOISE_DROPPED = False
+_OS_ERROR_CODE = re.compile(r"os_error_code='?(\d+)")
+
+
+def _write_errno(e: BaseException | None) -> int | None:
+  """The errno of a write the machine refused (`cli.WRITE_ERRNOS`) behind an orbax error,
+  or None: tensorstore reports it in a ValueError's text ("... [os_error_code='28']")."""
+  for _ in range(8):  # A chain's few links (and never round a cycle).
+    if e is None:
+      break
+    code = e.errno if isinstance(e, OSError) else None
+    found = _OS_ERROR_CODE.search(str(e))
+    code = code or (int(found.group(1)) if found else None)
+    if code in cli.WRITE_ERRNOS:
+      return code
+    e = e.__cause__ or e.__context__
+  return None
 
 
 def latest_step(run_dir: Path) -> int | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 
 from mjx_flipper import plugins
 
@@ -18,6 +19,21 @@ class Parser(argparse.ArgumentParser):
 
   def error(self, message):  # One clear line and exit 2, not the whole usage text.
     self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+# A write the machine refused, not the program: a full disk, a quota, a file-size limit, a
+# read-only or failing disk. A command says so in one line; what it wrote before is kept.
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+
+
+def write_refused(e: BaseException) -> bool:
+  """Whether `e` is an OSError of a write the machine refused (`WRITE_ERRNOS`)."""
+  return isinstance(e, OSError) and e.errno in WRITE_ERRNOS
+
+
+class WriteError(Exception):
+  """A file the machine would not let a command write (`WRITE_ERRNOS`): its one line says
+  what is kept and how to go on."""
 
 
 # MJX implementations the mjx backend runs (`auto`: warp on a GPU, jax elsewhere).

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import metrics, outdir
+from mjx_flipper import cli, metrics, outdir
 from terrains import catalog
 from terrains.catalog import directions as directions_of
 from terrains.families import FAMILIES
@@ -44,7 +44,6 @@ def _csv_list(choices):
 
 
 def parser():
-  from mjx_flipper import cli
   from mjx_flipper.cli import Parser, positive_int
   p = Parser(prog="python -m mjx_flipper.eval", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None,
@@ -217,12 +216,12 @@ def _write_table(rows, out: Path, stem: str, title: str) -> str:
   from mjx_flipper import heldout
   cols = list(rows[0])
   text = f"**{title}**\n\n" + heldout.md_table(rows) + "\n"
-  (out / f"{stem}.md").write_text(text)
-  with (out / f"{stem}.csv").open("w", newline="") as f:
+  outdir.write_atomic(out / f"{stem}.md", text)
+  with outdir.atomic(out / f"{stem}.csv") as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=cols)
     w.writeheader()
     w.writerows(rows)
-  (out / f"{stem}.json").write_text(json.dumps(rows, indent=2))
+  outdir.write_atomic(out / f"{stem}.json", json.dumps(rows, indent=2))
   return text
 
 
@@ -239,7 +238,8 @@ def plot(runs, out: Path) -> None:
     ax.set(title=f"{env}, {d}", xlabel="time (s)", ylabel="omega (deg/s)")
     ax.legend(loc="upper right")
   fig.tight_layout()
-  fig.savefig(out / "fig21_angular_velocity.png", dpi=110)
+  with outdir.atomic(out / "fig21_angular_velocity.png") as tmp:
+    fig.savefig(tmp, dpi=110)
   plt.close(fig)
   fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(cells) * 2), 3.5))
   data, labels = [], []
@@ -255,7 +255,8 @@ def plot(runs, out: Path) -> None:
     ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
   ax.set(ylabel="omega (deg/s)", title="Pseudo angular velocity (omega > 0.1 deg/s)")
   fig.tight_layout()
-  fig.savefig(out / "fig22_distribution.png", dpi=110)
+  with outdir.atomic(out / "fig22_distribution.png") as tmp:
+    fig.savefig(tmp, dpi=110)
   plt.close(fig)
 
 
@@ -272,9 +273,22 @@ def cells(envs, directions) -> list[tuple[str, str]]:
 
 
 def main(argv=None) -> int:
+  args = parser().parse_args(argv)
+  try:
+    return _eval(args)
+  except OSError as e:
+    if not cli.write_refused(e):
+      raise
+    again = " with --overwrite" if any((args.out / f).exists()
+                                        for f in TABLE_FILES + HELDOUT_FILES) else ""
+    print(f"error: could not write {e.filename or f'into {args.out}'}: {e.strerror}; free "
+          f"space, then run it again{again}", file=sys.stderr)
+    return 2
+
+
+def _eval(args) -> int:
   from mjx_flipper import video
   from mjx_flipper.video import VideoError
-  args = parser().parse_args(argv)
   try:
     envs = args.envs or PAPER_ENVS
     if args.cloud is not None and "lidar" not in envs:
@@ -315,14 +329,14 @@ def main(argv=None) -> int:
   print(_write_table(t2, out, "table2", "Table II: success per environment and policy"))
   print(_write_table(t3, out, "table3", "Table III: E and V of the pseudo angular velocity "
                      "(deg/s, (deg/s)^2); failed runs in parentheses"))
-  with (out / "angular_velocity.csv").open("w", newline="") as f:
+  with outdir.atomic(out / "angular_velocity.csv") as tmp, tmp.open("w", newline="") as f:
     w = csv.writer(f)
     w.writerow(["env", "direction", "policy", "seed", "t", "omega"])
     for r in runs:
       w.writerows((r["env"], r["direction"], r["policy"], r["seed"], f"{t:.2f}", f"{o:.4f}")
                   for t, o in zip(r["t"], r["omega"]))
   summary = [{k: v for k, v in r.items() if k not in ("t", "omega")} for r in runs]
-  (out / "runs.json").write_text(json.dumps(summary, indent=2))
+  outdir.write_atomic(out / "runs.json", json.dumps(summary, indent=2))
   plot(runs, out)
   print(f"wrote {out}/table2.*, table3.*, angular_velocity.csv, runs.json, fig21/fig22 PNGs")
   return 0

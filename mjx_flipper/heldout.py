@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import spec
+from mjx_flipper import outdir, spec
 from terrains import families as families_lib
 
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
@@ -343,7 +343,7 @@ def _read_csv(path: Path, what: str) -> list[dict]:
 
 def _write_csv(rows: list[dict], path: Path) -> None:
   import csv
-  with path.open("w", newline="") as f:
+  with outdir.atomic(path) as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
@@ -396,9 +396,9 @@ def write(runs: list[dict], out: Path) -> str:
   out.mkdir(parents=True, exist_ok=True)
   _write_csv(runs, out / "heldout_runs.csv")
   summ = summary(runs)
-  (out / "heldout.json").write_text(json.dumps(summ, indent=2))
+  outdir.write_atomic(out / "heldout.json", json.dumps(summ, indent=2))
   text = report(summ)
-  (out / "heldout.md").write_text(text)
+  outdir.write_atomic(out / "heldout.md", text)
   return text
 
 

@@ -1,8 +1,11 @@
-"""Output directories a command owns: one process at a time (an advisory lock file)."""
+"""Output directories a command owns: one process at a time (an advisory lock file), and
+files written into them whole or not at all (`atomic`)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 LOCK = ".lock"
@@ -22,6 +25,30 @@ def lock(out: Path, command: str) -> int:
     os.close(fd)
     raise SystemExit(f"error: another {command} process is using {out}") from None
   return fd
+
+
+@contextlib.contextmanager
+def atomic(path: Path) -> Iterator[Path]:
+  """A temporary file beside `path` to write, renamed onto `path` once written: a full disk
+  keeps the old file whole, never a cut one, and leaves no temporary behind. The temporary
+  keeps the suffix (matplotlib picks the format by it). An OSError names `path`."""
+  path = Path(path)
+  tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+  try:
+    yield tmp
+    os.replace(tmp, path)
+  except OSError as e:
+    tmp.unlink(missing_ok=True)
+    raise OSError(e.errno, e.strerror, str(path)) from None
+  except BaseException:
+    tmp.unlink(missing_ok=True)
+    raise
+
+
+def write_atomic(path: Path, text: str) -> None:
+  """`text` into `path` through `atomic`."""
+  with atomic(path) as tmp:
+    tmp.write_text(text)
 
 
 MARKER = ".mjx_flipper_out"  # Names the command that made an output dir: it may write there again.

@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mjx_flipper import outdir
 from mjx_flipper import spec as spec_lib
 
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
@@ -76,7 +77,7 @@ def truncate_csv(path: Path, n_rows: int) -> None:
   lines = path.read_text().splitlines(keepends=True) if path.exists() else []
   if not lines:
     lines = [",".join(CSV_FIELDS) + "\n"]
-  path.write_text("".join(lines[: n_rows + 1]))
+  outdir.write_atomic(path, "".join(lines[: n_rows + 1]))  # A full disk keeps the whole log.
 
 
 def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,
@@ -110,7 +111,8 @@ def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,
       right.set(ylabel="held-out success", ylim=(0, 1))
       right.legend(loc="upper right")
   fig.tight_layout()
-  fig.savefig(png_path, dpi=120)
+  with outdir.atomic(png_path) as tmp:
+    fig.savefig(tmp, dpi=120)
   plt.close(fig)
 
 

@@ -95,6 +95,9 @@ def main(argv=None) -> int:
       return 2
   try:
     return _train(args, explicit)
+  except cli.WriteError as e:
+    print(e, file=sys.stderr)
+    return 2
   except SystemExit as e:
     if isinstance(e.code, str):
       print(e.code, file=sys.stderr)

@@ -191,8 +191,21 @@ class _StopOnCtrlC:
       self._old = None
 
 
-def _record(out: Path, config: dict, cfg, backend, options: Options, primary: bool,
-            resuming: bool, q_source) -> Summary:
+def _record(out: Path, *args) -> Summary:
+  try:
+    return _train_into(out, *args)
+  except OSError as e:
+    if not cli.write_refused(e):
+      raise
+    # Checkpoints are atomic and a resume redoes the episodes after the newest one.
+    then = (f"; free space, then continue from its last checkpoint: python -m "
+            f"mjx_flipper.train --resume {out}" if (out / "config.json").exists() else "")
+    line = f"error: could not write {e.filename or f'into {out}'}: {e.strerror}{then}"
+    raise cli.WriteError(line) from None
+
+
+def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary: bool,
+                resuming: bool, q_source) -> Summary:
   """Restores or starts the carry, trains it with `trainer.fit` while writing the run dir,
   saves the last checkpoint and the learning curve."""
   csv_path = out / "episodes.csv"
@@ -227,7 +240,7 @@ def _record(out: Path, config: dict, cfg, backend, options: Options, primary: bo
       checkpoint.write_config(out, config)
       runs.truncate_csv(csv_path, 0)
 
-  mgr = checkpoint.manager(out)  # After the restore: it may have set damaged steps aside.
+  mgr = checkpoint.manager(out, writer=primary)  # After the restore: it may set steps aside.
   from tqdm import tqdm
   o = options
   done_eps = int(carry.train.counters.episodes)

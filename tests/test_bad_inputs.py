@@ -494,3 +494,68 @@ def test_ctrl_c_during_training_is_one_line_with_the_resume_command(tmp_path):
 def test_refused_experiments_leave_no_out_dir(tmp_path, script, args, words):
   _refused(_run(script, *args, "--out", str(tmp_path / "o"), cwd=tmp_path), *words)
   assert list(tmp_path.iterdir()) == []
+
+
+# -- a full disk mid-save ----------------------------------------------------------------------
+# The child caps the size of any file it writes at 0 bytes (RLIMIT_FSIZE; Python ignores the
+# SIGXFSZ that comes with it), so every write that grows a file fails with EFBIG, in orbax's
+# writer threads too, as on a full disk (ENOSPC; `cli.WRITE_ERRNOS`). `--cap-at-save N` sets
+# the cap just before the Nth checkpoint save, else at the start.
+_DISK_FULL = """
+import resource, runpy, sys
+from mjx_flipper import checkpoint
+def fill_the_disk():
+  resource.setrlimit(resource.RLIMIT_FSIZE, (0, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+if sys.argv[1] == "--cap-at-save":
+  at, save, calls = int(sys.argv[2]), checkpoint.save, []
+  def save_on_a_filling_disk(*args):
+    calls.append(1)
+    if len(calls) == at:
+      fill_the_disk()
+    return save(*args)
+  checkpoint.save = save_on_a_filling_disk
+  del sys.argv[1:3]
+else:
+  fill_the_disk()
+runpy.run_module(sys.argv.pop(1), run_name="__main__", alter_sys=True)
+"""
+
+
+def _run_on_a_full_disk(module, *args, cap_at_save=None):
+  cap = ("--cap-at-save", str(cap_at_save)) if cap_at_save else ()
+  return subprocess.run([sys.executable, "-c", _DISK_FULL, *cap, module, *args],
+                        capture_output=True, text=True, timeout=600, cwd=ROOT,
+                        env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+
+def test_a_full_disk_mid_checkpoint_is_one_line_and_the_run_resumes(tmp_path, checkpointed_run):
+  """The second checkpoint's write fails: one line with the resume command, the first
+  checkpoint whole; freed, the resume clears what the cut save left and ends as the run that
+  never failed did, episode for episode."""
+  run = tmp_path / "run"
+  args = ("--backend", "cpu", "--num-envs", "2", "--state-spec", "tiny", "--no-progress",
+          "--steps", "200", "--terrain", "drops", "--checkpoint-every", "1", "--out", str(run))
+  res = _run_on_a_full_disk("mjx_flipper.train", *args, cap_at_save=2)
+  _refused(res, "could not write", f"{run / 'checkpoints'}", "File too large",
+           f"--resume {run}")
+  complete = [p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+  assert len(complete) == 1, complete  # The first.
+  res = _run("mjx_flipper.train", "--resume", str(run), "--no-progress")
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert "Traceback" not in res.stderr
+  assert all(p.name.isdigit() for p in (run / "checkpoints").iterdir())  # No temporary left.
+  assert (run / "episodes.csv").read_bytes() == (checkpointed_run / "episodes.csv").read_bytes()
+
+
+def test_a_full_disk_keeps_an_earlier_eval_result_whole(tmp_path, run_dir):
+  """`--overwrite` asked to replace an earlier result; the disk refuses the new one: the old
+  file stays as it was (written beside and renamed, never cut), and one line says so."""
+  out = tmp_path / "e"
+  out.mkdir()
+  (out / "table2.md").write_text("an earlier result")
+  before = _snapshot(out)
+  res = _run_on_a_full_disk("mjx_flipper.eval", "--checkpoint", str(run_dir), "--envs",
+                            "single-step", "--directions", "climb", "--policies", "fixed",
+                            "--out", str(out), "--overwrite")
+  _refused(res, "could not write", str(out / "table2.md"), "File too large", "--overwrite")
+  assert {k: v for k, v in _snapshot(out).items() if k != ".lock"} == before
