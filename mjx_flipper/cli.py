@@ -26,9 +26,12 @@ class Parser(argparse.ArgumentParser):
 WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
 
-def write_refused(e: BaseException) -> bool:
-  """Whether `e` is an OSError of a write the machine refused (`WRITE_ERRNOS`)."""
-  return isinstance(e, OSError) and e.errno in WRITE_ERRNOS
+def write_failure(e: BaseException, into) -> str | None:
+  """"error: could not write FILE: REASON" when `e` is an OSError of a write the machine
+  refused (`WRITE_ERRNOS`; FILE: `into`'s, when the error names none), else None."""
+  if not (isinstance(e, OSError) and e.errno in WRITE_ERRNOS):
+    return None
+  return f"error: could not write {e.filename or f'into {into}'}: {e.strerror}"
 
 
 class WriteError(Exception):

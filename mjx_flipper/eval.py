@@ -277,12 +277,12 @@ def main(argv=None) -> int:
   try:
     return _eval(args)
   except OSError as e:
-    if not cli.write_refused(e):
+    line = cli.write_failure(e, args.out)
+    if line is None:
       raise
     again = " with --overwrite" if any((args.out / f).exists()
                                         for f in TABLE_FILES + HELDOUT_FILES) else ""
-    print(f"error: could not write {e.filename or f'into {args.out}'}: {e.strerror}; free "
-          f"space, then run it again{again}", file=sys.stderr)
+    print(f"{line}; free space, then run it again{again}", file=sys.stderr)
     return 2
 
 

@@ -9,13 +9,12 @@ and the Gymnasium env take it wherever they take a run directory (`checkpoint.lo
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import checkpoint, cli
+from mjx_flipper import checkpoint, cli, outdir
 
 
 def export(run: Path, out: Path) -> int:
@@ -24,13 +23,11 @@ def export(run: Path, out: Path) -> int:
   run_dir = checkpoint.run_dir_of(run)
   config = checkpoint.read_config(run_dir)
   states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
-  tmp = out.with_name(f".{out.name}.tmp")
-  with open(tmp, "wb") as f:
+  with outdir.atomic(out) as tmp, open(tmp, "wb") as f:
     np.savez_compressed(f, states=states, rows=q[states].astype(np.float32),
                         spec=json.dumps(st.to_dict()),
                         robot=json.dumps(config["env"]["world"]["robot"]),
                         source=str(Path(run).resolve()))
-  os.replace(tmp, out)
   return len(states)
 
 

@@ -27,13 +27,18 @@ def lock(out: Path, command: str) -> int:
   return fd
 
 
+def partial(path: Path) -> Path:
+  """Where `path` is written before it is complete: hidden beside it, with its suffix."""
+  return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
 @contextlib.contextmanager
 def atomic(path: Path) -> Iterator[Path]:
   """A temporary file beside `path` to write, renamed onto `path` once written: a full disk
   keeps the old file whole, never a cut one, and leaves no temporary behind. The temporary
   keeps the suffix (matplotlib picks the format by it). An OSError names `path`."""
   path = Path(path)
-  tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+  tmp = partial(path)
   try:
     yield tmp
     os.replace(tmp, path)

@@ -195,13 +195,13 @@ def _record(out: Path, *args) -> Summary:
   try:
     return _train_into(out, *args)
   except OSError as e:
-    if not cli.write_refused(e):
+    line = cli.write_failure(e, out)
+    if line is None:
       raise
     # Checkpoints are atomic and a resume redoes the episodes after the newest one.
     then = (f"; free space, then continue from its last checkpoint: python -m "
             f"mjx_flipper.train --resume {out}" if (out / "config.json").exists() else "")
-    line = f"error: could not write {e.filename or f'into {out}'}: {e.strerror}{then}"
-    raise cli.WriteError(line) from None
+    raise cli.WriteError(line + then) from None
 
 
 def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary: bool,

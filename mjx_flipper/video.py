@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from mjx_flipper import gl
+from mjx_flipper import gl, outdir
 
 
 # No OpenGL backend or no MP4 writer: one line for the user.
@@ -40,7 +40,7 @@ class Recorder:
     self.path.parent.mkdir(parents=True, exist_ok=True)
     # Written beside the target and renamed over it only when complete: an earlier video of
     # that name survives a run that fails or is stopped.
-    self.partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+    self.partial = outdir.partial(self.path)
     self.writer = imageio.get_writer(str(self.partial), fps=fps, codec="libx264",
                                      macro_block_size=16, quality=6)
     self.frames = 0
