@@ -17,6 +17,7 @@ import logging
 import os
 import re
 import sys
+import threading
 from pathlib import Path
 
 import jax
@@ -243,6 +244,8 @@ def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
       raise
     with _orbax_quiet(), contextlib.suppress(Exception):
       mgr.close()  # The run ends here.
+    # Orbax's threads may still log the failure (ERROR lines, tracebacks) after the close.
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
     # Orbax renames a checkpoint into place only once complete: the older ones are whole. What
     # it left half-written goes when the resume's `manager(writer=True)` opens the run.
     raise OSError(code, os.strerror(code), str(Path(str(mgr.directory)) / str(step))) from None
@@ -252,7 +255,8 @@ def _drop_the_noise_of_failed_saves() -> None:
   """Orbax gives up on a save at its first failed write and closes its asyncio loop while
   tensorstore's other writes still run; as they end they report to that closed loop ("Event
   loop is closed", unraisable) and to asyncio's log ("Task exception was never retrieved"),
-  dozens of tracebacks around the one line that says what happened. Only those go."""
+  dozens of tracebacks around the one line that says what happened. Only those (the ones
+  that name orbax or that closed loop) go."""
   global _NOISE_DROPPED
   if _NOISE_DROPPED:
     return
@@ -260,13 +264,23 @@ def _drop_the_noise_of_failed_saves() -> None:
   hook = sys.unraisablehook
 
   def unraisable(u):
-    if not (isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed"):
+    text = f"{u.exc_value} {u.object!r}"
+    if not ("Event loop is closed" in text or "orbax" in text):
       hook(u)
 
+  def orbax_task(r) -> bool:  # A write task's exception, which nothing will now retrieve.
+    text = f"{r.getMessage()} {r.exc_info[1] if r.exc_info else ''}"
+    return "orbax" in text or "Event loop is closed" in text
+
+  thread_hook = threading.excepthook
+
+  def thread_exception(a):  # Orbax's own writer threads, ending with the failure.
+    if "orbax" not in f"{a.exc_value} {a.thread!r}":
+      thread_hook(a)
+
   sys.unraisablehook = unraisable
-  logging.getLogger("asyncio").addFilter(
-      lambda r: not (str(r.msg).startswith("Task exception was never retrieved")
-                     and "orbax" in r.getMessage()))
+  threading.excepthook = thread_exception
+  logging.getLogger("asyncio").addFilter(lambda r: not orbax_task(r))
 
 
 _NOISE_DROPPED = False
