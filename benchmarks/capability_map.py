@@ -102,11 +102,11 @@ def main(argv=None) -> int:
   print(table)
   if a.results:
     v = common.versions()
-    with a.results.open("a") as f:
-      mu = rows[0]["friction"]
-      flips = ", start +-5 cm / +-3 deg yaw: * = flips" if a.offsets else ""
-      f.write(f"\n## {datetime.date.today()} — capability map, friction {mu:g} (C MuJoCo "
-              f"{v['mujoco']}, {v['host_cpus']} host CPUs{flips})\n\n" + table)
+    mu = rows[0]["friction"]
+    flips = ", start +-5 cm / +-3 deg yaw: * = flips" if a.offsets else ""
+    common.append_results_text(a.results, f"\n## {datetime.date.today()} — capability map, "
+                               f"friction {mu:g} (C MuJoCo {v['mujoco']}, {v['host_cpus']} "
+                               f"host CPUs{flips})\n\n" + table)
   return 0
 
 

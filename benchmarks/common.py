@@ -65,8 +65,21 @@ def append_results(path: Path, title: str, rows: list[dict], device: str | None 
            "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
   lines += ["| " + " | ".join(f"{r[c]:,}" if isinstance(r[c], int) else str(r[c])
                               for c in cols) + " |" for r in rows]
-  with path.open("a") as f:
-    f.write("\n".join(lines) + "\n")
+  append_results_text(path, "\n".join(lines) + "\n")
+
+
+def append_results_text(path: Path, text: str) -> None:
+  """`text` appended to `path` whole or not at all (`outdir.append_whole`); a write the machine
+  refuses exits 2 with one line (the measurement is already in the script's --out CSV)."""
+  from mjx_flipper import cli, outdir
+  try:
+    outdir.append_whole(path, text)
+  except OSError as e:
+    line = cli.write_failure(e, path)
+    if line is None:
+      raise
+    print(f"{line}; {path} is as it was: free space, then run it again", file=sys.stderr)
+    raise SystemExit(2) from None
 
 
 def positive_float(text: str) -> float:

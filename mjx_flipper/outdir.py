@@ -56,6 +56,16 @@ def write_atomic(path: Path, text: str) -> None:
     tmp.write_text(text)
 
 
+def append_whole(path: Path, text: str) -> None:
+  """`text` after what `path` holds, the whole file rewritten through `atomic`: a refused write
+  leaves `path` as it was, not with a cut last row as an append in place would. A symlink is
+  followed, so its target grows and the link stays. For files of Markdown tables (RESULTS.md,
+  ~100 kB), where the copy costs nothing beside the measurement."""
+  path = Path(path).resolve()
+  old = path.read_text() if path.exists() else ""
+  write_atomic(path, old + text)
+
+
 MARKER = ".mjx_flipper_out"  # Names the command that made an output dir: it may write there again.
 
 

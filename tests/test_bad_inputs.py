@@ -559,3 +559,22 @@ def test_a_full_disk_keeps_an_earlier_eval_result_whole(tmp_path, run_dir):
                             "--out", str(out), "--overwrite")
   _refused(res, "could not write", str(out / "table2.md"), "File too large", "--overwrite")
   assert {k: v for k, v in _snapshot(out).items() if k != ".lock"} == before
+
+
+def test_a_full_disk_keeps_results_md_whole(tmp_path):
+  """A benchmark's `--results` table, appended when the disk has room for part of it: the file
+  stays as it was (an append in place would leave a cut row at its end), one line says so."""
+  results = tmp_path / "RESULTS.md"
+  results.write_text("# Results\n\n| a |\n|---|\n| 1 |\n")
+  before = results.read_bytes()
+  room_for_a_few_bytes = len(before) + 8
+  child = ("import resource, sys; sys.path.insert(0, 'benchmarks'); import common; "
+           f"resource.setrlimit(resource.RLIMIT_FSIZE, ({room_for_a_few_bytes}, "
+           "resource.getrlimit(resource.RLIMIT_FSIZE)[1])); "
+           f"common.append_results_text(__import__('pathlib').Path({str(results)!r}), "
+           "'\\n## a new table\\n| b |\\n|---|\\n| 2 |\\n')")
+  res = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+  _refused(res, "could not write", str(results), "File too large", "as it was")
+  assert results.read_bytes() == before
+  assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]  # No temporary left.
