@@ -574,7 +574,8 @@ def test_a_full_disk_keeps_results_md_whole(tmp_path):
            f"common.append_results_text(__import__('pathlib').Path({str(results)!r}), "
            "'\\n## a new table\\n| b |\\n|---|\\n| 2 |\\n')")
   res = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True,
-                       timeout=120, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                       timeout=120, cwd=ROOT, check=False,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
   _refused(res, "could not write", str(results), "File too large", "as it was")
   assert results.read_bytes() == before
   assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]  # No temporary left.
