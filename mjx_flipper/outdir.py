@@ -58,12 +58,35 @@ def write_atomic(path: Path, text: str) -> None:
 
 def append_whole(path: Path, text: str) -> None:
   """`text` after what `path` holds, the whole file rewritten through `atomic`: a refused write
-  leaves `path` as it was, not with a cut last row as an append in place would. A symlink is
-  followed, so its target grows and the link stays. For files of Markdown tables (RESULTS.md,
-  ~100 kB), where the copy costs nothing beside the measurement."""
+  leaves `path` as it was, not with a cut last row as an append in place would. Appenders take
+  turns (a lock on the file itself), so two benchmarks ending at once both keep their tables.
+  A symlink is followed: its target grows and the link stays. For files of Markdown tables
+  (RESULTS.md, ~100 kB), where the copy costs nothing beside the measurement."""
+  import fcntl
   path = Path(path).resolve()
-  old = path.read_text() if path.exists() else ""
-  write_atomic(path, old + text)
+  while True:
+    existed = path.exists()
+    fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
+    try:
+      fcntl.flock(fd, fcntl.LOCK_EX)
+      try:
+        current = os.stat(path).st_ino == os.fstat(fd).st_ino
+      except FileNotFoundError:
+        current = False
+      if not current:  # Another appender renamed its version in while this one waited.
+        continue
+      with open(fd, encoding="utf-8", closefd=False) as f:
+        old = f.read()
+      try:
+        with atomic(path) as tmp:
+          tmp.write_text(old + text, encoding="utf-8")
+      except OSError:
+        if not existed and not old:  # Leave no empty file where there was none.
+          path.unlink(missing_ok=True)
+        raise
+      return
+    finally:
+      os.close(fd)
 
 
 MARKER = ".mjx_flipper_out"  # Names the command that made an output dir: it may write there again.
@@ -118,5 +141,6 @@ def check_appendable_or_exit(path: Path | None, flag: str = "--results") -> None
   path = Path(path)
   if path.exists() and not path.is_file():
     _refuse(f"{flag} {path} is not a regular file")
-  if not (os.access(path, os.W_OK) if path.exists() else creatable(path.resolve())):
+  # `append_whole` writes beside the file and renames: the dir must take a new file too.
+  if (path.exists() and not os.access(path, os.W_OK)) or not creatable(path.resolve()):
     _refuse(f"{flag} {path} is not writable")

@@ -579,3 +579,19 @@ def test_a_full_disk_keeps_results_md_whole(tmp_path):
   _refused(res, "could not write", str(results), "File too large", "as it was")
   assert results.read_bytes() == before
   assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]  # No temporary left.
+
+
+def test_benchmarks_ending_at_once_keep_every_results_table(tmp_path):
+  """Appends rewrite RESULTS.md beside and rename it; six processes appending at once must
+  take turns, or one's rename drops another's table."""
+  results = tmp_path / "RESULTS.md"
+  results.write_text("# Results\n")
+  child = ("import sys; from pathlib import Path; from mjx_flipper import outdir\n"
+           "for i in range(30):\n"
+           f"  outdir.append_whole(Path({str(results)!r}), f'| {{sys.argv[1]}} | {{i}} |\\n')")
+  procs = [subprocess.Popen([sys.executable, "-c", child, str(k)], cwd=ROOT,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT))) for k in range(6)]
+  assert [p.wait(timeout=120) for p in procs] == [0] * 6
+  rows = results.read_text().splitlines()[1:]
+  assert sorted(rows) == sorted(f"| {k} | {i} |" for k in range(6) for i in range(30))
+  assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]
