@@ -60,7 +60,7 @@ def append_whole(path: Path, text: str) -> None:
   """`text` after what `path` holds, the whole file rewritten through `atomic`: a refused write
   leaves `path` as it was, not with a cut last row as an append in place would. Appenders take
   turns (a lock on the file itself), so two benchmarks ending at once both keep their tables.
-  A symlink is followed: its target grows and the link stays. For files of Markdown tables
+  A symlink is followed: its target grows and the link stays; the mode is kept. For files of Markdown tables
   (RESULTS.md, ~100 kB), where the copy costs nothing beside the measurement."""
   import fcntl
   path = Path(path).resolve()
@@ -80,6 +80,7 @@ def append_whole(path: Path, text: str) -> None:
       try:
         with atomic(path) as tmp:
           tmp.write_text(old + text, encoding="utf-8")
+          os.chmod(tmp, os.fstat(fd).st_mode & 0o7777)  # The file keeps its permissions.
       except OSError:
         if not existed and not old:  # Leave no empty file where there was none.
           path.unlink(missing_ok=True)

@@ -583,9 +583,10 @@ def test_a_full_disk_keeps_results_md_whole(tmp_path):
 
 def test_benchmarks_ending_at_once_keep_every_results_table(tmp_path):
   """Appends rewrite RESULTS.md beside and rename it; six processes appending at once must
-  take turns, or one's rename drops another's table."""
+  take turns, or one's rename drops another's table, and the file keeps its mode."""
   results = tmp_path / "RESULTS.md"
   results.write_text("# Results\n")
+  results.chmod(0o640)
   child = ("import sys; from pathlib import Path; from mjx_flipper import outdir\n"
            "for i in range(30):\n"
            f"  outdir.append_whole(Path({str(results)!r}), f'| {{sys.argv[1]}} | {{i}} |\\n')")
@@ -594,4 +595,5 @@ def test_benchmarks_ending_at_once_keep_every_results_table(tmp_path):
   assert [p.wait(timeout=120) for p in procs] == [0] * 6
   rows = results.read_text().splitlines()[1:]
   assert sorted(rows) == sorted(f"| {k} | {i} |" for k in range(6) for i in range(30))
+  assert results.stat().st_mode & 0o777 == 0o640  # Renamed in, it keeps its permissions.
   assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]
