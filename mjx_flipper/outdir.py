@@ -60,8 +60,8 @@ def append_whole(path: Path, text: str) -> None:
   """`text` after what `path` holds, the whole file rewritten through `atomic`: a refused write
   leaves `path` as it was, not with a cut last row as an append in place would. Appenders take
   turns (a lock on the file itself), so two benchmarks ending at once both keep their tables.
-  A symlink is followed: its target grows and the link stays; the mode is kept. For files of Markdown tables
-  (RESULTS.md, ~100 kB), where the copy costs nothing beside the measurement."""
+  A symlink is followed: its target grows and the link stays; the mode is kept. For files of
+  Markdown tables (RESULTS.md, ~100 kB), where the copy costs nothing beside the measurement."""
   import fcntl
   path = Path(path).resolve()
   while True:
