@@ -88,8 +88,8 @@ def main(argv=None) -> int:
   if unknown:
     p.error(f"unknown pose {unknown[0]!r}; use FRONT/REAR of the action set, 45/45 or "
             f"{', '.join(capability.SEQUENCES)}")
+  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.claim_or_exit(a.out, "benchmarks/capability_map")
-  outdir.check_appendable_or_exit(a.results)
   rises = capability.RISES
   rows = run_map(poses, rises, OFFSETS if a.offsets else ((0.0, 0.0),), a.processes, a.friction)
   with (a.out / "capability.csv").open("w", newline="") as f:

@@ -42,8 +42,8 @@ def main() -> None:
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
-  outdir.check_appendable_or_exit(a.results)
   rows = []
   for st in a.specs:
     for n in a.num_envs:

@@ -128,8 +128,8 @@ def main() -> None:
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
+  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
-  outdir.check_appendable_or_exit(a.results)
   rows = []
   impls = a.physics_impl if a.backend == "mjx" else [None]
   runs = [(i, g, n) for i in impls for g in (a.graph_mode if i == "warp" else [None])

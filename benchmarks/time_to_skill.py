@@ -66,9 +66,9 @@ def main() -> None:
                       "and robot (gpu_variants.sh: one per call)")
   cli.add_variant_flags(p)
   a = p.parse_args()
-  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
+  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
   cfg, agent = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
                                                     schedule="mixed"))
   probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl, agent=agent)

@@ -393,13 +393,22 @@ def test_scripts_refuse_an_out_dir_of_a_users_files(notes, script):
 
 
 def test_scripts_check_results_paths_before_measuring(tmp_path):
+  """Refused before any work, and before the scripts that claim an `--out` dir make it: a
+  refusal leaves nothing behind (it left an empty `benchmarks/out/` where it ran)."""
   (tmp_path / "dir.md").mkdir()
+  (tmp_path / "notes.txt").write_text("a user's file\n")
+  before = _snapshot(tmp_path)
   for script in ("benchmarks/throughput.py", "benchmarks/vs_cpu.py", "benchmarks/scaling.py",
-                 "benchmarks/profile_step.py", "benchmarks/solver_outcomes.py"):
+                 "benchmarks/profile_step.py", "benchmarks/solver_outcomes.py",
+                 "benchmarks/memory.py", "benchmarks/capability_map.py"):
     _refused(_run(script, "--results", str(tmp_path / "dir.md"), cwd=tmp_path),
              "not a regular file")
+  # A --results under a file: its dir could not take the new file.
+  _refused(_run("benchmarks/throughput.py", "--results", "notes.txt/RESULTS.md", cwd=tmp_path),
+           "notes.txt/RESULTS.md", "not writable")
   _refused(_run("benchmarks/time_to_skill.py", "--climbable-cache", str(tmp_path / "dir.md"),
                 "--out", str(tmp_path / "o"), cwd=tmp_path), "not a regular file")
+  assert _snapshot(tmp_path) == before
 
 
 @pytest.mark.parametrize("args, words", [(("--prebuild", "90"), ("--physics-impl warp",)),
