@@ -56,6 +56,9 @@ VARIANTS = {
     "step-side": lambda e: dict(state_spec="step-side"),
     "step+epsilon": lambda e: dict(state_spec="step", epsilon=0.1),
     "step+T-anneal": lambda e: dict(state_spec="step", preset="anneal"),
+    # The two state features above on `step` (the deploy table stalls on the LiDAR stair).
+    "step+pitch-rate": lambda e: dict(state_spec="step-pitch-rate"),
+    "step+last-action": lambda e: dict(state_spec="step-last-action"),
     # The TD target: expected SARSA's mean over the exploring policy instead of the max.
     "step+expected-SARSA": lambda e: dict(state_spec="step", algorithm="expected-sarsa"),
 }

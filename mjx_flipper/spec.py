@@ -153,6 +153,12 @@ PRESETS = {"paper": StateSpec(), "tiny": TINY, "step": STEP, "tuned": TUNED,
            # + the left side's down ray: 0.52 m on flat ground, longer while the hull is
            # over a step edge (the front is on the step, the rear not yet): 4,800 states.
            "step-side": dataclasses.replace(STEP, rangefinders=(0, 2, 8)),
+           # The study's two features on `step`, for the deploy table's LiDAR stall (the
+           # held pose tells holding a ledge's rear push from climbing on; experiments/
+           # RESULTS.md, twenty-ninth session): 4,800 and 24,000 states.
+           "step-pitch-rate": dataclasses.replace(STEP,
+                                                  pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
+           "step-last-action": dataclasses.replace(STEP, last_action=True),
            "tiny-pitch-rate": dataclasses.replace(TINY,
                                                   pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
            "tiny-last-action": dataclasses.replace(TINY, last_action=True)}

@@ -72,15 +72,19 @@ def test_pitch_rate_and_last_action_features_enter_the_state_index():
   # bin 3 of (-8, -2, 2, 8). Env 1 has not decided yet: change 0 (bin 2), pose 0/0 (12).
   env = env._replace(decision_pitch=jnp.array([9.0, 0.0]), action=jnp.array([7, -1]))
   meas = meas._replace(pitch=jnp.array([12.0, 12.0]))
-  plain = TINY.state.index(meas.ranges, meas.roll, meas.pitch, jnp.array([True, False]))
-  for name, digit in (("tiny-pitch-rate", [3, 2]), ("tiny-last-action", [7, 12])):
-    cfg = dataclasses.replace(TINY, state=spec.PRESETS[name])
-    radix = cfg.state.radices[-1]
-    _, tr = task.tick(cfg, env, meas, jnp.array([True, True]))
-    # The extra feature is the least significant digit after the paper's (here: tiny) ones.
-    np.testing.assert_array_equal(tr.s_next, np.asarray(plain) * radix + np.array(digit))
+  for base in ("tiny", "step"):
+    plain = spec.PRESETS[base].index(meas.ranges, meas.roll, meas.pitch,
+                                     jnp.array([True, False]))
+    for name, digit in ((f"{base}-pitch-rate", [3, 2]), (f"{base}-last-action", [7, 12])):
+      cfg = dataclasses.replace(TINY, state=spec.PRESETS[name])
+      radix = cfg.state.radices[-1]
+      _, tr = task.tick(cfg, env, meas, jnp.array([True, True]))
+      # The extra feature is the least significant digit after the base spec's ones.
+      np.testing.assert_array_equal(tr.s_next, np.asarray(plain) * radix + np.array(digit))
   assert spec.PRESETS["tiny-pitch-rate"].n_states == 1296 * 5
   assert spec.PRESETS["tiny-last-action"].n_states == 1296 * 25
+  assert spec.PRESETS["step-pitch-rate"].n_states == 960 * 5
+  assert spec.PRESETS["step-last-action"].n_states == 960 * 25
 
 
 def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
