@@ -134,6 +134,7 @@ TINY = StateSpec(rangefinders=(0, 2))
 # `tuned` spec of physics v2 and the v3 robot's first study): the pitch change over the last
 # decision interval in 5 bins (falling fast / falling / level / rising / rising fast; 6,480
 # states), and the held flipper pose (32,400 states).
+PITCH_RATE_EDGES = (-8.0, -2.0, 2.0, 8.0)  # deg per decision interval
 # A state that sees what a step needs (issue 27), from what the rays read on the v3 robot
 # (front rays at the hull's nose; `experiments/RESULTS.md`, eighth session): the 30 deg down
 # ray reads 0.52 m on flat ground, 0.3-0.45 m with a step top ahead, under 0.3 m at the
@@ -153,12 +154,11 @@ PRESETS = {"paper": StateSpec(), "tiny": TINY, "step": STEP, "tuned": TUNED,
            # + the left side's down ray: 0.52 m on flat ground, longer while the hull is
            # over a step edge (the front is on the step, the rear not yet): 4,800 states.
            "step-side": dataclasses.replace(STEP, rangefinders=(0, 2, 8)),
-           # The study's two features on `step`, for the deploy table's LiDAR stall (the
-           # held pose tells holding a ledge's rear push from climbing on; experiments/
-           # RESULTS.md, twenty-ninth session): 4,800 and 24,000 states.
-           "step-pitch-rate": dataclasses.replace(STEP,
-                                                  pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
-           "step-last-action": dataclasses.replace(STEP, last_action=True),
-           "tiny-pitch-rate": dataclasses.replace(TINY,
-                                                  pitch_change_edges=(-8.0, -2.0, 2.0, 8.0)),
-           "tiny-last-action": dataclasses.replace(TINY, last_action=True)}
+           # The study's two features on `tiny` and on `step` (on `step` for the deploy
+           # table's LiDAR stall: can the held pose tell a ledge's rear push from a stair?
+           # experiments/RESULTS.md, twenty-ninth session): 6,480 / 32,400 states on
+           # `tiny`, 4,800 / 24,000 on `step`.
+           "tiny-pitch-rate": dataclasses.replace(TINY, pitch_change_edges=PITCH_RATE_EDGES),
+           "tiny-last-action": dataclasses.replace(TINY, last_action=True),
+           "step-pitch-rate": dataclasses.replace(STEP, pitch_change_edges=PITCH_RATE_EDGES),
+           "step-last-action": dataclasses.replace(STEP, last_action=True)}
