@@ -13,7 +13,6 @@ for speed), so the caps must exceed the worst world, not the mean one.
 
 from __future__ import annotations
 
-import multiprocessing
 import sys
 from pathlib import Path
 
@@ -60,8 +59,8 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   rows = heldout.stairs(a.per_cell, seed=0, names=tuple(a.families))
-  with multiprocessing.get_context("spawn").Pool() as pool:
-    runs = pool.map(one, [(r, pose) for r in rows for pose in a.poses])
+  with heldout.pool() as workers:  # Spawned, and knowing the plug-ins' families.
+    runs = workers.map(one, [(r, pose) for r in rows for pose in a.poses])
   table = []
   for fam in a.families:
     mine = [r for r in runs if r["family"] == fam]

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import _shared
 from mjx_flipper import cli, outdir  # noqa: E402
+from terrains import families  # noqa: E402
 
 # name -> the run's settings (`training_run.new_config`'s keywords: train's flags) for a run
 # of `episodes` episodes. All but the goal-bonus variant
@@ -63,7 +64,6 @@ VARIANTS = {
     "step+expected-SARSA": lambda e: dict(state_spec="step", algorithm="expected-sarsa"),
 }
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
-TRAIN_TERRAINS = ("mix", "steps", "drops", "kerbs", "building", "random", "ledges")
 
 
 def main() -> None:
@@ -73,11 +73,11 @@ def main() -> None:
   p.add_argument("--physics-impl", default="auto", choices=cli.PHYSICS_IMPLS)
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
-  p.add_argument("--terrain", default="mix", choices=TRAIN_TERRAINS,
-                 help="the family the variants train on (default mix)")
+  p.add_argument("--terrain", default="mix", choices=families.names(),
+                 help="the family or mix the variants train on (default mix; plug-ins' too)")
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
                  help="held-out stairs per (family, direction) cell for the final ranking")
-  p.add_argument("--heldout-families", nargs="+", choices=TRAIN_TERRAINS[1:],
+  p.add_argument("--heldout-families", nargs="+", choices=tuple(families.FAMILIES),
                  default=None, help="the suite's families (default: the mix's)")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))

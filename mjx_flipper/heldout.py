@@ -79,11 +79,12 @@ def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES) -> list[Row]:
 
 
 def probe_families(terrain: str) -> tuple[str, ...]:
-  """The suite families that measure a table trained on `terrain` while it trains: the
-  whole suite for the mix, the family itself, else the paper's random stairs."""
-  if terrain == "mix":
-    return SUITE_FAMILIES
-  return (terrain,) if terrain in families_lib.FAMILIES else ("random",)
+  """The suite families that measure a table trained on `terrain` while it trains: a mix's
+  member families (for `mix`, the whole suite), the family itself, else the paper's random
+  stairs."""
+  if terrain in families_lib.names():
+    return tuple(families_lib.members(terrain))
+  return ("random",)
 
 
 def stair_of(row: Row):
@@ -146,25 +147,32 @@ def _record(out: dict, name: str, result) -> None:
 _TABLE = {}
 
 
-def _init_worker(table=None):
+def _init_worker(registered, table=None):
+  # A spawned worker imports only the built-in families: the parent's plug-ins and script
+  # registrations come with it, or a row of theirs is a KeyError there.
+  families_lib.FAMILIES.update(registered[0])
+  families_lib.MIXES.update(registered[1])
   _TABLE["table"] = table
 
 
-def _pool(processes, initargs=()):
+def pool(processes=None, initargs=()):
   """A spawned pool (a fork can deadlock the parent's JAX threads) whose workers keep JAX on
   the CPU: they run C MuJoCo and a few small decisions, and 16 of them must not each claim a
-  GPU's memory. The variable is set only while the workers start (they read it at import)."""
+  GPU's memory. The variable is set only while the workers start (they read it at import).
+  The workers know every family registered here (`stair_of` works on their rows)."""
   import os
   old = os.environ.get("JAX_PLATFORMS")
   os.environ["JAX_PLATFORMS"] = "cpu"
+  registered = (dict(families_lib.FAMILIES), dict(families_lib.MIXES))
   try:
-    pool = multiprocessing.get_context("spawn").Pool(processes, _init_worker, initargs)
+    workers = multiprocessing.get_context("spawn").Pool(processes, _init_worker,
+                                                        (registered, *initargs))
   finally:
     if old is None:
       os.environ.pop("JAX_PLATFORMS")
     else:
       os.environ["JAX_PLATFORMS"] = old
-  return pool
+  return workers
 
 
 def _baseline_row(row: Row) -> dict:
@@ -195,9 +203,9 @@ def _run_pool(fn, jobs, processes, initargs, desc) -> list:
   import sys
 
   from tqdm import tqdm
-  with _pool(processes, initargs) as pool:
+  with pool(processes, initargs) as workers:
     # A bar where someone watches (minutes on 2 cores), nothing in logs and pipes.
-    return list(tqdm(pool.imap(fn, jobs), total=len(jobs), desc=desc, unit="stair",
+    return list(tqdm(workers.imap(fn, jobs), total=len(jobs), desc=desc, unit="stair",
                      disable=not sys.stderr.isatty()))
 
 

@@ -32,14 +32,15 @@ def terrains() -> tuple[str, ...]:
 
 def _family_draw(name: str, key, n: int):
   """(n_steps, rise, tread, forced direction: -1 the schedule's, else CLIMB / DESCEND, kind,
-  seed) (n,) of family `name`, or of the mix (each env picks a member by `families.MIX`)."""
-  members = tuple(families.MIX) if name == "mix" else (name,)
+  seed) (n,) of family `name`, or of a mix (each env picks a member by its weight)."""
+  weights_of = families.members(name)
+  members = tuple(weights_of)
   fams = [families.FAMILIES[m] for m in members]
   k_fam, k_steps, k_rise, k_tread = jax.random.split(key, 4)
   k_seed = jax.random.fold_in(key, 1)  # Apart from the four draws stair runs always made.
   table = lambda f: jnp.asarray([f(fam) for fam in fams], jnp.float32)
   if len(fams) > 1:
-    weights = jnp.asarray([families.MIX[m] for m in members])
+    weights = jnp.asarray([weights_of[m] for m in members])
     i = jax.random.choice(k_fam, len(fams), (n,), p=weights / weights.sum())
   else:
     i = jnp.zeros((n,), jnp.int32)
@@ -136,8 +137,7 @@ def quat_to_mat(q):
 def _kinds(terrain: str) -> set[str]:
   if terrain not in families.names():
     return {"stair"}
-  members = tuple(families.MIX) if terrain == "mix" else (terrain,)
-  return {families.FAMILIES[m].kind for m in members}
+  return {families.FAMILIES[m].kind for m in families.members(terrain)}
 
 
 def turns_boxes(terrain: str) -> bool:

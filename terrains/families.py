@@ -16,7 +16,7 @@ its `random` stairs, kept for the reproduction.
             (20/-40 climbs to about 0.35 m) and within the scripted flipper sequence's
             (0.41 m): the band where flipper control decides
   mix       the stair families above in `MIX` proportions: the default for a table meant to
-            be deployed
+            be deployed (another mix of families is one `register_mix` call)
   gaps      a ditch 0.10-0.40 m wide, 0.25-0.35 m deep, between two platforms (forward only)
   ramps     a slope of 10-35 deg, 0.30-0.50 m high, up to a landing or down from one
   rubble    4-8 ridges across the lane, 0.03 m to 0.08-0.15 m high, 0.35-0.70 m apart
@@ -28,7 +28,8 @@ its `random` stairs, kept for the reproduction.
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
 A new family is one `register` call (`register("ramps-ish", Family(...))`, from a script or a
 plug-in module named in `$MJX_FLIPPER_PLUGINS`): train, eval, drive and the Gym env then take
-its name.
+its name. A new mix, one `register_mix("mix-steep", {"steps": 0.2, ..., "steep": 0.1})`: each
+episode picks a member family by its weight, as `mix` does.
 """
 
 from __future__ import annotations
@@ -82,6 +83,7 @@ FAMILIES: dict[str, Family] = {
 MIX: dict[str, float] = {"steps": 0.25, "ledges": 0.1, "kerbs": 0.2, "building": 0.2,
                          "drops": 0.1, "random": 0.15}
 SUITE = tuple(MIX)  # The held-out suite's families.
+MIXES: dict[str, dict[str, float]] = {"mix": MIX}  # Training distributions over families.
 
 
 def register(name: str, family: Family) -> None:
@@ -99,27 +101,47 @@ def register(name: str, family: Family) -> None:
   FAMILIES[name] = family
 
 
+def register_mix(name: str, weights: dict[str, float]) -> None:
+  """Adds a mix under `name` (a new name): each episode draws family f with probability
+  weights[f] / sum(weights), f a family's name (not a mix)."""
+  if name in names() or not name or not isinstance(weights, dict) or not weights:
+    raise ValueError(f"terrain mix {name!r}: a new name and a dict of family weights are needed")
+  if unknown := [f for f in weights if f not in FAMILIES]:
+    raise ValueError(f"terrain mix {name!r}: no family {', '.join(map(repr, unknown))}")
+  if not all(float(w) > 0 for w in weights.values()):
+    raise ValueError(f"terrain mix {name!r}: every weight must be > 0")
+  MIXES[name] = {f: float(w) for f, w in weights.items()}
+
+
 def names() -> tuple[str, ...]:
-  """Every family's name and "mix" (registered ones too)."""
-  return (*FAMILIES, "mix")
+  """Every family's name and every mix's ("mix" and registered ones)."""
+  return (*FAMILIES, *MIXES)
+
+
+def members(name: str) -> dict[str, float]:
+  """The families a family or mix `name` draws from, with their weights ({name: 1} for a
+  family)."""
+  return MIXES.get(name, {name: 1.0})
 
 
 def n_boxes(name: str) -> int:
-  """Boxes a world needs for every stair of family `name` (or of the mix)."""
-  members = MIX if name == "mix" else (name,)
-  return max(stairs_lib.RANDOM_STEPS, *(FAMILIES[m].steps[1] for m in members))
+  """Boxes a world needs for every stair of family or mix `name`."""
+  return max(stairs_lib.RANDOM_STEPS, *(FAMILIES[m].steps[1] for m in members(name)))
 
 
 def sample(name: str, rng: np.random.Generator, direction: stairs_lib.Direction | None = None,
            n_boxes_: int | None = None) -> stairs_lib.Stair:
   """One stair of family `name`, deterministic for `rng`; `direction` None draws one of the
-  family's; "mix" first picks a member family by `MIX` (among those that go `direction`).
-  Raises ValueError for a direction the family does not have."""
-  if name == "mix":
-    members = [f for f in MIX if direction is None or direction in FAMILIES[f].directions]
-    w = np.array([MIX[f] for f in members])
-    return sample(members[int(rng.choice(len(members), p=w / w.sum()))], rng, direction,
-                  n_boxes_ or n_boxes("mix"))
+  family's; a mix first picks a member family by its weight (among those that go
+  `direction`). Raises ValueError for a direction the family does not have."""
+  if name in MIXES:
+    weights = {f: w for f, w in MIXES[name].items()
+               if direction is None or direction in FAMILIES[f].directions}
+    if not weights:
+      raise ValueError(f"mix {name!r} has no family that goes {direction}")
+    w = np.array(list(weights.values()))
+    return sample(list(weights)[int(rng.choice(len(w), p=w / w.sum()))], rng, direction,
+                  n_boxes_ or n_boxes(name))
   fam = FAMILIES[name]
   if direction is None:
     direction = fam.directions[int(rng.integers(len(fam.directions)))]

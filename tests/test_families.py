@@ -61,6 +61,37 @@ def test_the_mix_draws_its_families_in_the_documented_proportions():
   assert abs(sum(families.MIX.values()) - 1.0) < 1e-9
 
 
+def test_a_registered_mix_draws_its_families_by_weight_in_jax_and_numpy():
+  """`register_mix`: a mix of `steps` (one step up) 3 and `drops` (one step down) 1 draws
+  three climbs to a descent in both samplers, sizes its world for its members and is probed
+  on them while it trains."""
+  from mjx_flipper import heldout
+  name = "test-mix-steps-drops"
+  families.register_mix(name, {"steps": 3, "drops": 1})
+  try:
+    assert name in randomize.terrains() and families.n_boxes(name) == stairs.RANDOM_STEPS
+    _, (n_steps, rise, _, direction) = _draw(name)
+    assert (n_steps == 1).all()
+    assert np.mean(direction == task.CLIMB) == pytest.approx(0.75, abs=0.03)
+    down = direction == task.DESCEND  # Drops' own rises only: a member keeps its numbers.
+    assert rise[down].min() >= 0.10 and rise[down].max() <= 0.35
+    rng = np.random.default_rng(0)
+    drawn = [families.sample(name, rng).direction for _ in range(400)]
+    assert drawn.count("climb") / 400 == pytest.approx(0.75, abs=0.06)
+    assert families.sample(name, rng, "descend").rise >= 0.10  # Only drops go down.
+    assert heldout.probe_families(name) == ("steps", "drops")
+    assert heldout.probe_families("mix") == heldout.SUITE_FAMILIES
+  finally:
+    families.MIXES.pop(name)
+  for weights, match in (({"steps": 1, "no-such": 1}, "no family 'no-such'"),
+                         ({"steps": 0}, "> 0"), ({}, "new name"), ({"mix": 1}, "no family")):
+    with pytest.raises(ValueError, match=match):
+      families.register_mix("test-bad-mix", weights)
+  with pytest.raises(ValueError, match="new name"):
+    families.register_mix("kerbs", {"steps": 1})
+  assert "test-bad-mix" not in families.names()
+
+
 def test_jax_box_centres_are_the_numpy_stairs():
   cfg, (n_steps, rise, tread, direction) = _draw("mix")
   zero = np.zeros_like(n_steps)

@@ -25,6 +25,7 @@ PLUGIN = textwrap.dedent('''
 
     families.register("toy-kerbs", families.Family((2, 2), (0.06, 0.06), (0.40, 0.40),
                                                    ("climb",)))
+    families.register_mix("toy-mix", {**families.MIX, "toy-kerbs": 0.1})
 
     @dataclasses.dataclass(frozen=True)
     class HoldConfig:
@@ -102,9 +103,11 @@ def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
     train, env_state, _, _ = checkpoint.restore(run)
     assert isinstance(train.agent, dict) and set(train.agent) == {"values"}
     assert np.all(np.asarray(env_state.action)[np.asarray(env_state.action) >= 0] == 7)
+    assert families.members("toy-mix") == {**families.MIX, "toy-kerbs": 0.1}
   finally:
     sys.path.remove(str(tmp_path))
     families.FAMILIES.pop("toy-kerbs", None)
+    families.MIXES.pop("toy-mix", None)
     from mjx_flipper import agents
     agents.REGISTRY.pop("hold", None)
   # Without the plug-in the run's agent is unknown: a one-line error, not a traceback.
@@ -127,3 +130,18 @@ def test_the_cli_agent_flags_build_the_registered_agent():
   assert agent.name == "expected-sarsa" and agent.config.alpha == 0.3
   assert dataclasses.fields(cfg) and not hasattr(cfg, "q")  # The task holds no agent config.
   assert agents.make().name == agents.DEFAULT == "q-learning"
+
+
+def test_the_held_out_suite_scores_a_registered_family_in_its_spawned_workers():
+  """The suite's workers are spawned processes that import only the built-in families; a
+  family registered here (by a plug-in or a script) must reach them, or eval's
+  `--heldout-families` of a plug-in's family dies on a KeyError."""
+  from mjx_flipper import heldout
+  name = "test-pool-kerbs"  # One 5 cm step: every raised-front pose climbs it.
+  families.register(name, families.Family((1, 1), (0.05, 0.05), (0.30, 0.30), ("climb",)))
+  try:
+    rows = heldout.stairs(1, seed=0, names=(name,))
+    (result,) = heldout.baselines(rows, processes=1)
+  finally:
+    families.FAMILIES.pop(name)
+  assert result["20/0"] and result["40/0"] and result["scripted"]
