@@ -24,6 +24,11 @@ its `random` stairs, kept for the reproduction.
   blocks    4-8 fixed blocks of debris, each 0.03 m to 0.10-0.15 m high and 0.10-0.40 m long
             and wide, off the centre line by up to 0.30 m and turned any way, 0.35-0.70 m
             apart (the issue's random boxes: each world sizes its own; forward only)
+  steep     5-8 steps, rise U(0.17, 0.21) m, tread U(0.23, 0.27) m (32-42 deg), up or down:
+            at and past the steepest a residential code allows (IRC R311.7.5: rise at most
+            0.196 m, tread at least 0.254 m; the paper's LiDAR stair, 0.19 / 0.25 m, is one),
+            as older buildings have. Not in the mix nor the suite (their figures stay
+            comparable): a family to evaluate on, or to mix in (experiments/steep_stairs.py)
 
 `sample` (NumPy) and `randomize.sample_stairs` (JAX) draw from the same `FAMILIES` numbers.
 A new family is one `register` call (`register("ramps-ish", Family(...))`, from a script or a
@@ -71,6 +76,8 @@ FAMILIES: dict[str, Family] = {
     "ramps": Family((1, 1), (0.30, 0.50), (0.0, 0.0), kind="ramp", slope_deg=(10.0, 35.0)),
     "rubble": Family((4, 8), (0.08, 0.15), (0.35, 0.70), ("climb",), kind="rubble"),
     "blocks": Family((4, 8), (0.10, 0.15), (0.35, 0.70), ("climb",), kind="blocks"),
+    # Last: the held-out stream is seeded by a family's place here, so those before keep theirs.
+    "steep": Family((5, 8), (0.17, 0.21), (0.23, 0.27)),
 }
 # The deployable mix, close to the held-out suite's nine (family, direction) cells (steps 1,
 # ledges 1, drops 1, kerbs 2, building 2, random 2), with drops and random weighted down

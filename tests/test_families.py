@@ -291,3 +291,26 @@ def test_the_drive_viewer_and_the_gym_env_open_the_new_families():
   assert 0.10 <= info["stair_tread"] <= 0.40  # The ditch's width.
   assert env.unwrapped._sim.measurement().pos[2] > info["stair_rise"]  # On the near platform.
   env.close()
+
+
+def test_the_steep_study_plugin_is_the_deploy_mix_with_steep_stairs_at_one_in_eleven():
+  """experiments/steep_stairs.py (the thirtieth session's study): `mix-steep` draws `steep`
+  stairs in 1 episode of 11 and the mix's families in their proportions otherwise."""
+  import importlib
+  import sys
+  from pathlib import Path
+  sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+  try:
+    importlib.import_module("steep_stairs")
+    assert families.members("mix-steep") == {**families.MIX, "steep": 0.1}
+    assert families.n_boxes("mix-steep") == 10
+    _, (n_steps, rise, tread, _) = _draw("mix-steep")
+    # Only steep has treads in [0.23, 0.24) m (random's are under 0.2, the others' 0.24 and
+    # up): a quarter of steep's tread range, so 1/4 of its 0.1 / 1.1 of the draws.
+    short = (tread >= 0.23) & (tread < 0.24)
+    assert np.mean(short) == pytest.approx(0.1 / 1.1 / 4, abs=0.012)
+    assert (rise[short] >= 0.17).all() and (rise[short] <= 0.21).all()
+  finally:
+    sys.path.pop(0)
+    sys.modules.pop("steep_stairs", None)
+    families.MIXES.pop("mix-steep", None)
