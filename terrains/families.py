@@ -115,8 +115,8 @@ def register_mix(name: str, weights: dict[str, float]) -> None:
     raise ValueError(f"terrain mix {name!r}: a new name and a dict of family weights are needed")
   if unknown := [f for f in weights if f not in FAMILIES]:
     raise ValueError(f"terrain mix {name!r}: no family {', '.join(map(repr, unknown))}")
-  if not all(float(w) > 0 for w in weights.values()):
-    raise ValueError(f"terrain mix {name!r}: every weight must be > 0")
+  if not all(isinstance(w, (int, float)) and 0 < w < np.inf for w in weights.values()):
+    raise ValueError(f"terrain mix {name!r}: every weight must be a finite number > 0")
   MIXES[name] = {f: float(w) for f, w in weights.items()}
 
 
