@@ -136,6 +136,6 @@ def _jax_platforms(_):
 def test_suite_workers_keep_jax_on_the_cpu_and_the_parent_is_untouched():
   import os
   before = os.environ.get("JAX_PLATFORMS")
-  with heldout._pool(2) as pool:
+  with heldout.pool(2) as pool:
     assert pool.map(_jax_platforms, range(2)) == ["cpu", "cpu"]
   assert os.environ.get("JAX_PLATFORMS") == before
