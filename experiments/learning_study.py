@@ -66,6 +66,16 @@ VARIANTS = {
 PAPER_REWARD = {name: "goal-bonus" not in name for name in VARIANTS}
 
 
+def suite_families(terrain: str) -> tuple[str, ...]:
+  """The final ranking's default families: the suite's, then the terrain's own that it lacks.
+
+  So a table trained on a mix with `steep` (or a plug-in's family) is also scored there.
+  """
+  from mjx_flipper import heldout
+  extra = [f for f in families.members(terrain) if f not in heldout.SUITE_FAMILIES]
+  return (*heldout.SUITE_FAMILIES, *extra)
+
+
 def main() -> None:
   p = cli.Parser()
   p.add_argument("--quick", action="store_true")
@@ -78,7 +88,9 @@ def main() -> None:
   p.add_argument("--heldout-stairs", type=_shared.positive_int, default=None,
                  help="held-out stairs per (family, direction) cell for the final ranking")
   p.add_argument("--heldout-families", nargs="+", choices=tuple(families.FAMILIES),
-                 default=None, help="the suite's families (default: the mix's)")
+                 default=None,
+                 help="the suite's families (default: the six suite families and the "
+                      "terrain's own)")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
@@ -89,7 +101,7 @@ def main() -> None:
   n_heldout = a.heldout_stairs or (10 if q else 40)
   from mjx_flipper import checkpoint, heldout
   suite_rows = heldout.stairs(n_heldout, seed=0,
-                              names=a.heldout_families or heldout.SUITE_FAMILIES)
+                              names=a.heldout_families or suite_families(a.terrain))
   base_file = a.out / "heldout_baselines.csv"
   base = heldout.read_baselines(suite_rows, base_file)
   if base is None:  # Table-free: once per suite, for every variant.

@@ -56,6 +56,23 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   assert len(seen) == len(learning_study.VARIANTS)  # No two variants train alike.
 
 
+def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families():
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import learning_study
+
+  from mjx_flipper import heldout
+  from terrains import families
+  try:
+    import steep_stairs  # noqa: F401  (registers mix-steep)
+    assert learning_study.suite_families("mix") == heldout.SUITE_FAMILIES
+    assert learning_study.suite_families("drops") == heldout.SUITE_FAMILIES
+    assert learning_study.suite_families("mix-steep") == (*heldout.SUITE_FAMILIES, "steep")
+    assert learning_study.suite_families("steep") == (*heldout.SUITE_FAMILIES, "steep")
+  finally:
+    sys.modules.pop("steep_stairs", None)
+    families.MIXES.pop("mix-steep", None)
+
+
 def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   out = tmp_path / "study"
   _run("learning_study.py", "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
