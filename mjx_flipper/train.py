@@ -59,6 +59,9 @@ def parser() -> argparse.ArgumentParser:
                  "episodes (0: never)")
   p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
                  help="held-out stairs per direction for that log")
+  p.add_argument("--heldout-share", type=cli.share, default=0.25, metavar="F",
+                 help="most of the wall clock those probes may take: a due probe waits until "
+                 "the probes so far are within it (default 0.25; 1: every --heldout-every)")
   cli.add_variant_flags(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
@@ -66,7 +69,7 @@ def parser() -> argparse.ArgumentParser:
 
 # Flags whose value may change when a run is resumed; every other flag must match the run's.
 RESUME_MAY_CHANGE = ("episodes", "steps", "checkpoint_every", "threads", "no_progress",
-                     "heldout_every", "heldout_stairs")
+                     "heldout_every", "heldout_stairs", "heldout_share")
 # Flags a resume ignores: where this process connects, not what was trained.
 _NOT_IN_CONFIG = ("coordinator", "process_id")
 
@@ -238,7 +241,7 @@ def _options(args):
   return training_run.Options(
       episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
       heldout_every=args.heldout_every, heldout_stairs=args.heldout_stairs,
-      threads=args.threads, progress=not args.no_progress)
+      heldout_share=args.heldout_share, threads=args.threads, progress=not args.no_progress)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import dataclasses
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -36,6 +37,11 @@ class Options:
   checkpoint_every: int = 200  # Episodes between checkpoints (and one at the end).
   heldout_every: int = 200  # Episodes between held-out probes to heldout.csv (0: never).
   heldout_stairs: int = 8  # Held-out stairs per direction for that probe.
+  # Most of the wall clock the probes may take. A probe costs the same at 16 worlds as at
+  # 4096 (one episode of a few dozen worlds, latency-bound on a GPU: 6 s on an H200), so at
+  # every 200 episodes they took 80 % of a 4096-world GPU run; a due probe now waits until
+  # the probes so far are within this share of the call's wall clock (1: never waits).
+  heldout_share: float = 0.25
   threads: int | None = None  # cpu backend threads (default all cores).
   progress: bool = True  # A progress bar on stderr.
 
@@ -47,15 +53,25 @@ class Summary(NamedTuple):
   tips: int
   bad_resets: int
   env_steps_s: float  # physics steps of all envs per second of this call's training
-  decisions_s: float
+  decisions_s: float  # (both per second of the wall clock less the held-out probes)
   wall_s: float
   interrupted: bool  # stopped by Ctrl-C after a checkpoint: `resume` continues it
+  probe_s: float = 0.0  # of wall_s, the held-out probes'
 
   def line(self) -> str:
     return (f"done: {self.episodes} episodes, success rate (last 100) "
             f"{self.success_last100:.2f}, tipped {self.tips}, bad-state resets "
             f"{self.bad_resets}, {self.env_steps_s:,.0f} env-steps/s, {self.decisions_s:,.0f} "
-            f"decisions/s, wall {self.wall_s:.1f} s -> {self.out}")
+            f"decisions/s, wall {self.wall_s:.1f} s"
+            + (f" ({self.probe_s:.1f} s of it held-out probes)" if self.probe_s else "")
+            + f" -> {self.out}")
+
+
+def probe_due(episodes: int, next_probe: int, probe_s: float, wall_s: float,
+              share: float) -> bool:
+  """Whether the held-out probe runs after this chunk: `next_probe` episodes are done and the
+  probes so far (`probe_s`) took at most `share` of the call's wall clock (`wall_s`)."""
+  return episodes >= next_probe and probe_s <= share * wall_s
 
 
 def env_config(terrain: str = "random", schedule: str = "paper",
@@ -263,7 +279,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
   after = lambda n, every: (n // every + 1) * every  # The next multiple of `every` past n.
   state = {"next_ckpt": after(done_eps, o.checkpoint_every), "successes": successes,
            "next_probe": after(done_eps, o.heldout_every) if probe is not None else None,
-           "ticks": int(carry.train.counters.ticks)}
+           "ticks": int(carry.train.counters.ticks), "probe_s": 0.0}
 
   def on_chunk(carry, episodes, progress):
     if primary:
@@ -272,7 +288,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     else:
       count, succ = int(np.sum(episodes.done)), []
     state["successes"] = (state["successes"] + succ)[-100:]
-    rate = progress.run_ticks * steps_per_tick / progress.wall_s
+    rate = progress.run_ticks * steps_per_tick / max(progress.wall_s - state["probe_s"], 1e-9)
     done_now = progress.ticks - state["ticks"] if o.steps else count
     # Envs finishing in the last tick may pass --episodes; the bar keeps its bar and counts them.
     bar.total = max(bar.total, bar.n + done_now)
@@ -280,9 +296,12 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     state["ticks"] = progress.ticks
     bar.set_postfix(success=f"{np.mean(state['successes']) if state['successes'] else 0:.2f}",
                     steps_s=f"{rate:,.0f}")
-    if probe is not None and progress.episodes >= state["next_probe"]:
+    if probe is not None and probe_due(progress.episodes, state["next_probe"], state["probe_s"],
+                                       progress.wall_s, o.heldout_share):
       bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
+      t0 = time.perf_counter()
       share = probe.success(backend.agent.table(carry.train.agent))
+      state["probe_s"] += time.perf_counter() - t0
       bar.set_description(None)
       with heldout_csv.open("a") as f:
         f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")
@@ -308,8 +327,9 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     runs.plot_learning_curve(csv_path, out / "learning_curve.png",
                              cfg.block_episodes if cfg.schedule == "paper" else None,
                              out / "heldout.csv")
-  t, wall = carry.train.counters, max(progress.wall_s, 1e-9)
+  t, wall = carry.train.counters, max(progress.wall_s - state["probe_s"], 1e-9)
   successes = state["successes"]
   return Summary(out, int(t.episodes), float(np.mean(successes)) if successes else 0.0,
                  int(t.tips), int(t.bad_resets), progress.run_ticks * steps_per_tick / wall,
-                 (int(t.decisions) - decisions0) / wall, progress.wall_s, stop.requested)
+                 (int(t.decisions) - decisions0) / wall, progress.wall_s, stop.requested,
+                 state["probe_s"])

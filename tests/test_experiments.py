@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
@@ -71,6 +72,45 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
   finally:
     sys.modules.pop("steep_stairs", None)
     families.MIXES.pop("mix-steep", None)
+
+
+def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(tmp_path):
+  from mjx_flipper import checkpoint, heldout, spec, task
+  q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  q[:, spec.action_of(40.0, 0.0)] = 1.0  # Holds 40/0 (after a first tick at 0/0).
+  checkpoint.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
+  checkpoint.save_table(tmp_path / "untrained", 0 * q, task.EnvConfig(state=spec.TINY))
+  out = tmp_path / "scores"
+  args = (str(tmp_path / "pose40"), str(tmp_path / "untrained"), "--heldout-stairs", "1",
+          "--heldout-families", "steps", "kerbs", "--second", "drops", "--second-stairs", "1",
+          "--lidar-starts", "1", "--out", str(out))
+  res = _run("score_tables.py", *args)
+  assert res.stdout.count("fixed and scripted policies") == 2  # Once per set, not per table.
+  rows = {r["table"]: r for r in csv.DictReader((out / "summary.tsv").open(), delimiter="\t")}
+  assert set(rows) == {"pose40", "untrained"}
+  for name in rows:
+    runs = heldout.read_runs(out / name / "heldout" / "heldout_runs.csv")
+    assert len(runs) == 3 and rows[name]["heldout_stairs"] == "3"
+    assert float(rows[name]["heldout_greedy"]) == pytest.approx(
+        sum(r["greedy"] for r in runs) / 3, abs=1e-3)
+    assert rows[name]["steps_passes"] == f"{sum(r['greedy'] for r in runs[:1])}/1"
+    second = heldout.read_runs(out / name / "heldout_drops" / "heldout_runs.csv")
+    assert rows[name]["second_greedy"] == str(sum(r["greedy"] for r in second))
+    assert rows[name]["lidar_climbs"] in ("0/1", "1/1")
+  for r in heldout.read_runs(out / "pose40" / "heldout" / "heldout_runs.csv"):
+    assert r["greedy"] == r["40/0"]  # The table is the fixed pose, so it scores as one.
+  for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
+    assert r["greedy"] == r["untrained"]
+  # Again: every table and both sets' baselines are reused; nothing is scored anew.
+  res = _run("score_tables.py", *args)
+  assert "policies" not in res.stdout and "runs of the table" not in res.stdout
+  # A table that is not one: one line, exit 2, and --out untouched.
+  before = sorted(p.name for p in out.rglob("*"))
+  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "score_tables.py"),
+                        str(tmp_path / "nothing"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+  assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+  assert sorted(p.name for p in out.rglob("*")) == before
 
 
 def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):

@@ -112,19 +112,36 @@ def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
     heldout.read_runs(bad)
 
 
-@pytest.mark.slow
-def test_train_logs_a_heldout_learning_curve(tmp_path):
-  out = tmp_path / "run"
+def test_a_due_probe_waits_while_the_probes_have_taken_more_than_their_share():
+  from mjx_flipper.training_run import probe_due
+  assert not probe_due(199, 200, 0.0, 10.0, 0.25)  # Not yet 200 episodes.
+  assert probe_due(200, 200, 0.0, 10.0, 0.25)  # The first: no probe time yet.
+  assert probe_due(400, 400, 6.0, 24.0, 0.25)  # 6 s of 24: exactly a quarter.
+  assert not probe_due(400, 400, 6.0, 23.9, 0.25)  # Just over: wait a chunk.
+  assert probe_due(400, 400, 6.0, 6.0, 1.0)  # Share 1: every due probe runs.
+  assert not probe_due(400, 400, 6.0, 1e6, 0.0)  # Share 0: only the first.
+
+
+def _train_with_probes(out, *flags):
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--backend", "cpu",
                         "--num-envs", "8", "--episodes", "40", "--state-spec", "tiny",
                         "--heldout-every", "20", "--heldout-stairs", "1", "--no-progress",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        *flags, "--out", str(out)], capture_output=True, text=True, timeout=600)
   assert res.returncode == 0, res.stderr[-1500:]
-  lines = (out / "heldout.csv").read_text().splitlines()
+  return res.stdout, (out / "heldout.csv").read_text().splitlines()
+
+
+@pytest.mark.slow
+def test_train_logs_a_heldout_learning_curve(tmp_path):
+  stdout, lines = _train_with_probes(tmp_path / "run", "--heldout-share", "1")
   assert lines[0] == "episode,heldout_success,stairs,wall_s" and len(lines) >= 3
   eps = [int(x.split(",")[0]) for x in lines[1:]]
   assert eps == sorted(eps) and eps[0] >= 20
   assert all(0.0 <= float(x.split(",")[1]) <= 1.0 and x.split(",")[2] == "2" for x in lines[1:])
+  assert "s of it held-out probes)" in stdout
+  # A share the first probe alone exceeds (it takes far more than 0.1 % of the run): one row.
+  _, lines = _train_with_probes(tmp_path / "thin", "--heldout-share", "0.001")
+  assert len(lines) == 2 and int(lines[1].split(",")[0]) >= 20
 
 
 def _jax_platforms(_):

@@ -97,6 +97,7 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     (["--transfer-rate", "0.3"], "needs --init-from"),
     (["--process-id", "1"], "--coordinator"),
     (["--heldout-every", "-5"], "0 or more"),
+    (["--heldout-share", "1.5"], "must be in [0.0, 1.0]"),
     (["--backend", "cpu", "--physics-impl", "warp", "--out", "{tmp}/r"], "mjx backend"),
     (["--seed", "100000000000000000000000"], "seed must be"),
     (["--num-envs", "100000000"], "at most"),

@@ -1,0 +1,112 @@
+"""Score many trained tables alike: the held-out suite, a second held-out set, the LiDAR climb.
+
+A seed study trains the same command several times and asks how far apart the tables land.
+`eval --envs heldout` answers for one table and runs the suite's 28 table-free policies every
+time (most of its cost); here they run once per suite (`heldout_baselines*.csv` in `--out`)
+and serve every table. Per table: the suite's greedy success and each family's passes, the
+second set's passes (default: 20 `steep` stairs, 10 up and 10 down), and the greedy climbs of
+the paper's LiDAR stair from `--lidar-starts` starts (start k > 0 is perturbed as `eval
+--seeds`). Writes `OUT/<table>/heldout.md` and `heldout_<family>.md` (eval's reports) and
+`OUT/summary.tsv`, one row per table; a table already scored in `--out` is reused.
+
+  python experiments/score_tables.py runs/seed0 runs/seed1 policy2.npz --out experiments/out/scores
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import multiprocessing
+from pathlib import Path
+
+import _shared  # noqa: F401  (puts the repo on sys.path)
+
+from mjx_flipper import checkpoint, cli, eval as eval_lib, heldout, outdir
+from terrains import families
+
+FIELDS = ("table", "heldout_stairs", "heldout_greedy", "best_single_pose", "oracle",
+          "second_set", "second_greedy", "second_best_pose", "lidar_climbs")
+
+
+def _suite(rows, out: Path, stem: str, table_dir: Path, table) -> list[dict]:
+  """The suite's runs of `table`: stored ones when they are of these rows, else scored now."""
+  base_file = out / f"{stem}_baselines.csv"
+  base = heldout.read_baselines(rows, base_file)
+  if base is None:
+    base = heldout.baselines(rows)
+    heldout.write_baselines(rows, base, base_file)
+  done = table_dir / stem / "heldout_runs.csv"
+  if done.is_file():
+    runs = heldout.read_runs(done)
+    if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows:
+      return runs
+  runs = heldout.evaluate(table, rows, tries=3, base=base)
+  heldout.write(runs, table_dir / stem)
+  return runs
+
+
+def _lidar(args) -> bool:
+  table, seed = args
+  return eval_lib.run_cell("lidar", "up", "auto", seed, table)["success"]
+
+
+def main() -> None:
+  p = cli.Parser(description=__doc__.split("\n\n")[0])
+  p.add_argument("tables", nargs="+", type=Path, help="training output dirs or policy .npz")
+  p.add_argument("--heldout-stairs", type=_shared.positive_int, default=10,
+                 help="suite stairs per (family, direction) cell (default 10: 90 stairs)")
+  p.add_argument("--heldout-families", nargs="+", choices=tuple(families.FAMILIES),
+                 default=None, help="the suite's families (default: the six of the suite)")
+  p.add_argument("--second", default="steep", choices=tuple(families.FAMILIES),
+                 help="the second held-out set's family (default steep)")
+  p.add_argument("--second-stairs", type=cli.count, default=10,
+                 help="its stairs per (family, direction) cell (default 10; 0: none)")
+  p.add_argument("--lidar-starts", type=cli.count, default=3, help="LiDAR climbs per table (0: none)")
+  p.add_argument("--out", type=Path, default=Path("experiments/out/score_tables"))
+  a = p.parse_args()
+  names = [t.stem if t.suffix == ".npz" else t.name for t in a.tables]
+  if len(set(names)) != len(names):
+    p.error(f"two tables share a name: {names}")
+  loaded = []
+  for t in a.tables:  # Every table checked before any work or any write.
+    try:
+      loaded.append(checkpoint.load_table(t))
+    except checkpoint.CheckpointError as e:
+      p.error(str(e))
+  outdir.claim_or_exit(a.out, "experiments/score_tables")
+  suite = heldout.stairs(a.heldout_stairs, seed=0,
+                         names=a.heldout_families or heldout.SUITE_FAMILIES)
+  second = (heldout.stairs(a.second_stairs, seed=0, names=(a.second,))
+            if a.second_stairs > 0 else [])
+  rows = []
+  for name, table in zip(names, loaded):
+    tdir = a.out / name
+    runs = _suite(suite, a.out, "heldout", tdir, table)
+    goals = heldout.summary(runs)["goals"]
+    row = dict(table=name, heldout_stairs=len(runs), heldout_greedy=goals["greedy"],
+               best_single_pose=f"{goals['best_single_pose']} {goals['best_single_pose_success']}",
+               oracle=goals["oracle"])
+    for fam, f in goals["per_family"].items():
+      row[f"{fam}_passes"] = f"{f['greedy']}/{f['stairs']}"
+    if second:
+      sruns = _suite(second, a.out, f"heldout_{a.second}", tdir, table)
+      sgoals = heldout.summary(sruns)["goals"]
+      row.update(second_set=f"{a.second} ({len(sruns)})", second_greedy=sum(r["greedy"] for r in sruns),
+                 second_best_pose=f"{sgoals['best_single_pose']} "
+                                  f"{round(sgoals['best_single_pose_success'] * len(sruns))}")
+    if a.lidar_starts > 0:
+      with multiprocessing.get_context("spawn").Pool(min(a.lidar_starts, multiprocessing.cpu_count())) as w:
+        climbs = w.map(_lidar, [(table, s) for s in range(a.lidar_starts)])
+      row["lidar_climbs"] = f"{sum(climbs)}/{a.lidar_starts}"
+    print("  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+    rows.append(row)
+  fields = list(FIELDS) + sorted({k for r in rows for k in r} - set(FIELDS))
+  with (a.out / "summary.tsv").open("w", newline="") as f:
+    w = csv.DictWriter(f, fields, delimiter="\t", restval="")
+    w.writeheader()
+    w.writerows(rows)
+  print(f"wrote {a.out / 'summary.tsv'}")
+
+
+if __name__ == "__main__":
+  main()
