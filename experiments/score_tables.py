@@ -47,7 +47,7 @@ def _suite(rows, out: Path, stem: str, table_dir: Path, table) -> list[dict]:
 
 def _lidar(args) -> bool:
   table, seed = args
-  return eval_lib.run_cell("lidar", "up", "auto", seed, table)["success"]
+  return eval_lib.run_cell("lidar", "climb", "auto", seed, table)["success"]
 
 
 def main() -> None:

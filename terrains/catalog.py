@@ -31,8 +31,11 @@ _LIDAR: dict = {}
 def lidar_stair(direction: str, cloud: Path | None = None) -> stairs.Stair:
   """The LiDAR stair: the default simulated scan, or a user's cloud, reconstructed (cached).
 
-  Raises `cloud_io.CloudError` (one line) for a bad cloud."""
+  Raises `cloud_io.CloudError` (one line) for a bad cloud, ValueError for a direction that is
+  not one (it read as a descent)."""
   from terrains import lidar, reconstruct
+  if direction not in stairs.DIRECTIONS:
+    raise ValueError(f"direction must be one of {stairs.DIRECTIONS}, got {direction!r}")
   if cloud not in _LIDAR:
     _LIDAR[cloud] = lidar.load_terrain(cloud).stair
   stair = _LIDAR[cloud]

@@ -96,7 +96,10 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
     assert rows[name]["steps_passes"] == f"{sum(r['greedy'] for r in runs[:1])}/1"
     second = heldout.read_runs(out / name / "heldout_drops" / "heldout_runs.csv")
     assert rows[name]["second_greedy"] == str(sum(r["greedy"] for r in second))
-    assert rows[name]["lidar_climbs"] in ("0/1", "1/1")
+  # The LiDAR column is the climb (the stair 40/0 climbs), as eval runs it.
+  from mjx_flipper import eval as evaluation
+  climbs = evaluation.run_cell("lidar", "climb", "auto", 0, (q, spec.TINY))["success"]
+  assert rows["pose40"]["lidar_climbs"] == f"{int(climbs)}/1"
   for r in heldout.read_runs(out / "pose40" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["40/0"]  # The table is the fixed pose, so it scores as one.
   for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):

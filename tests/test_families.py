@@ -182,6 +182,8 @@ def test_numpy_draws_and_catalog_names():
   with pytest.raises(ValueError, match="no climb"):
     catalog.stair("drops", "climb")
   assert catalog.stair("drops", "descend").direction == "descend"
+  with pytest.raises(ValueError, match="direction must be one of"):
+    catalog.stair("lidar", "up")  # It read as a descent once.
   assert catalog.stair("mix", "climb", seed=4).direction == "climb"
   a, b = catalog.stair("building", "climb", seed=1), catalog.stair("building", "climb", seed=1)
   np.testing.assert_array_equal(a.box_centers(), b.box_centers())
