@@ -142,6 +142,10 @@ def test_train_logs_a_heldout_learning_curve(tmp_path):
   # A share the first probe alone exceeds (it takes far more than 0.1 % of the run): one row.
   _, lines = _train_with_probes(tmp_path / "thin", "--heldout-share", "0.001")
   assert len(lines) == 2 and int(lines[1].split(",")[0]) >= 20
+  # The probes run with learning off: fewer of them train the same table.
+  from mjx_flipper import checkpoint
+  np.testing.assert_array_equal(checkpoint.load_q_table(tmp_path / "run")[0],
+                                checkpoint.load_q_table(tmp_path / "thin")[0])
 
 
 def _jax_platforms(_):
