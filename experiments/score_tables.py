@@ -2,19 +2,19 @@
 
 A seed study trains the same command several times and asks how far apart the tables land.
 `eval --envs heldout` answers for one table and runs the suite's 28 table-free policies every
-time (most of its cost); here they run once per suite (`heldout_baselines*.csv` in `--out`)
+time (most of its cost); here they run once per set (`heldout*_baselines.csv` in `--out`)
 and serve every table. Per table: the suite's greedy success and each family's passes, the
 second set's passes (default: 20 `steep` stairs, 10 up and 10 down), and the greedy climbs of
 the paper's LiDAR stair from `--lidar-starts` starts (start k > 0 is perturbed as `eval
---seeds`). Writes `OUT/<table>/heldout.md` and `heldout_<family>.md` (eval's reports) and
-`OUT/summary.tsv`, one row per table; a table already scored in `--out` is reused.
+--seeds`). Writes `OUT/<table>/heldout/` and `OUT/<table>/heldout_<family>/` (eval's
+held-out reports) and `OUT/summary.tsv`, one row per table; a table already scored on the same
+stairs in `--out` is reused.
 
   python experiments/score_tables.py runs/seed0 runs/seed1 policy2.npz --out experiments/out/scores
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import multiprocessing
 from pathlib import Path
@@ -61,7 +61,8 @@ def main() -> None:
                  help="the second held-out set's family (default steep)")
   p.add_argument("--second-stairs", type=cli.count, default=10,
                  help="its stairs per (family, direction) cell (default 10; 0: none)")
-  p.add_argument("--lidar-starts", type=cli.count, default=3, help="LiDAR climbs per table (0: none)")
+  p.add_argument("--lidar-starts", type=cli.count, default=3,
+                 help="LiDAR climbs per table (0: none)")
   p.add_argument("--out", type=Path, default=Path("experiments/out/score_tables"))
   a = p.parse_args()
   names = [t.stem if t.suffix == ".npz" else t.name for t in a.tables]
@@ -70,7 +71,8 @@ def main() -> None:
   loaded = []
   for t in a.tables:  # Every table checked before any work or any write.
     try:
-      loaded.append(checkpoint.load_table(t))
+      q, st = checkpoint.load_table(t)
+      loaded.append((checkpoint.SparseTable.of(q), st))  # Not 1 GiB a `paper` table.
     except checkpoint.CheckpointError as e:
       p.error(str(e))
   outdir.claim_or_exit(a.out, "experiments/score_tables")
@@ -91,11 +93,13 @@ def main() -> None:
     if second:
       sruns = _suite(second, a.out, f"heldout_{a.second}", tdir, table)
       sgoals = heldout.summary(sruns)["goals"]
-      row.update(second_set=f"{a.second} ({len(sruns)})", second_greedy=sum(r["greedy"] for r in sruns),
+      row.update(second_set=f"{a.second} ({len(sruns)})",
+                 second_greedy=sum(r["greedy"] for r in sruns),
                  second_best_pose=f"{sgoals['best_single_pose']} "
                                   f"{round(sgoals['best_single_pose_success'] * len(sruns))}")
     if a.lidar_starts > 0:
-      with multiprocessing.get_context("spawn").Pool(min(a.lidar_starts, multiprocessing.cpu_count())) as w:
+      n_procs = min(a.lidar_starts, multiprocessing.cpu_count())
+      with multiprocessing.get_context("spawn").Pool(n_procs) as w:
         climbs = w.map(_lidar, [(table, s) for s in range(a.lidar_starts)])
       row["lidar_climbs"] = f"{sum(climbs)}/{a.lidar_starts}"
     print("  ".join(f"{k}={v}" for k, v in row.items()), flush=True)

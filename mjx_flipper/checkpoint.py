@@ -444,6 +444,16 @@ class SparseTable:
   def __getitem__(self, s) -> np.ndarray:
     return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
 
+  @classmethod
+  def of(cls, q) -> "SparseTable":
+    """`q` (n_states, 25) with its visited rows kept: what a worker or a list of tables needs
+    of a 1 GiB `paper` table. A SparseTable is returned as it is."""
+    if isinstance(q, cls):
+      return q
+    q = np.asarray(q)
+    visited = np.flatnonzero(np.any(q != 0, axis=1))
+    return cls(visited, q[visited], q.shape[0])
+
 
 def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
   """(table, state spec, robot config) of an exported policy file (`mjx_flipper.export`)."""

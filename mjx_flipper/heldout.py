@@ -229,10 +229,7 @@ def evaluate(table, rows: list[Row], tries: int = 3, processes: int | None = Non
   and the oracle. `base`: the rows' `baselines`, when already run for this suite."""
   from mjx_flipper import checkpoint
   q, st = table
-  if not isinstance(q, checkpoint.SparseTable):  # Workers get the visited rows, not 1 GiB.
-    q = np.asarray(q)
-    visited = np.flatnonzero(np.any(q != 0, axis=1))
-    q = checkpoint.SparseTable(visited, q[visited], st.n_states)
+  q = checkpoint.SparseTable.of(q)  # Workers get the visited rows, not 1 GiB.
   if base is None:
     base = baselines(rows, processes)
   if len(base) != len(rows):
