@@ -451,8 +451,14 @@ class SparseTable:
     if isinstance(q, cls):
       return q
     q = np.asarray(q)
-    visited = np.flatnonzero(np.any(q != 0, axis=1))
-    return cls(visited, q[visited], q.shape[0])
+    return cls(*visited_rows(q), q.shape[0])
+
+
+def visited_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """(states (k,) int64, rows (k, 25)): the rows of `q` (n_states, 25) that learning touched;
+  every other row is zero, which is what an unvisited state reads."""
+  states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
+  return states, q[states]
 
 
 def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:

@@ -22,9 +22,9 @@ def export(run: Path, out: Path) -> int:
   q, st = checkpoint.load_table(run)
   run_dir = checkpoint.run_dir_of(run)
   config = checkpoint.read_config(run_dir)
-  states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
+  states, rows = checkpoint.visited_rows(np.asarray(q))
   with outdir.atomic(out) as tmp, open(tmp, "wb") as f:
-    np.savez_compressed(f, states=states, rows=q[states].astype(np.float32),
+    np.savez_compressed(f, states=states, rows=rows.astype(np.float32),
                         spec=json.dumps(st.to_dict()),
                         robot=json.dumps(config["env"]["world"]["robot"]),
                         source=str(Path(run).resolve()))
