@@ -98,8 +98,8 @@ def main() -> None:
                  second_best_pose=f"{sgoals['best_single_pose']} "
                                   f"{round(sgoals['best_single_pose_success'] * len(sruns))}")
     if a.lidar_starts > 0:
-      n_procs = min(a.lidar_starts, multiprocessing.cpu_count())
-      with multiprocessing.get_context("spawn").Pool(n_procs) as w:
+      # The suite's own pool: spawned, JAX kept on the CPU, plug-in families known.
+      with heldout.pool(min(a.lidar_starts, multiprocessing.cpu_count())) as w:
         climbs = w.map(_lidar, [(table, s) for s in range(a.lidar_starts)])
       row["lidar_climbs"] = f"{sum(climbs)}/{a.lidar_starts}"
     print("  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
