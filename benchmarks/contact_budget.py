@@ -24,18 +24,21 @@ from mjx_flipper import cli, outdir  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_flipper import heldout, mjx_worlds, sim, task  # noqa: E402
+from mjx_flipper import heldout, mjx_worlds, robot, robot_v4, sim, task, world  # noqa: E402
 from terrains import families  # noqa: E402
 
 POSES = ("40/40", "0/0", "-40/-40", "40/-40", "-40/40", "45/45")
 
 
+ROBOTS = {"v3": robot.RobotConfig, "v4": robot_v4.RobotConfigV4}  # Physics versions.
+
+
 def one(job) -> dict:
-  """Max and mean contacts / rows of one (row, pose) episode, every physics step."""
-  row, pose = job
+  """Max and mean contacts / rows of one (row, pose, robot) episode, every physics step."""
+  row, pose, robot_name = job
   front, rear = (float(x) for x in pose.split("/"))
   cfg = task.EnvConfig()
-  cs = sim.CpuSim(heldout.stair_of(row))
+  cs = sim.CpuSim(heldout.stair_of(row), world.WorldConfig(robot=ROBOTS[robot_name]()))
   cs.apply(sim.fixed(front, rear, cfg.speed)(0.0, None))
   ncon, nefc = [], []
   for _ in range(int(round(cfg.episode_time / cs.model.opt.timestep))):
@@ -55,12 +58,13 @@ def main() -> None:
   p.add_argument("--families", nargs="+", choices=families.names(),
                  default=[*heldout.SUITE_FAMILIES, "gaps", "ramps", "rubble", "blocks"])
   p.add_argument("--poses", nargs="+", default=list(POSES))
+  p.add_argument("--robot", choices=sorted(ROBOTS), default="v3", help="physics version")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   rows = heldout.stairs(a.per_cell, seed=0, names=tuple(a.families))
   with heldout.pool() as workers:  # Spawned, and knowing the plug-ins' families.
-    runs = workers.map(one, [(r, pose) for r in rows for pose in a.poses])
+    runs = workers.map(one, [(r, pose, a.robot) for r in rows for pose in a.poses])
   table = []
   for fam in a.families:
     mine = [r for r in runs if r["family"] == fam]
@@ -78,7 +82,8 @@ def main() -> None:
     print(r)
   if a.results:
     common.append_results(a.results, f"Contacts and constraint rows per world (C MuJoCo, "
-                          f"every physics step; {a.per_cell} per cell x {len(a.poses)} poses)",
+                          f"every physics step; {a.per_cell} per cell x {len(a.poses)} poses; "
+                          f"robot {a.robot})",
                           table)
 
 

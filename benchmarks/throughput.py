@@ -20,7 +20,7 @@ from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import backends, mjx_worlds, spec, task
+from mjx_flipper import backends, mjx_worlds, robot, robot_v4, spec, task, world
 from mjx_flipper.agents import tabular
 
 
@@ -35,8 +35,13 @@ def _time(fn, *args):
   return first, time.perf_counter() - t0, out
 
 
-def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=None) -> dict:
-  cfg = task.EnvConfig(state=spec.PRESETS[st], schedule="mixed")
+ROBOTS = {"v3": robot.RobotConfig, "v4": robot_v4.RobotConfigV4}  # Physics versions.
+
+
+def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=None,
+              robot_name="v3") -> dict:
+  cfg = task.EnvConfig(state=spec.PRESETS[st], schedule="mixed",
+                       world=world.WorldConfig(robot=ROBOTS[robot_name]()))
   backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl,
                                   graph_mode=graph_mode)
   carry = backend.init(jax.random.PRNGKey(0))
@@ -125,6 +130,8 @@ def main() -> None:
   p.add_argument("--graph-mode", nargs="+", choices=mjx_worlds.GRAPH_MODES, default=[None],
                  help="warp: MJX-Warp's graph modes to time, side by side (default MJX's)")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
+  p.add_argument("--robot", nargs="+", choices=sorted(ROBOTS), default=["v3"],
+                 help="physics versions to time, one after another (default the robot, v3)")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
@@ -132,12 +139,13 @@ def main() -> None:
   outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
   rows = []
   impls = a.physics_impl if a.backend == "mjx" else [None]
-  runs = [(i, g, n) for i in impls for g in (a.graph_mode if i == "warp" else [None])
-          for n in a.num_envs]
-  for impl, graph, n in runs:
+  runs = [(i, g, n, rb) for rb in a.robot for i in impls
+          for g in (a.graph_mode if i == "warp" else [None]) for n in a.num_envs]
+  for impl, graph, n, robot_name in runs:
     peak_before = _device_stats().get("peak_bytes_in_use", 0)
     try:
-      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl, graph)
+      r = full_tick(a.backend, n, a.ticks, a.state_spec, a.threads, impl, graph, robot_name)
+      r["robot"] = robot_name
     except Exception as e:  # Out of device memory ends the sweep, it is a result too.
       print(f"{impl} {graph or ''} num_envs {n}: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
       continue

@@ -23,6 +23,7 @@ RISES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2)) + (0.6, 1.0)  # 0.6 / 1
 TREAD = 0.3  # Of the single step (one box: only its rise matters).
 OUTCOMES = ("success", "stall", "tip")
 STALL_S, STALL_M = 10.0, 0.02  # No 2 cm of progress in 10 s: stuck.
+CLIMB_SLACK = 0.05  # m: a success's base ends at least the step's rise less this above its start.
 
 
 def front_up_rear_push(approach=(40.0, 20.0), push=(0.0, -40.0), rear_up_deg: float = 30.0,
@@ -73,7 +74,10 @@ def single_step(rise: float, controller: sim.Controller, seconds: float = 40.0,
               stop=lambda m: cs.reached_goal(m) or sim.tipped(m, limits) or stalled(m))
   last = cs.measurement()
   tipped = bool(np.any(reward.tipped(limits, tr.roll, tr.pitch))) or sim.tipped(last, limits)
-  outcome = "tip" if tipped else ("success" if cs.reached_goal(last) else "stall")
+  # A climb is a climb: past the goal with the base risen by the step (a robot that slid along
+  # a wall and round its end is past the goal at floor height).
+  climbed = cs.reached_goal(last) and last.pos[2] - tr.pos[0, 2] > rise - CLIMB_SLACK
+  outcome = "tip" if tipped else ("success" if climbed else "stall")
   return dict(outcome=outcome, rise=float(rise), max_z=float(tr.pos[:, 2].max()),
               final_x=float(last.pos[0]))
 

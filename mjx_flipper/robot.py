@@ -25,6 +25,9 @@ capability map in benchmarks/RESULTS.md):
     implicitfast integrator, dt 5 ms: float32 MJX stays finite.
   * Flipper angle convention: 0 rad = flipper horizontal, positive = tip raised. The front hinge
     axis is -y and the rear +y so that the same sign raises both tips.
+
+`robot_v4` is physics v4 (opt-in): the cited model's centre of mass, tapered flippers with
+spinning pulleys, a hull that collides and friction that holds.
 """
 
 from __future__ import annotations
@@ -234,6 +237,12 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfig, speed: float = DRIVE_SPEED)
   for row, name in zip(sv, TRACK_GEOM_NAMES):
     spec.geom(name).surfacevel = row
 
+  add_servos_and_sensors(spec, cfg)
+
+
+def add_servos_and_sensors(spec: mujoco.MjSpec, cfg) -> None:
+  """The flipper servos and every sensor, on a robot whose bodies and sites `spec` holds."""
+  lo, hi = np.deg2rad(cfg.flipper_range_deg)
   for name in FLIPPERS:
     act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
     act.set_to_position(kp=cfg.flipper_kp, dampratio=1.0)

@@ -15,7 +15,7 @@ import functools
 import mujoco
 import numpy as np
 
-from mjx_flipper import robot
+from mjx_flipper import robot, robot_v4
 from terrains import stairs as stairs_lib
 
 START_GAP = 0.5  # m (+ a track radius) from the chassis front to the first step edge at reset.
@@ -32,9 +32,15 @@ def box_name(i: int) -> str:
   return f"stair_box{i}"
 
 
+def robot_model(cfg):
+  """The module that builds a robot config's crawler: `robot` (physics v3, the default) or
+  `robot_v4` (physics v4, opt-in)."""
+  return robot_v4 if isinstance(cfg, robot_v4.RobotConfigV4) else robot
+
+
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
-  robot: robot.RobotConfig = robot.RobotConfig()
+  robot: robot.RobotConfig | robot_v4.RobotConfigV4 = robot.RobotConfig()
   n_boxes: int = stairs_lib.RANDOM_STEPS
   max_contact_points: int = 64  # MJX only: the 64 deepest contacts (identical results, faster).
 
@@ -51,6 +57,11 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
   spec.option.iterations = rc.solver_iterations
   spec.option.ls_iterations = rc.ls_iterations
   spec.option.tolerance = rc.solver_tolerance
+  spec.option.impratio = getattr(rc, "impratio", 1.0)  # Physics v3 kept MuJoCo's default.
+  if robot_model(rc) is robot_v4:
+    # The hull box meets terrain boxes: without NATIVECCD MuJoCo Warp collides box pairs with
+    # its port of C MuJoCo's box-box primitive (C uses that one anyway), not its GJK / EPA.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
   # MJX rangefinders crash on a model without any material; this one also colours the stairs.
   spec.add_material(name="stair", rgba=[0.6, 0.6, 0.65, 1])
   spec.add_material(name="floor", rgba=[0.35, 0.4, 0.35, 1])
@@ -65,7 +76,7 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
         name=box_name(i), type=mujoco.mjtGeom.mjGEOM_BOX, size=half, material="stair",
         pos=[0, 0, -10.0 - i], contype=robot.TERRAIN_CONTYPE,
         conaffinity=robot.TERRAIN_CONAFFINITY)
-  robot.add_robot(spec, rc)
+  robot_model(rc).add_robot(spec, rc)
   spec.add_numeric(name="max_contact_points", data=[cfg.max_contact_points])
   track = spec.worldbody.add_camera(name="side", pos=[0.5, -3.5, 1.2], xyaxes=[1, 0, 0, 0, 0.3, 1])
   track.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
@@ -95,7 +106,7 @@ class Ids:
   quat_adr: int
   gps_adr: int
   flipper_angle_adr: np.ndarray  # (4,)
-  track_geoms: np.ndarray  # (len(robot.TRACK_GEOMS),) geoms whose surface moves
+  track_geoms: np.ndarray  # (len(TRACK_GEOMS) of the robot's module,) geoms whose surface moves
   front_flipper_actuators: np.ndarray  # (2,)
   rear_flipper_actuators: np.ndarray  # (2,)
 
@@ -110,10 +121,15 @@ class Ids:
         quat_adr=sadr("imu_quat"),
         gps_adr=sadr("gps"),
         flipper_angle_adr=np.array([sadr(f"{n}_angle") for n in robot.FLIPPERS]),
-        track_geoms=np.array([m.geom(n).id for n in robot.TRACK_GEOM_NAMES]),
+        track_geoms=np.array([m.geom(n).id for n in _track_geom_names(m)]),
         front_flipper_actuators=np.array([m.actuator(n).id for n in robot.FRONT_FLIPPERS]),
         rear_flipper_actuators=np.array([m.actuator(n).id for n in robot.REAR_FLIPPERS]),
     )
+
+
+def _track_geom_names(m: mujoco.MjModel) -> tuple[str, ...]:
+  names = {m.geom(i).name for i in range(m.ngeom)}
+  return robot_v4.TRACK_GEOM_NAMES if "hull" in names else robot.TRACK_GEOM_NAMES
 
 
 def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjModel:
@@ -146,4 +162,5 @@ def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = robot.RobotConf
 def track_surfacevel(speed: float, yaw_rate: float, cfg: robot.RobotConfig) -> np.ndarray:
   """Surface velocity rows (n_track_geoms, 6) for a forward speed (m/s) and a yaw rate (rad/s,
   positive turns left), written to `model.geom_surfacevel[ids.track_geoms]`."""
-  return robot.track_surfacevel(speed - yaw_rate * cfg.track_y, speed + yaw_rate * cfg.track_y, cfg)
+  return robot_model(cfg).track_surfacevel(speed - yaw_rate * cfg.track_y,
+                                           speed + yaw_rate * cfg.track_y, cfg)
