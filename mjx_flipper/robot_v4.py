@@ -221,7 +221,7 @@ def flipper_runs(cfg: RobotConfigV4) -> dict[str, tuple[np.ndarray, float, float
 
 
 
-def _add_collider(body, cfg: RobotConfigV4, friction: float, **kw):
+def _add_collider(body, friction: float, **kw):
   body.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, condim=3,
                 priority=ROBOT_PRIORITY, friction=[friction, 0.005, 0.0001], **kw)
 
@@ -244,7 +244,7 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfigV4, speed: float = DRIVE_SPEE
   base.add_freejoint(name=BASE)
   hull_x = (cfg.hull_front - cfg.hull_rear) / 2
   hull_size = [(cfg.hull_front + cfg.hull_rear) / 2, cfg.hull_width / 2, cfg.hull_height / 2]
-  _add_collider(base, cfg, cfg.hull_friction, name="hull", type=mujoco.mjtGeom.mjGEOM_BOX,
+  _add_collider(base, cfg.hull_friction, name="hull", type=mujoco.mjtGeom.mjGEOM_BOX,
                 size=hull_size, pos=[hull_x, 0, 0], mass=0.0, rgba=[0.8, 0.45, 0.1, 1])
   # Each payload part's mass as a uniform solid of its shape (not colliding): the compiler
   # sums the base's centre of mass and inertia from them (checked against `payload_com`).
@@ -259,13 +259,13 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfigV4, speed: float = DRIVE_SPEE
     base.add_site(name=name, pos=pos, quat=quat, size=[0.01, 0, 0])
 
   for side, y in (("l", cfg.track_y), ("r", -cfg.track_y)):
-    _add_collider(base, cfg, cfg.friction, name=f"track_{side}",
+    _add_collider(base, cfg.friction, name=f"track_{side}",
                   type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                   size=[cfg.track_radius, cfg.axle_x - PULLEY_SETBACK, 0],
                   pos=[0, y, cfg.axle_z], quat=_Z_FORWARD, mass=cfg.track_mass,
                   rgba=[0.15, 0.15, 0.15, 1])
     for end, x in zip(SPROCKETS, (cfg.axle_x, -cfg.axle_x)):
-      _add_collider(base, cfg, cfg.friction, name=f"sprocket_{end}_{side}",
+      _add_collider(base, cfg.friction, name=f"sprocket_{end}_{side}",
                     type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.track_radius, 0, 0],
                     pos=[x, y, cfg.axle_z], mass=0.0, rgba=[0.15, 0.15, 0.15, 1])
 
@@ -292,11 +292,11 @@ def add_robot(spec: mujoco.MjSpec, cfg: RobotConfigV4, speed: float = DRIVE_SPEE
     for run, ((cx, cz), half, angle) in runs.items():
       # Mirrored for a rear flipper, whose tip is at -x; local z points at the tip.
       axis_angle = np.pi / 2 - angle if front else -(np.pi / 2 - angle)
-      _add_collider(flipper, cfg, cfg.friction, name=f"{name}_{run}",
+      _add_collider(flipper, cfg.friction, name=f"{name}_{run}",
                     type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[cfg.flipper_tip_radius, half, 0],
                     pos=[sign * cx, 0, cz], quat=_about_y(axis_angle), mass=0.0,
                     rgba=[0.15, 0.15, 0.15, 1])
-    _add_collider(flipper, cfg, cfg.friction, name=f"{name}_tip",
+    _add_collider(flipper, cfg.friction, name=f"{name}_tip",
                   type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.flipper_tip_radius, 0, 0],
                   pos=[sign * cfg.flipper_length, 0, 0], mass=0.0, rgba=[0.15, 0.15, 0.15, 1])
 
