@@ -26,7 +26,7 @@ OFFSETS = ((0.0, 0.0), (0.05, 0.0), (-0.05, 0.0), (0.0, 3.0), (0.0, -3.0))
 
 
 def run_map(poses, rises, offsets=((0.0, 0.0),), processes=None, friction=None) -> list[dict]:
-  mu = capability.robot.RobotConfig().friction if friction is None else friction
+  mu = capability.world.DEFAULT_ROBOT.friction if friction is None else friction
   jobs = [(p, r, dx, yaw, mu) for p in poses for r in rises for dx, yaw in offsets]
   # Spawned, not forked: the parent may hold JAX threads. mj_step needs no JAX in the workers.
   with get_context("spawn").Pool(processes or os.cpu_count()) as pool:

@@ -80,7 +80,7 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   pairs = forty_pairs()
-  own = robot.RobotConfig()
+  own = world.DEFAULT_ROBOT
   ref = [outcome(s, pose, dataclasses.replace(own, **CONVERGED)) for s, pose in pairs]
   rows = []
   for cap, tol in ((c, t) for c in a.caps for t in a.tolerance):

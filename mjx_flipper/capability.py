@@ -50,7 +50,7 @@ SEQUENCES: dict[str, Callable[[], sim.Controller]] = {
 
 def single_step(rise: float, controller: sim.Controller, seconds: float = 40.0,
                 x_offset: float = 0.0, yaw_deg: float = 0.0,
-                robot_cfg: robot.RobotConfig = robot.RobotConfig()) -> dict:
+                robot_cfg: robot.RobotConfig = world.DEFAULT_ROBOT) -> dict:
   """One climb of a single step: {"outcome", "rise", "max_z", "final_x"}.
 
   A run whose base has moved less than STALL_M (x or z) in the last STALL_S s is a stall
@@ -85,7 +85,7 @@ def single_step(rise: float, controller: sim.Controller, seconds: float = 40.0,
 def pose_run(args) -> dict:
   """Pool worker: (name, rise, x_offset, yaw_deg, friction) -> the row of one run."""
   name, rise, x_offset, yaw_deg, friction = args
-  robot_cfg = dataclasses.replace(robot.RobotConfig(), friction=friction)
+  robot_cfg = dataclasses.replace(world.DEFAULT_ROBOT, friction=friction)
   if name in SEQUENCES:
     controller = SEQUENCES[name]()
   else:

@@ -489,8 +489,8 @@ def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
 
 
 def _check_robot_config(path, saved: dict) -> None:
-  from mjx_flipper import robot
-  here = json.loads(json.dumps(dataclasses.asdict(robot.RobotConfig())))
+  from mjx_flipper import world
+  here = json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))
   diff = sorted(k for k in set(saved) | set(here) if saved.get(k) != here.get(k))
   if diff:
     raise CheckpointError(f"{path}: trained on another robot (differs in {', '.join(diff[:3])})"

@@ -119,8 +119,8 @@ def _number(text: str, lo: float, hi: float, what: str, open_lo: bool = False) -
 
 def flipper_angle(text: str) -> float:
   """argparse type: a flipper angle (deg) inside the robot's joint range."""
-  from mjx_flipper import robot
-  lo, hi = robot.RobotConfig().flipper_range_deg
+  from mjx_flipper import world
+  lo, hi = world.DEFAULT_ROBOT.flipper_range_deg
   return _number(text, lo, hi, "flipper angle (deg)")
 
 

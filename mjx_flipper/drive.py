@@ -28,7 +28,7 @@ COMMANDS = {"forward": (SPEED, 0.0), "back": (-SPEED, 0.0), "left": (0.0, TURN),
 
 
 MIN_STEP_S, MAX_STEP_S = 0.1, 3600.0  # One control tick; an hour, not a typo that never ends.
-PHYSICS_HZ = 200  # Steps per second of the robot's 5 ms time step (robot.RobotConfig.timestep).
+PHYSICS_HZ = 200  # Steps per second of the robot's 5 ms time step (robot_v4.RobotConfigV4.timestep).
 # Frame rates that divide the physics rate, so a video runs at the simulated time's pace.
 FPS_CHOICES = tuple(f for f in range(1, PHYSICS_HZ + 1) if PHYSICS_HZ % f == 0)
 

@@ -43,11 +43,12 @@ IMPLS = ("jax", "warp")
 # benchmarks/RESULTS.md. None: MJX's default (on the CPU, JAX's mode: the only one it runs).
 GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX")
 # Contacts and constraint rows a world may hold under Warp (hard caps: contacts past the pool
-# and rows past `NJMAX` are dropped). Measured over 312 episodes of every family at 6 poses
-# (benchmarks/contact_budget.py): at most 18 contacts and 72 rows in a world (4 rows per
-# contact of the pyramidal cone), 5.4 contacts on average.
-NACON_PER_WORLD = 32
-NJMAX = 160
+# and rows past `NJMAX` are dropped). Measured on physics v4 over 168 episodes of every family
+# at 6 poses (benchmarks/contact_budget.py --robot v4): at most 28 contacts and 112 rows in a
+# world (4 rows per contact of the pyramidal cone, standing on -40/-40), 5.0 on average; the
+# caps keep v3's 1.7x headroom over the worst world.
+NACON_PER_WORLD = 48
+NJMAX = 192
 # "1" (on a GPU, the default): build the MuJoCo Warp modules a tick needs on all host cores
 # up front (`preload_warp_kernels`); "0": on first use, one after another (Warp's own way).
 # On dev's 2 CPU cores, from an empty cache, the first step came 19-32 % sooner (the same 38

@@ -32,15 +32,20 @@ def box_name(i: int) -> str:
   return f"stair_box{i}"
 
 
+# Physics v4 (`robot_v4`: the cited model's COM, tapered flippers, a colliding hull) is the
+# robot every command builds; physics v3 (`robot.RobotConfig()`) stays for earlier results.
+DEFAULT_ROBOT = robot_v4.RobotConfigV4()
+
+
 def robot_model(cfg):
-  """The module that builds a robot config's crawler: `robot` (physics v3, the default) or
-  `robot_v4` (physics v4, opt-in)."""
+  """The module that builds a robot config's crawler: `robot_v4` (physics v4, the default) or
+  `robot` (physics v3)."""
   return robot_v4 if isinstance(cfg, robot_v4.RobotConfigV4) else robot
 
 
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
-  robot: robot.RobotConfig | robot_v4.RobotConfigV4 = robot.RobotConfig()
+  robot: robot.RobotConfig | robot_v4.RobotConfigV4 = DEFAULT_ROBOT
   n_boxes: int = stairs_lib.RANDOM_STEPS
   max_contact_points: int = 64  # MJX only: the 64 deepest contacts (identical results, faster).
 
@@ -150,7 +155,7 @@ def compile_with_stair(cfg: WorldConfig, stair: stairs_lib.Stair) -> mujoco.MjMo
   return spec.compile()
 
 
-def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = robot.RobotConfig(),
+def start_pose(stair: stairs_lib.Stair, cfg: robot.RobotConfig = DEFAULT_ROBOT,
                x_offset: float = 0.0, yaw: float = 0.0) -> np.ndarray:
   """Free-joint qpos (7,) that sets the robot down on the start landing, facing +x."""
   x = -START_GAP - cfg.chassis_length / 2 - cfg.track_radius + x_offset

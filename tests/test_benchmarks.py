@@ -100,11 +100,12 @@ def test_fixed_baseline_passes_a_low_stair_and_fails_the_single_step():
 
 
 def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
-  # Two poses of the 25: front flippers up (40/0) climb the paper's 0.22 m single step, flat
-  # flippers (0/0) do not (their belt ends square to the face do not drive); both descend it.
-  monkeypatch.setattr(fixed_baseline, "POSES", [(40.0, 0.0), (0.0, 0.0)])
+  # Two poses of the 25: front up, rear pushing down (40/-40) climbs the paper's 0.22 m single
+  # step (it climbs 0.28-0.34 m); both pairs raised (40/40) do not (no rear support, 0.07 m);
+  # both descend it.
+  monkeypatch.setattr(fixed_baseline, "POSES", [(40.0, -40.0), (40.0, 40.0)])
   out = fixed_baseline.poses_on_terrains(["single-step"])
-  assert out == {"single-step climb": ["40/0"], "single-step descend": ["40/0", "0/0"]}
+  assert out == {"single-step climb": ["40/-40"], "single-step descend": ["40/-40", "40/40"]}
 
 
 def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, monkeypatch):

@@ -245,15 +245,16 @@ def _ride(stair, front, rear, seconds=30.0):
 
 def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it():
   """Physics of the new kinds (C MuJoCo; the outcomes MJX matches in test_mjx_parity): a 20
-  deg ramp is climbed flat (the base rises by the ramp's height); a 0.7 m ditch is bridged
+  deg ramp is climbed flat (the base rises by the ramp's height); a 0.55 m ditch is bridged
   with flat flippers (the base never drops into it) but not with both pairs pointing down
   (the front tips catch in the ditch and the robot stalls on the near side; the same from
-  0.66 to 0.74 m wide and 0.28 to 0.32 m deep); a 42 deg ramp needs the rear flippers down,
+  0.50 to 0.60 m wide; from 0.66 m the 1.22 m robot drops in with flat flippers too); a 42 deg
+  ramp needs the rear flippers down,
   flat ones do not get up it (the same from 40 to 43 deg; flat ones climb 38 deg)."""
   ramp = stairs.terrain("ramp", 1, 0.40, 0.40 / np.tan(np.deg2rad(20)), "climb", n_boxes=5)
   ok, pos = _ride(ramp, 0.0, 0.0)
   assert ok and pos[-1, 2] - pos[0, 2] > 0.40 - 0.02
-  gap = stairs.terrain("gap", 1, 0.30, 0.70, "climb", n_boxes=5)
+  gap = stairs.terrain("gap", 1, 0.30, 0.55, "climb", n_boxes=5)
   ok, pos = _ride(gap, 0.0, 0.0)
   assert ok and pos[:, 2].min() > pos[0, 2] - 0.05  # Over the ditch, never in it.
   ok, pos = _ride(gap, -40.0, -40.0)

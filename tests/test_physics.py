@@ -1,7 +1,8 @@
-"""Physics v4 of the crawler (`robot_v4`), in C MuJoCo: belts that move at their speed in
-every pose, a root that does not brake, friction that holds, a hull that collides, the cited
-model's centre of mass, and what each pose climbs, from five starts and at half the time step.
-Each check beside physics v3 (the default robot), where the audit found it wrong."""
+"""The crawler's physics (v4, `robot_v4`, the default robot), in C MuJoCo: belts that move at
+their speed in every pose, a root that does not brake, friction that holds, a hull that
+collides, the cited model's centre of mass, and what each pose climbs, from five starts and at
+half the time step. Each check beside physics v3 (`robot.RobotConfig`), where the audit found
+it wrong."""
 
 import dataclasses
 import sys
@@ -225,7 +226,8 @@ def test_every_colliding_pair_has_a_primitive_collider_under_warp():
 
   m = world.build_model(world.WorldConfig(robot=V4, n_boxes=8))
   assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
-  assert not world.build_model().opt.disableflags & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
+  v3 = world.build_model(world.WorldConfig(robot=V3))
+  assert not v3.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
   pairs = set()
   for i in range(m.ngeom):
     for j in range(i + 1, m.ngeom):
