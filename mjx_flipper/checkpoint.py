@@ -81,7 +81,10 @@ def agent_from(d: dict):
   if unknown:
     raise schema.SchemaError(f"agent.{unknown[0]}: unknown field")
   config = schema.decode(agents.config_class(name), section.get("config", {}), "agent.config")
-  return agents.make(name, config)
+  size = d.get("population") or 1
+  if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+    raise schema.SchemaError(f"population: expected a positive integer, got {size!r}")
+  return agents.with_population(agents.make(name, config), size)
 
 
 def _register_checks() -> None:

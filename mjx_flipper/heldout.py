@@ -38,6 +38,9 @@ from mjx_flipper import outdir, spec
 from terrains import families as families_lib
 
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
+# The validation stream's: stairs of the same families that may choose (a population's
+# deployed member), drawn apart from the test suite, which chooses nothing.
+VALIDATION_STREAM = 2_718_281
 SUITE_FAMILIES = families_lib.SUITE
 RISE_BINS = (0.0, 0.10, 0.20, 0.30, 0.40, 0.50)  # m; `steps` reaches 0.50 m.
 POSES = tuple(f"{f:g}/{r:g}" for f, r in itertools.product(spec.FLIPPER_ANGLES,
@@ -65,16 +68,32 @@ def cells(names=SUITE_FAMILIES) -> list[tuple[str, str]]:
   return [(f, d) for f in names for d in families_lib.FAMILIES[f].directions]
 
 
-def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES) -> list[Row]:
-  """The suite's rows: `n_per_cell` stairs of each (family, direction) cell."""
+def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES,
+           stream: int = HELDOUT_STREAM) -> list[Row]:
+  """The suite's rows: `n_per_cell` stairs of each (family, direction) cell (`stream`:
+  `VALIDATION_STREAM` for the validation stream's, which skips any stair of the test suite
+  at seed 0 and up to `TEST_ROWS_KEPT_APART` per cell: rows are rounded to 0.1 mm, so a
+  one-parameter family such as the ledges would otherwise repeat a test stair now and then)."""
   rows = []
   for family, direction in cells(names):
-    rng = np.random.default_rng([HELDOUT_STREAM, seed, list(families_lib.FAMILIES).index(family),
-                                 ("climb", "descend").index(direction)])
-    for _ in range(n_per_cell):
-      s = families_lib.sample(family, rng, direction)
-      rows.append(Row(family, direction, s.n_steps, round(s.rise, 4), round(s.tread, 4),
-                      s.seed))
+    taken = set() if stream == HELDOUT_STREAM else set(
+        _cell_rows(family, direction, TEST_ROWS_KEPT_APART, 0, HELDOUT_STREAM))
+    rows += _cell_rows(family, direction, n_per_cell, seed, stream, taken)
+  return rows
+
+
+TEST_ROWS_KEPT_APART = 200
+
+
+def _cell_rows(family, direction, n, seed, stream, taken=frozenset()) -> list[Row]:
+  rng = np.random.default_rng([stream, seed, list(families_lib.FAMILIES).index(family),
+                               ("climb", "descend").index(direction)])
+  rows = []
+  while len(rows) < n:
+    s = families_lib.sample(family, rng, direction)
+    row = Row(family, direction, s.n_steps, round(s.rise, 4), round(s.tread, 4), s.seed)
+    if row not in taken:
+      rows.append(row)
   return rows
 
 
@@ -408,39 +427,50 @@ def write(runs: list[dict], out: Path) -> str:
 
 
 class Probe:
-  """Greedy success of a table on a small fixed held-out set, in the run's own backend with
-  learning off: the learning curve `train` logs to heldout.csv."""
+  """Greedy success of a table on a small fixed set of stairs, in the run's own backend with
+  learning off: the learning curve `train` logs to heldout.csv (the held-out stream), or a
+  population's members scored on the validation stream (`stream=VALIDATION_STREAM`, an
+  `agent` of `agents.population`: its members side by side, `members_passed`)."""
 
   def __init__(self, cfg, backend_name: str, n_per_cell: int, seed: int = 0,
-               threads=None, impl=None, agent=None):
+               threads=None, impl=None, agent=None, stream: int = HELDOUT_STREAM):
     import dataclasses
 
     from mjx_flipper import backends, randomize
-    self.rows = stairs(n_per_cell, seed, probe_families(cfg.terrain))
+    self.rows = stairs(n_per_cell, seed, probe_families(cfg.terrain), stream)
     self.n = len(self.rows)
+    self.size = getattr(agent, "size", 1)
     self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed")
-    self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows])
-    self.backend = backends.make_backend(self.cfg, backend_name, self.n, threads, 1, impl,
-                                         agent=agent)
+    # Each member's share of the worlds (`Population.member_of`) runs every row once.
+    self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows] * self.size)
+    self.backend = backends.make_backend(self.cfg, backend_name, self.n * self.size, threads,
+                                         1, impl, agent=agent)
 
   def success(self, q) -> float:
-    """Share of the held-out stairs whose first episode under greedy `q` succeeded."""
+    """Share of the stairs whose first episode under greedy `q` succeeded."""
     return float(np.mean(self.passed(q)))
 
   def passed(self, q) -> np.ndarray:
-    """(n,) bool: whether each held-out stair's first episode under greedy `q` succeeded."""
+    """(n,) bool: whether each stair's first episode under greedy `q` succeeded."""
+    import jax
+    import jax.numpy as jnp
+    agent = self.backend.agent
+    state = agent.init(jax.random.PRNGKey(0), q.shape[0], q.shape[1])
+    return self.members_passed(agent.with_table(state, jnp.asarray(q)))[0]
+
+  def members_passed(self, agent_state) -> np.ndarray:
+    """(size, n) bool: each member's pass of each stair (a copy of `agent_state` runs)."""
     import jax
     import jax.numpy as jnp
 
-    from mjx_flipper import train_tick
-    agent = self.backend.agent
     carry = self.backend.init(jax.random.PRNGKey(0), self.stairs)
-    # A copy: the backends donate their carry, which must not take the training table.
-    old = agent.table(carry.train.agent)
-    q = jax.device_put(jnp.array(q, copy=True), old.sharding) \
-        if hasattr(old, "sharding") else jnp.array(q, copy=True)
-    carry = carry._replace(train=train_tick.with_table(agent, carry.train, q))
-    first = np.full(self.n, -1)
+    # A copy on the probe's devices: the backends donate their carry, which must not take
+    # the training state.
+    put = lambda new, old: (jax.device_put(jnp.array(np.asarray(new)), old.sharding)
+                            if hasattr(old, "sharding") else jnp.array(np.asarray(new)))
+    state = jax.tree.map(put, agent_state, carry.train.agent)
+    carry = carry._replace(train=carry.train._replace(agent=state))
+    first = np.full(self.n * self.size, -1)
     limit = int(self.cfg.episode_time / self.cfg.control_dt) + 2
     ticks = 0
     while (first < 0).any() and ticks < limit:
@@ -450,4 +480,4 @@ class Probe:
       for t in range(done.shape[0]):
         new = (first < 0) & done[t]
         first[new] = succ[t][new]
-    return first == 1
+    return (first == 1).reshape(self.size, self.n)

@@ -5,6 +5,7 @@ learning curve, and the checks a resume makes on what it finds there.
   checkpoints/       orbax, the newest two
   episodes.csv       one row per finished episode (`CSV_FIELDS`)
   heldout.csv        held-out greedy success during training (`HELDOUT_HEADER`)
+  validation.csv     a population's members on the validation stream (`VALIDATION_HEADER`)
   learning_curve.png Fig. 8, with the held-out curve beside it
 """
 
@@ -23,6 +24,8 @@ from mjx_flipper import spec as spec_lib
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
               "tipped", "bad", "sim_time")
 HELDOUT_HEADER = "episode,heldout_success,stairs,wall_s"
+# A population's members on the validation stream, and the member it deployed then.
+VALIDATION_HEADER = "episode,member,validation_success,stairs,deployed"
 
 
 def new_run_dir(out: Path | None) -> tuple[Path, bool]:
@@ -78,6 +81,17 @@ def truncate_csv(path: Path, n_rows: int) -> None:
   if not lines:
     lines = [",".join(CSV_FIELDS) + "\n"]
   outdir.write_atomic(path, "".join(lines[: n_rows + 1]))  # A full disk keeps the whole log.
+
+
+def cut_after_episode(path: Path, episodes: int) -> None:
+  """Drops the rows of a probe log (first column: episode) written after `episodes`: a resume
+  redoes them."""
+  if not path.exists():
+    return
+  head, *rows = path.read_text().splitlines(keepends=True) or [""]
+  keep = [r for r in rows if r.split(",", 1)[0].strip().isdigit()
+          and int(r.split(",", 1)[0]) <= episodes]
+  outdir.write_atomic(path, head + "".join(keep))
 
 
 def plot_learning_curve(csv_path: Path, png_path: Path, block: int | None,

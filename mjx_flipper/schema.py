@@ -77,6 +77,24 @@ def _kind(annotation, default):
   return type(default) if default is not None else float
 
 
+def _dataclass_kinds(annotation, default) -> list[type]:
+  """The dataclasses a field may hold: its default's, then the others of a union
+  (`WorldConfig.robot`: physics v4 or v3)."""
+  others = [a for a in typing.get_args(annotation) if dataclasses.is_dataclass(a)]
+  return [type(default)] + [a for a in others if a is not type(default)]
+
+
+def _decode_one_of(kinds: list[type], data, where: str):
+  """The first of `kinds` that decodes `data`; the default kind's error if none does."""
+  first = None
+  for kind in kinds:
+    try:
+      return decode(kind, data, where)
+    except SchemaError as e:
+      first = first or e
+  raise first
+
+
 def decode(cls, data, where: str = ""):
   """An instance of dataclass `cls` from a JSON dict; missing fields take their defaults (runs
   saved before a field existed still load), unknown ones are refused."""
@@ -94,7 +112,7 @@ def decode(cls, data, where: str = ""):
     default = getattr(defaults, name)
     optional, annotation = _optional(hints[name])
     if dataclasses.is_dataclass(default):
-      values[name] = decode(type(default), v, at)
+      values[name] = _decode_one_of(_dataclass_kinds(hints[name], default), v, at)
       continue
     if v is None:
       if not optional:

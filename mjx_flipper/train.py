@@ -62,6 +62,17 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--heldout-share", type=cli.share, default=0.25, metavar="F",
                  help="most of the wall clock those probes may take: a due probe waits until "
                  "the probes so far are within it (default 0.25; 1: every --heldout-every)")
+  p.add_argument("--population", type=cli.positive_int, default=1, metavar="K",
+                 help="train K tables side by side, each on 1/K of the worlds, and deploy "
+                 "the one best on the validation stream (default 1: one table)")
+  p.add_argument("--validation-stairs", type=cli.positive_int, default=8,
+                 help="--population: validation stairs per (family, direction) cell")
+  p.add_argument("--validate-every", type=cli.count, default=2000, metavar="EPISODES",
+                 help="--population: score the members each this many episodes to "
+                 "validation.csv (0: at the end only; they are always scored at the end)")
+  p.add_argument("--validation-stream", type=cli.seed, default=None, metavar="SEED",
+                 help="--population: the validation stairs' seed stream (default "
+                 "heldout.VALIDATION_STREAM; never the held-out test suite's)")
   cli.add_variant_flags(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
@@ -92,6 +103,9 @@ def main(argv=None) -> int:
   useless = [("transfer_rate", not args.init_from, "--transfer-rate needs --init-from"),
              ("process_id", not args.coordinator, "--process-id needs --coordinator and "
               "--num-processes")]
+  useless += [(flag, args.population == 1 and not args.resume,
+               f"--{flag.replace('_', '-')} needs --population 2 or more")
+              for flag in ("validation_stairs", "validate_every", "validation_stream")]
   for flag, idle, message in useless:
     if flag in explicit and idle:
       print(f"error: {message}", file=sys.stderr)
@@ -213,13 +227,19 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         algorithm=args.algorithm, preset=args.agent, backend=args.backend,
         physics_impl=args.physics_impl, num_envs=args.num_envs, seed=args.seed,
         devices=args.devices, num_processes=args.num_processes, init_from=args.init_from,
-        transfer_rate=args.transfer_rate, options=options,
+        transfer_rate=args.transfer_rate, population=args.population,
+        validation_stairs=args.validation_stairs, validate_every=args.validate_every,
+        validation_stream=args.validation_stream, options=options,
         **{f: getattr(args, f) for f in cli.VARIANT_FLAGS})
   cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
   impl = config.get("physics_impl")
   print(f"backend: {config['backend']} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
+  if config.get("population", 1) > 1:
+    print(f"population of {config['population']}: each on {config['num_envs'] // config['population']}"
+          f"+ worlds; the best on {config['validation_stairs']} validation stairs per cell "
+          "deployed")
   print(f"agent {agent.name}, {config['agent'].get('preset') or 'paper'} preset: "
         f"{agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
                                         "paper's reward)" if cfg.reward.goal_bonus else ""))

@@ -38,7 +38,8 @@ def fit(backend, carry, episodes: int | None = None, steps: int | None = None,
     backend: a `backends` backend (`run(carry, n) -> (carry, episodes)`).
     carry: its carry (`backend.init` or `backend.restore`).
     on_chunk: called after every chunk as on_chunk(carry, episodes, progress), `episodes` the
-      chunk's `task.Episodes` on the host (ticks, envs), gathered over processes.
+      chunk's `task.Episodes` on the host (ticks, envs), gathered over processes; a carry it
+      returns replaces the one training goes on with (a population's deployed member).
   Returns (carry, progress).
   """
   import jax
@@ -60,6 +61,7 @@ def fit(backend, carry, episodes: int | None = None, steps: int | None = None,
     eps = jax.device_get(distributed.gather_episodes(eps))
     done += int(np.sum(eps.done))
     if on_chunk is not None:
-      on_chunk(carry, eps, Progress(done, ticks + n, run_ticks, time.perf_counter() - start))
+      new = on_chunk(carry, eps, Progress(done, ticks + n, run_ticks, time.perf_counter() - start))
+      carry = carry if new is None else new
   return carry, Progress(done, int(carry.train.counters.ticks), run_ticks,
                          time.perf_counter() - start)

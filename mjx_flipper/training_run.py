@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from mjx_flipper import checkpoint, cli, outdir, randomize, runs, task, train_tick, trainer, world
+from mjx_flipper import agents, checkpoint, cli, outdir, randomize, runs, task, train_tick, trainer, world
 from mjx_flipper import spec as spec_lib
 from mjx_flipper.backends import make_backend, pick_backend, pick_impl
 
@@ -87,12 +87,28 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
                physics_impl: str | None = "auto", num_envs: int = 64, seed: int = 0,
                devices: int | None = None, num_processes: int | None = None,
                init_from: Path | None = None, transfer_rate: float = 0.5,
-               options: Options = Options(), **variants) -> dict:
+               population: int = 1, validation_stairs: int = 8, validate_every: int = 2000,
+               validation_stream: int | None = None, options: Options = Options(),
+               **variants) -> dict:
   """config.json of a new run: train's flags as keywords (`variants`: `cli.VARIANT_FLAGS`,
   e.g. epsilon=0.1, goal_bonus=10.0). The backend and impl are resolved here ("auto" -> the
-  one this machine runs)."""
+  one this machine runs). `population` K > 1: K tables side by side, each on 1/K of the
+  worlds, the member best on the validation stream (`validation_stairs` per cell, every
+  `validate_every` episodes and at the end) deployed."""
+  from mjx_flipper import heldout
   cfg, agent = cli.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
                                     preset, variants)
+  stream = heldout.VALIDATION_STREAM if validation_stream is None else validation_stream
+  if population > num_envs:
+    raise SystemExit(f"error: --population {population} needs at least one world per member; "
+                     f"--num-envs is {num_envs}")
+  if stream == heldout.HELDOUT_STREAM:
+    raise SystemExit(f"error: --validation-stream {stream} is the held-out test suite's; the "
+                     "suite chooses nothing, so pick another")
+  try:
+    agent = agents.with_population(agent, population)
+  except ValueError as e:
+    raise SystemExit(f"error: {e}") from None
   backend_name = pick_backend(backend)
   return checkpoint.config_dict(
       cfg, agent, preset, backend=backend_name, num_envs=num_envs, seed=seed,
@@ -100,7 +116,9 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       num_processes=num_processes, state_spec=state_spec, episodes=options.episodes,
       steps=options.steps, checkpoint_every=options.checkpoint_every, threads=options.threads,
       init_from=str(Path(init_from).resolve()) if init_from else None,
-      transfer_rate=transfer_rate if init_from else None)
+      transfer_rate=transfer_rate if init_from else None, population=population,
+      **({"validation_stairs": validation_stairs, "validate_every": validate_every,
+          "validation_stream": stream} if population > 1 else {}))
 
 
 def read(out: Path) -> dict:
@@ -245,6 +263,8 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
     runs.truncate_csv(csv_path, int(train.counters.episodes))
+    for log in ("heldout.csv", "validation.csv"):
+      runs.cut_after_episode(out / log, int(train.counters.episodes))
   else:
     carry = backend.init(jax.random.PRNGKey(config.get("seed", 0)))
     if q_source is not None:
@@ -265,21 +285,51 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
   bar = tqdm(total=o.steps or o.episodes, disable=not o.progress,
              initial=int(carry.train.counters.ticks) if o.steps else done_eps,
              unit="tick" if o.steps else "ep", dynamic_ncols=True)
+  from mjx_flipper import heldout
   probe = None
+  member = getattr(backend.agent, "inner", backend.agent)  # What one table runs.
   if o.heldout_every > 0 and primary:
-    from mjx_flipper import heldout
     probe = heldout.Probe(cfg, backend.name, o.heldout_stairs, threads=o.threads,
-                          impl=getattr(backend, "impl", None), agent=backend.agent)
+                          impl=getattr(backend, "impl", None), agent=member)
     heldout_csv = out / "heldout.csv"
     if not resume:
       heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")
+  validation = None
+  if member is not backend.agent:  # A population: every process scores it, so all deploy alike.
+    validation = heldout.Probe(cfg, backend.name, config["validation_stairs"],
+                               threads=o.threads, impl=getattr(backend, "impl", None),
+                               agent=backend.agent, stream=config["validation_stream"])
+    validation_csv = out / "validation.csv"
+    if primary and not resume:
+      validation_csv.write_text(runs.VALIDATION_HEADER + "\n")
   steps_per_tick = num_envs * cfg.substeps
   decisions0 = int(carry.train.counters.decisions)
   stop = _StopOnCtrlC()
   after = lambda n, every: (n // every + 1) * every  # The next multiple of `every` past n.
   state = {"next_ckpt": after(done_eps, o.checkpoint_every), "successes": successes,
            "next_probe": after(done_eps, o.heldout_every) if probe is not None else None,
-           "ticks": int(carry.train.counters.ticks), "probe_s": 0.0}
+           "ticks": int(carry.train.counters.ticks), "probe_s": 0.0,
+           "next_validation": after(done_eps, config.get("validate_every") or 10**12)}
+
+  def validate(carry, episodes: int):
+    """Scores every member on the validation stream and deploys the best (ties: the lowest)."""
+    bar.set_description("validation")
+    t0 = time.perf_counter()
+    shares = validation.members_passed(carry.train.agent).mean(1)
+    best = int(np.argmax(shares))
+    state["probe_s"] += time.perf_counter() - t0
+    bar.set_description(None)
+    if primary:
+      with validation_csv.open("a") as f:
+        f.writelines(f"{episodes},{k},{v:.4f},{validation.n},{best}\n"
+                     for k, v in enumerate(shares))
+    bar.write(f"validation at {episodes} episodes: member {best} deployed ("
+              + ", ".join(f"{v:.2f}" for v in shares) + f" of {validation.n} stairs)")
+    agent_state = carry.train.agent
+    old = agent_state.deployed
+    new = jax.numpy.asarray(best, jax.numpy.int32)
+    new = jax.device_put(new, old.sharding) if hasattr(old, "sharding") else new
+    return carry._replace(train=carry.train._replace(agent=agent_state._replace(deployed=new)))
 
   def on_chunk(carry, episodes, progress):
     if primary:
@@ -306,10 +356,15 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
       with heldout_csv.open("a") as f:
         f.write(f"{progress.episodes},{share:.4f},{probe.n},{progress.wall_s:.1f}\n")
       state["next_probe"] = after(progress.episodes, o.heldout_every)
+    last = progress.ticks >= o.steps if o.steps else progress.episodes >= o.episodes
+    if validation is not None and (progress.episodes >= state["next_validation"] or last):
+      carry = validate(carry, progress.episodes)
+      state["next_validation"] = after(progress.episodes, config.get("validate_every") or 10**12)
     if progress.episodes >= state["next_ckpt"]:
       checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
                       backend.physics_state(carry))
       state["next_ckpt"] = after(progress.episodes, o.checkpoint_every)
+    return carry
 
   try:
     carry, progress = trainer.fit(backend, carry, None if o.steps else o.episodes, o.steps,

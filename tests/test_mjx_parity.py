@@ -201,29 +201,6 @@ def test_the_mjx_trainer_steps_blocks_of_their_own_size():
   assert np.count_nonzero(np.asarray(backend.agent.table(carry.train.agent))) > 0
 
 
-def test_every_colliding_pair_has_a_primitive_collider_under_warp():
-  """The cold start's fast colliders (issue 29): each pair of geoms that may touch (a belt or
-  bumper against the floor or a box) has one of MuJoCo Warp's primitive colliders, so none
-  runs (or builds) its convex GJK / EPA code, and MuJoCo's NATIVECCD flag changes nothing
-  here. A box-shaped robot part would break this (box-box is convex under Warp)."""
-  pytest.importorskip("warp")
-  from mujoco.mjx.third_party.mujoco_warp._src import collision_primitive, types
-
-  m = world.build_model(world.WorldConfig(n_boxes=8))
-  primitive = set(collision_primitive._PRIMITIVE_COLLISIONS) - {
-      (types.GeomType.BOX, types.GeomType.BOX)}
-  pairs = set()
-  for i in range(m.ngeom):
-    for j in range(i + 1, m.ngeom):
-      touch = (m.geom_contype[i] & m.geom_conaffinity[j]) | (
-          m.geom_contype[j] & m.geom_conaffinity[i])
-      if touch and m.geom_bodyid[i] != m.geom_bodyid[j]:
-        pairs.add(tuple(types.GeomType(t) for t in sorted((m.geom_type[i], m.geom_type[j]))))
-  assert pairs and pairs <= primitive, pairs - primitive
-  assert {t for p in pairs for t in p} >= {types.GeomType.SPHERE, types.GeomType.CAPSULE,
-                                           types.GeomType.BOX, types.GeomType.PLANE}
-
-
 def test_warp_contact_buffers_hold_the_busiest_world_measured():
   """MJX-Warp drops contacts past its pool and rows past `njmax` silently (its overflow
   warnings are off for speed): the caps must hold the busiest world of

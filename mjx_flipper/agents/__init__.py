@@ -26,7 +26,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper.agents import tabular
+from mjx_flipper.agents import population, tabular
 
 # name -> (agent class, its config dataclass). The config is what config.json records.
 REGISTRY: dict[str, tuple[Callable, type]] = {}
@@ -55,6 +55,16 @@ def make(name: str = DEFAULT, config=None):
     raise ValueError(f"unknown agent {name!r}; choose one of {', '.join(REGISTRY)}")
   agent_cls, config_cls = REGISTRY[name]
   return agent_cls(config if config is not None else config_cls())
+
+
+def with_population(agent, size: int):
+  """`agent` itself (size 1) or a population of `size` of it (`population.Population`)."""
+  if size == 1:
+    return agent
+  if not isinstance(agent, tabular.QLearning):
+    raise ValueError(f"a population needs a table agent ({', '.join(REGISTRY)}), not "
+                     f"{agent.name!r}")
+  return population.Population(agent, size)
 
 
 def config_class(name: str) -> type:

@@ -1,0 +1,94 @@
+"""A population of K table agents trained side by side in one run (`train --population K`).
+
+The worlds are split into K contiguous shares (world i of n belongs to member i * K // n);
+each member learns only from its own share's transitions and acts there by its own table.
+The K tables are one table of K * n_states rows: member k's state s is row k * n_states + s,
+so the inner agent's single masked scatter updates every member in the same tick, and a
+member never sees another's transitions. Members differ by their worlds and their noise (one
+seed each would add nothing the split does not). Each member's schedules (annealed T, alpha)
+run on its own share of the episodes.
+
+The run scores every member on the validation stream (`heldout.validation_stairs`) and
+deploys the best: `table` is the deployed member's, so export, eval, drive and the Gym env
+run it without knowing there was a population. `deployed` is part of the state, so a resumed
+run deploys what the uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_flipper import distributed
+
+
+class PopulationState(NamedTuple):
+  members: object  # the inner agent's state over size * n_states rows
+  deployed: jax.Array  # int32 scalar: the member `table` exports
+
+
+@dataclasses.dataclass(frozen=True)
+class Population:
+  """`size` copies of a table agent (`inner`, e.g. `tabular.QLearning`) behind the agent
+  protocol (`mjx_flipper.agents`)."""
+
+  inner: object
+  size: int
+
+  @property
+  def name(self) -> str:
+    return self.inner.name
+
+  @property
+  def config(self):
+    return self.inner.config
+
+  def init(self, key, n_states: int, n_actions: int) -> PopulationState:
+    return PopulationState(self.inner.init(key, self.size * n_states, n_actions),
+                           jnp.zeros((), jnp.int32))
+
+  def member_of(self, n_local: int, shard: distributed.Shard = distributed.Shard()):
+    """(n_local,) int32: the member each of this shard's worlds belongs to."""
+    n = shard.n_global(n_local)
+    return shard.local(jnp.arange(n, dtype=jnp.int32) * self.size // n, n_local)
+
+  def _rows(self, state: PopulationState, index, shard):
+    n_states = self.inner.table(state.members).shape[0] // self.size
+    return self.member_of(index.shape[0], shard) * n_states + index
+
+  def act(self, state: PopulationState, obs, key, episodes, greedy: bool = False,
+          shard: distributed.Shard = distributed.Shard()):
+    obs = obs._replace(index=self._rows(state, obs.index, shard))
+    return self.inner.act(state.members, obs, key, episodes // self.size, greedy, shard)
+
+  def learn(self, state: PopulationState, s, a, tr, episodes,
+            shard: distributed.Shard = distributed.Shard()) -> PopulationState:
+    tr = tr._replace(obs=tr.obs._replace(index=self._rows(state, tr.obs.index, shard)))
+    members = self.inner.learn(state.members, self._rows(state, s, shard), a, tr,
+                               episodes // self.size, shard)
+    return state._replace(members=members)
+
+  def tables(self, state: PopulationState):
+    """(size, n_states, n_actions): every member's table."""
+    q = self.inner.table(state.members)
+    return q.reshape(self.size, q.shape[0] // self.size, q.shape[1])
+
+  def table(self, state: PopulationState):
+    return self.tables(state)[state.deployed]
+
+  def with_table(self, state: PopulationState, q) -> PopulationState:
+    """Every member starts from `q` (a transfer start); the deployed one then runs `q`."""
+    tiled = jnp.tile(jnp.asarray(q), (self.size, 1))
+    return state._replace(members=self.inner.with_table(state.members, tiled))
+
+  def with_tables(self, state: PopulationState, tables) -> PopulationState:
+    """`state` with the members' tables (size, n_states, n_actions) set."""
+    tables = jnp.asarray(tables)
+    return state._replace(members=self.inner.with_table(
+        state.members, tables.reshape(-1, tables.shape[-1])))
+
+  def with_deployed(self, state: PopulationState, member: int) -> PopulationState:
+    return state._replace(deployed=jnp.asarray(member, jnp.int32))

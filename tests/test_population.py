@@ -1,0 +1,126 @@
+"""A population of tables in one run (`train --population K`): each member learns from its own
+share of the worlds only, the member best on the validation stream is deployed, the three
+stair streams stay apart, a resume is exact, and bad settings are refused in one line."""
+
+import csv
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_flipper import agents, checkpoint, heldout, randomize, spec, task, training_run
+from mjx_flipper.agents import population, tabular
+
+
+def test_each_member_learns_only_from_its_own_worlds():
+  pop = population.Population(tabular.QLearning(), 2)
+  state = pop.init(jax.random.PRNGKey(0), 3, 4)
+  np.testing.assert_array_equal(pop.member_of(4), [0, 0, 1, 1])
+  obs = task.Observation(**{f: None for f in task.Observation._fields})._replace(
+      index=jnp.array([1, 2, 0, 0]))
+  tr = task.Transition(**{f: None for f in task.Transition._fields})._replace(
+      obs=obs, reward=jnp.array([1.0, 0.0, 2.0, 1.0]), terminal=jnp.ones(4, bool),
+      learn=jnp.array([True, False, True, True]))
+  s, a = jnp.array([0, 0, 0, 0]), jnp.array([3, 3, 3, 1])
+  state = pop.learn(state, s, a, tr, jnp.int32(0))
+  q = np.asarray(pop.tables(state))
+  want = np.zeros((2, 3, 4))
+  want[0, 0, 3] = 0.1 * 1.0  # Env 0 (member 0): alpha * (r - 0), terminal.
+  want[1, 0, 3] = 0.1 * 2.0  # Env 2 (member 1); env 1 does not learn this tick.
+  want[1, 0, 1] = 0.1 * 1.0  # Env 3 (member 1), another action.
+  np.testing.assert_allclose(q, want, rtol=1e-6)
+  # Acting reads each world's own member's row: both prefer action 3 in state 0.
+  greedy = pop.act(state, obs._replace(index=jnp.array([0, 0, 0, 0])), jax.random.PRNGKey(1),
+                   jnp.int32(0), greedy=True)
+  np.testing.assert_array_equal(greedy, [3, 3, 3, 3])
+  np.testing.assert_allclose(np.asarray(pop.table(pop.with_deployed(state, 1))), want[1])
+
+
+def test_the_validation_stream_shares_no_stair_with_the_test_suite_or_training():
+  validation = heldout.stairs(20, 0, stream=heldout.VALIDATION_STREAM)
+  test = heldout.stairs(heldout.TEST_ROWS_KEPT_APART, 0)
+  assert len(validation) == 20 * len(heldout.cells()) and not set(validation) & set(test)
+  assert validation != heldout.stairs(20, 0)[:len(validation)]
+  # Training draws its stairs in JAX from the run's key: none is a validation stair.
+  for family in ("steps", "ledges", "building", "random"):
+    cfg = task.EnvConfig(terrain=family, schedule="mixed")
+    drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), 4096, jnp.int32(0))
+    train_rt = {(float(r), float(t)) for r, t in zip(np.asarray(drawn.rise),
+                                                     np.asarray(drawn.tread))}
+    rows = [(float(np.float32(r.rise)), float(np.float32(r.tread))) for r in validation
+            if r.family == family]
+    assert rows and not train_rt & set(rows), family
+
+
+def test_a_population_deploys_the_member_best_on_validation(tmp_path, monkeypatch):
+  # Member 1 starts from a table that holds the flippers at 40/-40 everywhere (climbs single
+  # steps up to 0.28-0.34 m); member 0 from zeros (40/40 everywhere: climbs 0.07 m). The
+  # validation stream's first two steps (0.15 and 0.30 m) tell them apart.
+  good = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  good[:, spec.action_of(40.0, -40.0)] = 1.0
+  init = population.Population.init
+
+  def planted(self, key, n_states, n_actions):
+    state = init(self, key, n_states, n_actions)
+    return self.with_tables(state, np.stack([np.zeros_like(good), good]))
+
+  monkeypatch.setattr(population.Population, "init", planted)
+  config = training_run.new_config(terrain="steps", state_spec="tiny", backend="cpu",
+                                   num_envs=2, population=2, validation_stairs=2,
+                                   schedule="mixed")
+  out = tmp_path / "run"
+  training_run.start(out, config, training_run.Options(episodes=2, heldout_every=0,
+                                                       progress=False))
+  rows = list(csv.DictReader((out / "validation.csv").open()))
+  shares = {int(r["member"]): float(r["validation_success"]) for r in rows}
+  assert shares[1] > shares[0] and {int(r["deployed"]) for r in rows} == {1}
+  q, _ = checkpoint.load_q_table(out)  # What export, eval, drive and Gym run.
+  assert (np.argmax(q, 1) == spec.action_of(40.0, -40.0)).mean() > 0.99
+
+
+def _run(*args):
+  return subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",
+                         "--no-progress", "--backend", "cpu", "--terrain", "steps",
+                         "--heldout-every", "0", *args],
+                        capture_output=True, text=True, timeout=900)
+
+
+@pytest.mark.slow
+def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
+  straight, split = tmp_path / "straight", tmp_path / "split"
+  common = ("--num-envs", "4", "--population", "2", "--validation-stairs", "1",
+            "--validate-every", "2", "--seed", "3")
+  assert _run(*common, "--steps", "120", "--out", str(straight)).returncode == 0
+  assert _run(*common, "--steps", "60", "--out", str(split)).returncode == 0
+  res = _run("--steps", "120", "--resume", str(split))
+  assert res.returncode == 0, res.stderr
+  a, b = checkpoint.restore(straight)[0], checkpoint.restore(split)[0]
+  for x, y in zip(jax.tree.leaves(a.agent), jax.tree.leaves(b.agent)):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+  assert np.asarray(a.agent.members.q).shape == (2 * spec.TINY.n_states, spec.N_ACTIONS)
+  assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
+  assert (straight / "validation.csv").read_text() == (split / "validation.csv").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--population", "0"], "positive integer"),
+    (["--population", "5", "--num-envs", "4"], "at least one world per member"),
+    (["--population", "2", "--num-envs", "4", "--validation-stream",
+      str(heldout.HELDOUT_STREAM)], "held-out test suite's"),
+    (["--validation-stairs", "3"], "needs --population 2 or more"),
+])
+def test_bad_population_settings_are_refused_in_one_line(tmp_path, args, message):
+  out = tmp_path / "run"
+  res = _run(*args, "--episodes", "1", "--out", str(out))
+  assert res.returncode == 2 and message in res.stderr, res.stderr
+  assert len(res.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_population_of_a_plug_in_agent_is_refused():
+  class Other:
+    name = "other"
+  with pytest.raises(ValueError, match="needs a table agent"):
+    agents.with_population(Other(), 2)
