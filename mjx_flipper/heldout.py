@@ -395,9 +395,34 @@ def md_table(rows: list[dict]) -> str:
   return "\n".join(md + ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows])
 
 
+def shortfalls(goals: dict) -> list[str]:
+  """One line for each place a fixed pose beats the table: the whole suite against the best
+  single pose, and each family where the family's own best pose passes more than one stair
+  in 20 more than the table."""
+  n, lines = goals["stairs"], []
+  single = round(goals["best_single_pose_success"] * n)
+  if round(goals["greedy"] * n) < single:
+    lines.append(f"the table passes {round(goals['greedy'] * n)} of {n} stairs, fewer than "
+                 f"flippers held at {goals['best_single_pose']} ({single})")
+  for f, v in goals["per_family"].items():
+    if v["family_pose_passes"] - v["greedy"] > v["stairs"] / 20:
+      lines.append(f"on {f} the table passes {v['greedy']} of {v['stairs']}, flippers held "
+                   f"at {v['family_pose']} {v['family_pose_passes']}")
+  return lines
+
+
+SHORTFALL_ADVICE = ("retrain with a larger --population (the member best on the validation "
+                    "stream is deployed) or more --episodes; where one family matters, train "
+                    "on it (--terrain FAMILY)")
+
+
 def report(summ: dict) -> str:
-  """The summary as Markdown: headline, per family, per cell and rise bin, smoothness."""
+  """The summary as Markdown: headline, shortfalls against fixed poses, per family, per cell
+  and rise bin, smoothness."""
   g, sm = summ["goals"], summ["smoothness"]
+  short = shortfalls(g)
+  warn = ("".join(f"\n**Below a fixed pose**: {line}" for line in short)
+          + f"\n({SHORTFALL_ADVICE})\n" if short else "")
   fam = "; ".join(f"{f} {v['greedy']} vs {v['family_pose']} {v['family_pose_passes']} of "
                   f"{v['stairs']}" for f, v in g["per_family"].items())
   return (
@@ -405,7 +430,7 @@ def report(summ: dict) -> str:
       f" (95 % Wilson); best single fixed pose {g['best_single_pose']} "
       f"{g['best_single_pose_success']:.2f}; oracle {g['oracle']:.2f}; greedy / oracle "
       f"{g['greedy_over_oracle']:.2f}\nPer family, greedy vs the family's own best pose "
-      f"(stairs passed): {fam}\n\n"
+      f"(stairs passed): {fam}\n{warn}\n"
       "Success per family (single_pose: the best single fixed pose over the whole suite; "
       "family_pose: each family's own best, named in `pose`)\n\n" + md_table(summ["families"])
       + "\n\nBy family, direction and rise (m)\n\n" + md_table(summ["cells"])

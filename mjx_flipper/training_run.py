@@ -289,8 +289,10 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
   probe = None
   member = getattr(backend.agent, "inner", backend.agent)  # What one table runs.
   if o.heldout_every > 0 and primary:
+    # On the validation stream too: the test suite stays unseen until `eval` scores it.
     probe = heldout.Probe(cfg, backend.name, o.heldout_stairs, threads=o.threads,
-                          impl=getattr(backend, "impl", None), agent=member)
+                          impl=getattr(backend, "impl", None), agent=member,
+                          stream=config.get("validation_stream") or heldout.VALIDATION_STREAM)
     heldout_csv = out / "heldout.csv"
     if not resume:
       heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")

@@ -72,6 +72,26 @@ def test_summary_names_the_best_single_pose_and_each_familys_own():
                                  greedy_V=0.5, pose_V=1.0)
 
 
+def test_the_report_names_each_place_a_fixed_pose_beats_the_table():
+  # The table passes the one 0.35 m step a pose does not, but loses two random stairs 0/0
+  # passes: it still beats 40/0 over the suite (3 vs 2 of 5), but not 0/0 on random (0 vs 2).
+  runs = [_run("steps", "climb", 0.15, {"40/0"}, True),
+          _run("steps", "climb", 0.35, set(), True, sequence=True),
+          _run("steps", "climb", 0.20, {"40/0"}, True),
+          _run("random", "climb", 0.10, {"0/0"}, False),
+          _run("random", "descend", 0.10, {"0/0"}, False)]
+  lines = heldout.shortfalls(heldout.summary(runs)["goals"])
+  assert lines == ["on random the table passes 0 of 2, flippers held at 0/0 2"]
+  assert "**Below a fixed pose**: on random" in heldout.report(heldout.summary(runs))
+  # Losing one stair of 20 to a family's pose is within the margin; of the suite, it is not.
+  runs = [_run("steps", "climb", 0.15, {"40/0"}, k > 0) for k in range(20)]
+  assert heldout.shortfalls(heldout.summary(runs)["goals"]) == [
+      "the table passes 19 of 20 stairs, fewer than flippers held at 40/0 (20)"]
+  runs = [_run("steps", "climb", 0.15, {"40/0"}, True) for _ in range(20)]
+  assert heldout.shortfalls(heldout.summary(runs)["goals"]) == []
+  assert "Below a fixed pose" not in heldout.report(heldout.summary(runs))
+
+
 def test_baselines_are_reused_only_for_the_same_suite(tmp_path):
   rows = heldout.stairs(1, names=("drops",))
   base = [{p: True for p in heldout.BASELINES}]
