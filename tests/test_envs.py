@@ -161,7 +161,8 @@ def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
   where they do there (within 2 cm), a stall to the 3 s timeout included."""
   from mjx_flipper import envs
   cfg = task.EnvConfig(state=spec.TINY, schedule="climb")
-  n, flat = 2, spec.action_of(0.0, 0.0)
+  # Both pairs raised (40/40: climbs 0.07 m steps): one robot stalls at its first step.
+  n, raised = 2, spec.action_of(40.0, 40.0)
   traces = {}
   for impl in ("jax", "warp"):
     env = envs.make_env(cfg, impl=impl, num_worlds=n)
@@ -171,7 +172,7 @@ def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
       state = jax.vmap(env.reset)(jax.random.split(key, n))
 
       def decide(state, _):
-        state = jax.vmap(env.step)(state, jnp.full((n,), flat, jnp.int32))
+        state = jax.vmap(env.step)(state, jnp.full((n,), raised, jnp.int32))
         return state, (state.data.qpos[:, 0, :3], state.info["ticks"], state.done)
 
       return jax.lax.scan(decide, state, None, length=3)[1]

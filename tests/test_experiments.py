@@ -139,3 +139,39 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
        "--out", str(out))
   rows = list(csv.DictReader((out / "study.csv").open()))
   assert sorted(r["variant"] for r in rows) == ["step", "tiny"]
+
+
+def _suite_run(family, rise, passing, greedy):
+  from mjx_flipper import heldout
+  r = dict(family=family, direction="climb", n_steps=1, rise=rise, tread=0.3)
+  for p in heldout.POSES:
+    r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 1.0, 1.0
+  r.update(fixed45=False, scripted=False, sequence=False, untrained=False, greedy=greedy,
+           best_of_K=greedy, **{"greedy:E": 1.0, "greedy:V": 1.0})
+  r["oracle"] = any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
+  return r
+
+
+def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp_path):
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_spread
+
+  from mjx_flipper import heldout
+  # Two 20-stair families: 40/0 passes every steps stair; 0/0 every random one. Table a
+  # passes all but one random stair (within one in 20), table b loses two steps stairs.
+  scores = tmp_path / "scores"
+  for name, lost_steps, lost_random in (("t_a", 0, 1), ("t_b", 2, 0), ("u_c", 0, 0)):
+    runs = [_suite_run("steps", 0.1, {"40/0"}, k >= lost_steps) for k in range(20)]
+    runs += [_suite_run("random", 0.1, {"0/0"}, k >= lost_random) for k in range(20)]
+    heldout.write(runs, scores / name / "heldout")
+  out = tmp_path / "spread.md"
+  assert seed_spread.main([str(scores), "--group", "tables t=t_", "--out", str(out)]) == 0
+  rows = {ln.split(" | ")[0].strip("| "): ln.split(" | ") for ln in out.read_text().splitlines()}
+  assert rows["steps"][-1].strip(" |") == "0.90 / 0.950 / 1.00 (1 of 2)"
+  assert rows["random"][-1].strip(" |") == "0.95 / 0.975 / 1.00 (0 of 2)"
+  # The whole suite: 40/0 passes 20 of 40; the tables pass 39 and 38: none below it.
+  assert rows["all"][-1].strip(" |") == "0.95 / 0.962 / 0.97 (0 of 2)"
+  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "seed_spread.py"),
+                        str(scores), "--group", "t=t_", "--out", str(out)],
+                       capture_output=True, text=True)
+  assert res.returncode != 0 and "exists" in res.stderr and len(res.stderr.splitlines()) == 1

@@ -248,9 +248,9 @@ def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it(
   deg ramp is climbed flat (the base rises by the ramp's height); a 0.55 m ditch is bridged
   with flat flippers (the base never drops into it) but not with both pairs pointing down
   (the front tips catch in the ditch and the robot stalls on the near side; the same from
-  0.50 to 0.60 m wide; from 0.66 m the 1.22 m robot drops in with flat flippers too); a 42 deg
-  ramp needs the rear flippers down,
-  flat ones do not get up it (the same from 40 to 43 deg; flat ones climb 38 deg)."""
+  0.50 to 0.60 m wide; from 0.66 m the 1.22 m robot drops in with flat flippers too); a 41 deg
+  ramp needs the rear flippers down, flat ones do not get up it (the same from 40 to 43 deg,
+  and at 41 deg from starts moved +-5 cm or turned +-3 deg; flat ones climb 38 deg)."""
   ramp = stairs.terrain("ramp", 1, 0.40, 0.40 / np.tan(np.deg2rad(20)), "climb", n_boxes=5)
   ok, pos = _ride(ramp, 0.0, 0.0)
   assert ok and pos[-1, 2] - pos[0, 2] > 0.40 - 0.02
@@ -259,7 +259,7 @@ def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it(
   assert ok and pos[:, 2].min() > pos[0, 2] - 0.05  # Over the ditch, never in it.
   ok, pos = _ride(gap, -40.0, -40.0)
   assert not ok and pos[:, 0].max() < gap.tread  # Never across.
-  steep = stairs.terrain("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", n_boxes=5)
+  steep = stairs.terrain("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", n_boxes=5)
   assert _ride(steep, 0.0, -40.0)[0] and not _ride(steep, 0.0, 0.0)[0]
 
 

@@ -101,23 +101,23 @@ def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
   assert len(set(c_out)) > 1  # The set holds both passes and failures, or it tests little.
 
 
-# (kind, count, rise, tread, direction, seed, front, rear): gaps, ramps and rubble where the
-# pose decides (C MuJoCo: tests/test_families.py) and where it does not.
-KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 0.0),
-              ("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, -40.0),
-              ("gap", 1, 0.30, 0.70, "climb", 0, -40.0, -40.0),
-              ("gap", 1, 0.30, 0.70, "climb", 0, 0.0, 0.0),
-              ("rubble", 8, 0.20, 0.35, "climb", 1, -40.0, -40.0),
+# (kind, count, rise, tread, direction, seed, front, rear): gaps, ramps, rubble and blocks
+# where the pose decides (C MuJoCo: tests/test_families.py) and where it does not. Each C
+# outcome holds with the rise +-2 cm, the start moved +-5 cm or turned +-3 deg (checked on
+# physics v4; a knife edge there would test noise, not MJX).
+KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", 0, 0.0, 0.0),
+              ("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", 0, 0.0, -40.0),
+              ("gap", 1, 0.30, 0.55, "climb", 0, -40.0, -40.0),
+              ("gap", 1, 0.30, 0.55, "climb", 0, 0.0, 0.0),
+              ("rubble", 8, 0.20, 0.35, "climb", 1, 40.0, 40.0),
               ("rubble", 8, 0.20, 0.35, "climb", 1, 0.0, 0.0),
               ("ramp", 1, 0.45, 0.45, "descend", 0, 0.0, 0.0),
               ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0),
               # Blocks, each its own size (geom_size per world): passed in 12 s, or stuck at
-              # the first block (C: at x -0.08 / -0.33 m after 20 s). C's outcome of each
-              # holds with the rise +-2 cm, the start turned +-3 deg or moved +-5 cm, and 50
-              # solver iterations.
+              # the first block (C: furthest x -0.13 m; -0.12 / -0.08 m turned +-3 deg).
               ("blocks", 4, 0.1152, 0.4474, "climb", 1004882659, 0.0, 0.0),
               ("blocks", 5, 0.1124, 0.3541, "climb", 1067027577, 40.0, -20.0),
-              ("blocks", 6, 0.1498, 0.6274, "climb", 1188626511, 0.0, 0.0),
+              ("blocks", 8, 0.1420, 0.6655, "climb", 723017325, 0.0, 0.0),
               ("blocks", 5, 0.1124, 0.3541, "climb", 1067027577, -20.0, 20.0)]
 
 
@@ -125,10 +125,8 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(42)), "climb", 0, 0.0, 
 def test_mjx_and_c_agree_on_gaps_ramps_rubble_and_blocks(impl):
   """Turned, spaced and sized boxes (`terrains.shapes`) are the same worlds in MJX as in C:
   every outcome agrees, the base heights after 2 s within 2 cm, and a robot stuck at a block
-  got as far as C's did (a box of the model's size there would stop it elsewhere). Its
-  furthest x, not where it ends: stuck at 40/-20 deg, the float32 MJX-JAX robot rocks over
-  about 19 cm (x -0.23 to -0.045) against the block on one dev CPU (AMD EPYC; it ends at
-  -0.15), where C's rests at -0.08 (furthest -0.074)."""
+  got as far as C's did (a box of the model's size there would stop it elsewhere): its
+  furthest x, not where it ends, since a robot stuck at a block rocks against it."""
   cfg = task.EnvConfig(terrain="blocks", world=world.WorldConfig(n_boxes=8))
   terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
   worlds = mjx_worlds.Worlds(cfg, len(terrains), impl=impl)

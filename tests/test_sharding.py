@@ -17,12 +17,18 @@ pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = str(cache.cache_dir() / "jax")
 
+# Bit for bit on physics v3's robot: the plumbing (one global noise draw sliced per device,
+# the gathered Q-update, replicated tables) is not the robot's. On physics v4 one world of the
+# 8 is 6e-6 m apart after the first tick between 4 devices of 2 worlds and 1 device of 8 (with
+# the stairs, noise and actions equal: rounding), and its flipper stances grow that to
+# centimetres within a few ticks (measured on dev, 2026-12-23).
 SHARDED_VS_UNSHARDED = """
 import json, jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", %r)
-from mjx_flipper import mjx_backend, spec, task
+from mjx_flipper import mjx_backend, robot, spec, task, world
 
-cfg = task.EnvConfig(state=spec.TINY, schedule="mixed")
+cfg = task.EnvConfig(state=spec.TINY, schedule="mixed",
+                     world=world.WorldConfig(robot=robot.RobotConfig()))
 out = {}
 for k in (1, 4):
   b = mjx_backend.MjxBackend(cfg, 8, devices=k)
