@@ -1,5 +1,5 @@
 """How many contacts and constraint rows one world holds: the figures that size MJX-Warp's
-buffers (`mjx_worlds.NACON_PER_WORLD`, `NJMAX`; issue 29).
+buffers (`mjx_worlds.NACON_PER_WORLD`, `NJMAX`; the GPU cold start).
 
   python benchmarks/contact_budget.py --per-cell 2 --results benchmarks/RESULTS.md
 

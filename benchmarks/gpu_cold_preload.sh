@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 29: a bare machine's launch to the first training chunk with MuJoCo Warp's kernel
+# The gpu cold-start goals: a bare machine's launch to the first training chunk with MuJoCo Warp's kernel
 # modules preloaded in parallel (the default) and without (MJX_FLIPPER_WARP_PRELOAD=0), each
 # from an empty cache, then warm. After the warp stage of ../shared/gpu/README.md:
 #   bash benchmarks/gpu_cold_preload.sh OUTDIR [ROW ...]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 29 on one GPU, after the warp-lang stage (../shared/gpu/README.md), in two short calls:
+# The gpu cold-start goals on one GPU, after the warp-lang stage (../shared/gpu/README.md), in two short calls:
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR cold   MJX-Warp's cold start: a training run's launch
 #        to the end of its first 50-tick chunk (4096 worlds), with a bare cache, then warm
 #   bash benchmarks/gpu_warp_v3.sh OUTDIR tp [sizes...]   full-tick throughput of warp (WARP

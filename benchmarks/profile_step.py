@@ -96,7 +96,7 @@ def solver_iterations(w: mjx_worlds.Worlds, geom_pos, ctrl, start: mjx.Data,
   iterations of its slowest world.
 
   One jitted tick per call, read on the host: on CUDA the Warp fields a `lax.scan` of ticks
-  returns (`_impl.solver_niter`, `_impl.nefc`) read all zeros (H200, seventeenth session),
+  returns (`_impl.solver_niter`, `_impl.nefc`) read all zeros (H200, 2026-12-20),
   while the same tick jitted alone reads them (256 worlds: mean 1.47, max 7)."""
   tick = jax.jit(lambda d: w.step(geom_pos, d, ctrl))
   niter, d = [], start

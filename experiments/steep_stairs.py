@@ -1,4 +1,4 @@
-"""Plug-in of the steep-stair study (experiments/RESULTS.md, thirtieth session): the deploy
+"""Plug-in of the steep-stair study (experiments/RESULTS.md, 2026-12-21): the deploy
 mix with the `steep` family (`terrains/families.py`: 5-8 steps of 0.17-0.21 m on 0.23-0.27 m
 treads, at and past a residential code's steepest) mixed in at 0.1, i.e. 1 episode in 11.
 

@@ -91,7 +91,7 @@ STEP_MODULES = tuple(f"mujoco.mjx.third_party.mujoco_warp._src.{m}" for m in (
 def preload_warp_kernels(device: str = "cuda", modules=STEP_MODULES) -> None:
   """Builds (or loads from the kernel cache) the MuJoCo Warp modules a tick needs on all host
   cores at once, before the first tick would build them one after another: most of a bare
-  machine's cold start (benchmarks/RESULTS.md, issue 29). `modules`: names (default
+  machine's cold start (benchmarks/RESULTS.md, the GPU cold start). `modules`: names (default
   `STEP_MODULES`), or None for every module of MuJoCo Warp. Kernels MuJoCo Warp makes per
   model are still built on first use."""
   import warp

@@ -2,7 +2,7 @@
 `python -m mjx_flipper.prebuild --arch 90 [train flags]`.
 
 A bare GPU machine spends most of its first minute building MuJoCo Warp's CUDA kernels
-(benchmarks/RESULTS.md, issue 29). Warp compiles CUDA with NVRTC, which needs no GPU, and its
+(benchmarks/RESULTS.md, the GPU cold start). Warp compiles CUDA with NVRTC, which needs no GPU, and its
 kernel cache keys each binary by the module's content hash, the launch's block size and the
 GPU architecture: a binary built here is the one a GPU of that architecture would build for
 the same Warp, model and flags, and one that does not match is never loaded (Warp builds its

@@ -135,8 +135,8 @@ TINY = StateSpec(rangefinders=(0, 2))
 # decision interval in 5 bins (falling fast / falling / level / rising / rising fast; 6,480
 # states), and the held flipper pose (32,400 states).
 PITCH_RATE_EDGES = (-8.0, -2.0, 2.0, 8.0)  # deg per decision interval
-# A state that sees what a step needs (issue 27), from what the rays read on the v3 robot
-# (front rays at the hull's nose; `experiments/RESULTS.md`, eighth session): the 30 deg down
+# A state that sees what a step needs, from what the rays read on the v3 robot
+# (front rays at the hull's nose; `experiments/RESULTS.md`, 2026-12-15): the 30 deg down
 # ray reads 0.52 m on flat ground, 0.3-0.45 m with a step top ahead, under 0.3 m at the
 # face, 1.0 m over a 0.25 m drop and more with the nose up, so it gets edges there instead of
 # the paper's single 1 m edge (which cannot tell a step ahead from flat ground); the
@@ -147,7 +147,7 @@ STEP = StateSpec(rangefinders=(0, 2), tilted_edges=(0.3, 0.45, 0.7, 1.5),
                  attitude_edges=(-50.0, -30.0, -10.0, 10.0, 20.0, 30.0, 50.0),
                  roll_edges=(-30.0, 30.0))
 # `--state-spec tuned`: what the learning study over the terrain mix ranked best on the
-# held-out suite (experiments/RESULTS.md, eighth session): `step`. It climbs the ledges no
+# held-out suite (experiments/RESULTS.md, 2026-12-15): `step`. It climbs the ledges no
 # fixed pose climbs, which the tiny layout (the earlier `tuned`) does not learn to.
 TUNED = STEP
 PRESETS = {"paper": StateSpec(), "tiny": TINY, "step": STEP, "tuned": TUNED,
@@ -156,7 +156,7 @@ PRESETS = {"paper": StateSpec(), "tiny": TINY, "step": STEP, "tuned": TUNED,
            "step-side": dataclasses.replace(STEP, rangefinders=(0, 2, 8)),
            # The study's two features on `tiny` and on `step` (on `step` for the deploy
            # table's LiDAR stall: can the held pose tell a ledge's rear push from a stair?
-           # experiments/RESULTS.md, twenty-ninth session): 6,480 / 32,400 states on
+           # experiments/RESULTS.md, 2026-12-21): 6,480 / 32,400 states on
            # `tiny`, 4,800 / 24,000 on `step`.
            "tiny-pitch-rate": dataclasses.replace(TINY, pitch_change_edges=PITCH_RATE_EDGES),
            "tiny-last-action": dataclasses.replace(TINY, last_action=True),

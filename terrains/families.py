@@ -71,7 +71,7 @@ FAMILIES: dict[str, Family] = {
     "random": Family((stairs_lib.RANDOM_STEPS,) * 2, stairs_lib.RANDOM_RISE,
                      stairs_lib.RANDOM_TREAD),
     "ledges": Family((1, 1), (0.30, 0.40), (SINGLE_STEP_TREAD,) * 2, ("climb",)),
-    # Not stairs (issue 28): boxes turned or spaced apart (`terrains.shapes`).
+    # Not stairs: boxes turned or spaced apart (`terrains.shapes`).
     "gaps": Family((1, 1), (0.25, 0.35), (0.10, 0.40), ("climb",), kind="gap"),
     "ramps": Family((1, 1), (0.30, 0.50), (0.0, 0.0), kind="ramp", slope_deg=(10.0, 35.0)),
     "rubble": Family((4, 8), (0.08, 0.15), (0.35, 0.70), ("climb",), kind="rubble"),

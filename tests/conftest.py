@@ -1,4 +1,4 @@
-"""The suite touches only its tmp_path, the clone and a temporary HOME (issue 24).
+"""The suite touches only its tmp_path, the clone and a temporary HOME.
 
 HOME points at a fresh temporary dir for this process and every CLI it starts, so nothing a
 user or an earlier run left in `~` can make a test pass. Compiled programs (JAX's persistent

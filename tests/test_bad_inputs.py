@@ -1,4 +1,4 @@
-"""Bad or hostile input: one line, exit 2, and nothing the user had is touched (issue 17).
+"""Bad or hostile input: one line, exit 2, and nothing the user had is touched.
 
 Each case hashes what was in its directory before the command and checks it after.
 """
@@ -335,7 +335,7 @@ def test_scripts_refuse_bad_counts(tmp_path, script, args):
   assert list(tmp_path.iterdir()) == []
 
 
-# -- issue 25: no user file lost ---------------------------------------------------------------
+# -- no user file lost ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def checkpointed_run(tmp_path_factory):
   """A finished run of 200 ticks with a checkpoint after every episode (orbax keeps two).

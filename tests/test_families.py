@@ -1,4 +1,4 @@
-"""Terrain families (issue 27): NumPy and JAX draw the same distributions, one-way families
+"""Terrain families: NumPy and JAX draw the same distributions, one-way families
 keep their direction, the mix keeps its proportions, every stair fits the world."""
 
 import jax
@@ -299,7 +299,7 @@ def test_the_drive_viewer_and_the_gym_env_open_the_new_families():
 
 
 def test_the_steep_study_plugin_is_the_deploy_mix_with_steep_stairs_at_one_in_eleven():
-  """experiments/steep_stairs.py (the thirtieth session's study): `mix-steep` draws `steep`
+  """experiments/steep_stairs.py (the 2026-12-21 study): `mix-steep` draws `steep`
   stairs in 1 episode of 11 and the mix's families in their proportions otherwise."""
   import importlib
   import sys

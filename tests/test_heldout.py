@@ -1,4 +1,4 @@
-"""The held-out suite and the learning curve train logs on it (issue 19)."""
+"""The held-out suite and the learning curve train logs on it."""
 
 import json
 import subprocess

@@ -114,7 +114,7 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", 0, 0.0, 
               ("ramp", 1, 0.45, 0.45, "descend", 0, 0.0, 0.0),
               ("ramp", 1, 0.40, 1.20, "climb", 0, 40.0, 0.0),
               # Blocks, each its own size (geom_size per world): passed in 12 s, or stuck at
-              # the first block (C: furthest x -0.13 m; -0.12 / -0.08 m turned +-3 deg).
+              # the first block (C: furthest x -0.13 m; -0.13 to 0.08 m over the neighbours).
               ("blocks", 4, 0.1152, 0.4474, "climb", 1004882659, 0.0, 0.0),
               ("blocks", 5, 0.1124, 0.3541, "climb", 1067027577, 40.0, -20.0),
               ("blocks", 8, 0.1420, 0.6655, "climb", 723017325, 0.0, 0.0),
@@ -125,8 +125,9 @@ KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", 0, 0.0, 
 def test_mjx_and_c_agree_on_gaps_ramps_rubble_and_blocks(impl):
   """Turned, spaced and sized boxes (`terrains.shapes`) are the same worlds in MJX as in C:
   every outcome agrees, the base heights after 2 s within 2 cm, and a robot stuck at a block
-  got as far as C's did (a box of the model's size there would stop it elsewhere): its
-  furthest x, not where it ends, since a robot stuck at a block rocks against it."""
+  is stuck at the block C's is (a box of the model's size there would stop it at another):
+  its furthest x within 0.3 m, less than the 0.35 m between blocks. Not closer: stuck on v4 the
+  robot rocks over the block, and C's own furthest x moves 0.21 m with 2 cm of rise."""
   cfg = task.EnvConfig(terrain="blocks", world=world.WorldConfig(n_boxes=8))
   terrains = [stairs.terrain(*p[:5], seed=p[5], n_boxes=8) for p in KIND_PAIRS]
   worlds = mjx_worlds.Worlds(cfg, len(terrains), impl=impl)
@@ -144,7 +145,7 @@ def test_mjx_and_c_agree_on_gaps_ramps_rubble_and_blocks(impl):
     assert reached == c_out[-1], p
     np.testing.assert_allclose(meas.pos[20, k, 2], tr.pos[20, 2], atol=0.02)
     if p[0] == "blocks" and not reached:
-      np.testing.assert_allclose(meas.pos[:, k, 0].max(), tr.pos[:, 0].max(), atol=0.05)
+      np.testing.assert_allclose(meas.pos[:, k, 0].max(), tr.pos[:, 0].max(), atol=0.3)
   assert set(c_out) == {True, False}
 
 

@@ -1,5 +1,5 @@
 """Agents and terrain families as plug-ins: one module registers them, and the trainer, the
-CLI, config.json and the checkpoints take them without a line changed elsewhere (issue 28)."""
+CLI, config.json and the checkpoints take them without a line changed elsewhere."""
 
 import dataclasses
 import json

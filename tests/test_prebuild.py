@@ -1,5 +1,5 @@
 """`python -m mjx_flipper.prebuild`: MuJoCo Warp's CUDA kernels built without a GPU, where a GPU
-run of the same program looks them up (issue 29's cold start)."""
+run of the same program looks them up (a bare GPU's cold start)."""
 
 import os
 import subprocess

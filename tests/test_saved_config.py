@@ -1,4 +1,4 @@
-"""A run's saved files, edited or foreign, are refused as strictly as flags (issue 25).
+"""A run's saved files, edited or foreign, are refused as strictly as flags.
 
 Each case edits a copy of one short run and resumes it in-process: one line naming the file
 and the field, exit 2, and every file of the run exactly as it was.

@@ -53,7 +53,7 @@ class QConfig:
 
 
 # Named agents (`train --agent`). `tuned`: what experiments/learning_study.py ranked best with
-# the `tuned` state spec on the terrain mix (experiments/RESULTS.md, eighth session): the
+# the `tuned` state spec on the terrain mix (experiments/RESULTS.md, 2026-12-15): the
 # paper's own alpha 0.1 and T 0.2, ahead of the T-anneal (`anneal`: a hot start T 1.0 cooled
 # to near-greedy T 0.05 over the first 200 episodes, the physics v2 study's best) and an
 # epsilon floor.
