@@ -102,7 +102,12 @@ def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
   assert np.asarray(a.agent.members.q).shape == (2 * spec.TINY.n_states, spec.N_ACTIONS)
   assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
-  assert (straight / "validation.csv").read_text() == (split / "validation.csv").read_text()
+  # The split run's log also holds its first call's end-of-run scores; the scores that chose
+  # the deployed member (the last ones) are the same.
+  last = lambda run: (run / "validation.csv").read_text().splitlines()[-2:]
+  assert last(straight) == last(split)
+  assert set((straight / "validation.csv").read_text().splitlines()) <= set(
+      (split / "validation.csv").read_text().splitlines())
 
 
 @pytest.mark.parametrize("args, message", [

@@ -185,3 +185,25 @@ def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   rc, out, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
   assert rc == 0, err
   assert "expected-sarsa, anneal preset" in out
+
+
+def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused(tmp_path):
+  # Runs trained before physics v4 name the v3 robot's fields: they rebuild that robot (a
+  # resume continues the run it was), while eval, drive and Gym, which build today's robot,
+  # refuse their table in one line.
+  import dataclasses
+
+  import numpy as np
+
+  from mjx_flipper import checkpoint, robot, robot_v4, spec, task, world
+  v3 = task.EnvConfig(state=spec.TINY, world=world.WorldConfig(robot=robot.RobotConfig()))
+  config = json.loads(json.dumps({"env": dataclasses.asdict(v3), "agent": {
+      "name": "q-learning", "config": {}}}))
+  assert checkpoint.env_config_from(config).world.robot == robot.RobotConfig()
+  config["env"]["world"]["robot"] = json.loads(json.dumps(dataclasses.asdict(
+      robot_v4.RobotConfigV4())))
+  assert checkpoint.env_config_from(config).world.robot == world.DEFAULT_ROBOT
+  run = tmp_path / "v3"
+  checkpoint.save_table(run, np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32), v3)
+  with pytest.raises(checkpoint.CheckpointError, match="trained on another robot"):
+    checkpoint.load_table(run)
