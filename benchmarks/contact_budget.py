@@ -58,7 +58,7 @@ def main() -> None:
   p.add_argument("--families", nargs="+", choices=families.names(),
                  default=[*heldout.SUITE_FAMILIES, "gaps", "ramps", "rubble", "blocks"])
   p.add_argument("--poses", nargs="+", default=list(POSES))
-  p.add_argument("--robot", choices=sorted(ROBOTS), default="v3", help="physics version")
+  p.add_argument("--robot", choices=sorted(ROBOTS), default="v4", help="physics version")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)

@@ -39,7 +39,7 @@ ROBOTS = {"v3": robot.RobotConfig, "v4": robot_v4.RobotConfigV4}  # Physics vers
 
 
 def full_tick(backend_name, n, ticks, st, threads=None, impl=None, graph_mode=None,
-              robot_name="v3") -> dict:
+              robot_name="v4") -> dict:
   cfg = task.EnvConfig(state=spec.PRESETS[st], schedule="mixed",
                        world=world.WorldConfig(robot=ROBOTS[robot_name]()))
   backend = backends.make_backend(cfg, backend_name, n, threads, devices=1, impl=impl,
@@ -130,8 +130,8 @@ def main() -> None:
   p.add_argument("--graph-mode", nargs="+", choices=mjx_worlds.GRAPH_MODES, default=[None],
                  help="warp: MJX-Warp's graph modes to time, side by side (default MJX's)")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
-  p.add_argument("--robot", nargs="+", choices=sorted(ROBOTS), default=["v3"],
-                 help="physics versions to time, one after another (default the robot, v3)")
+  p.add_argument("--robot", nargs="+", choices=sorted(ROBOTS), default=["v4"],
+                 help="physics versions to time, one after another (default the robot, v4)")
   p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()

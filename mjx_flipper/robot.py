@@ -26,8 +26,9 @@ capability map in benchmarks/RESULTS.md):
   * Flipper angle convention: 0 rad = flipper horizontal, positive = tip raised. The front hinge
     axis is -y and the rear +y so that the same sign raises both tips.
 
-`robot_v4` is physics v4 (opt-in): the cited model's centre of mass, tapered flippers with
-spinning pulleys, a hull that collides and friction that holds.
+This is physics v3, the earlier robot (`world.WorldConfig(robot=RobotConfig())`): `robot_v4`,
+physics v4, is the default (the cited model's centre of mass, tapered flippers with spinning
+pulleys, a hull that collides and friction that holds).
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""Physics v4 of the crawler rescue robot (opt-in: `world.WorldConfig(robot=RobotConfigV4())`).
+"""Physics v4 of the crawler rescue robot: the robot every command builds (`world.DEFAULT_ROBOT`).
 
 Built with `mujoco.MjSpec` so the very same model compiles for C MuJoCo and MJX. The robot is
 the TRADR / NIFTi UGV (BlueBotics Absolem): its figures come from CTU's validated Gazebo model
 (osrf/subt, submitted_models/ctu_cras_norlab_absolem_sensor_config_1: urdf/nifti_robot.xacro
 and specifications.md), each named at its field in `RobotConfigV4` or in `PAYLOAD_PARTS`.
 
-Design choices (measured on MuJoCo/MJX 3.17: tests/test_robot.py, benchmarks/physics_v4.py and
+Design choices (measured on MuJoCo/MJX 3.17: tests/test_physics.py, benchmarks/physics_v4.py and
 the capability map in benchmarks/RESULTS.md):
   * Belts drive like belts, with no extra dofs (10 in all: free base + 4 flipper hinges): a
     straight run is a capsule whose surface slides along its axis (geom `surfacevel`, the
@@ -31,10 +31,8 @@ the capability map in benchmarks/RESULTS.md):
   * Flipper angle convention: 0 rad = flipper horizontal, positive = tip raised. The front hinge
     axis is -y and the rear +y so that the same sign raises both tips.
 
-Names, sensors and servos are `robot`'s (physics v3, the default robot, on which every other
-recorded result was measured). Not yet the default: MJX and C MuJoCo part on a few knife-edge
-rubble and block lanes with it, and sharded training no longer equals unsharded bit for bit
-(benchmarks/RESULTS.md, "Physics v4").
+Names, sensors and servos are `robot`'s (physics v3, the earlier robot, on which results
+before 2026-12-23 were measured).
 """
 
 from __future__ import annotations
