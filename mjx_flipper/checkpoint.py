@@ -387,15 +387,26 @@ def run_dir_of(path: Path) -> Path:
   return path  # read_config then says it has no config.json, naming this path.
 
 
+def _step_named(path: Path, run_dir: Path) -> int | None:
+  """The checkpoint step `path` names (RUN/checkpoints/<tick>), or None for the newest."""
+  path = Path(path)
+  if path.resolve() == Path(run_dir).resolve() or path.name == "config.json":
+    return None
+  if not path.name.isdigit():
+    raise CheckpointError(f"{path}: not a checkpoint step of {run_dir}")
+  return int(path.name)
+
+
 def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
-  """The Q-table and its state spec from a run directory (newest checkpoint)."""
+  """The Q-table and its state spec from a run directory (its newest checkpoint) or from one
+  of its checkpoints/<tick> (that one)."""
   path = Path(path)
   if not path.exists():
     raise CheckpointError(f"{path}: no such checkpoint")
   run_dir = run_dir_of(path)
   config = read_config(run_dir)
   cfg, agent = env_config_from(config), agent_from(config)
-  train, _, _, _ = restore(run_dir)
+  train, _, _, _ = restore(run_dir, _step_named(path, run_dir))
   q = np.asarray(agent.table(train.agent))
   if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
     raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")

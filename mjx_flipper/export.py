@@ -23,7 +23,8 @@ def export(run: Path, out: Path) -> int:
   run_dir = checkpoint.run_dir_of(run)
   config = checkpoint.read_config(run_dir)
   states, rows = checkpoint.visited_rows(np.asarray(q))
-  with outdir.atomic(out) as tmp, open(tmp, "wb") as f:
+  # A new file only: a second export to the same name gets FileExistsError, not a mix.
+  with outdir.atomic(out, exclusive=True) as tmp, open(tmp, "wb") as f:
     np.savez_compressed(f, states=states, rows=rows.astype(np.float32),
                         spec=json.dumps(st.to_dict()),
                         robot=json.dumps(config["env"]["world"]["robot"]),
@@ -38,13 +39,17 @@ def main(argv=None) -> int:
   a = p.parse_args(argv)
   if a.out.suffix != ".npz":
     p.error(f"--out {a.out}: the policy is written as .npz; name it *.npz")
-  if a.out.exists():
+  if a.out.exists() or a.out.is_symlink():  # A dangling link too: it names someone's path.
     print(f"error: --out {a.out} exists; choose a new file", file=sys.stderr)
     return 2
   try:
     n = export(a.checkpoint, a.out)
   except checkpoint.CheckpointError as e:
     print(f"error: {e}", file=sys.stderr)
+    return 2
+  except FileExistsError:
+    print(f"error: --out {a.out} appeared while exporting (another writer); choose a new "
+          "file", file=sys.stderr)
     return 2
   except OSError as e:
     print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)

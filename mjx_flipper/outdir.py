@@ -28,20 +28,39 @@ def lock(out: Path, command: str) -> int:
 
 
 def partial(path: Path) -> Path:
-  """Where `path` is written before it is complete: hidden beside it, with its suffix."""
-  return path.with_name(f".{path.stem}.partial{path.suffix}")
+  """A new, empty file beside `path` where it is written before it is complete: hidden, with
+  its suffix, and a name of its own (created exclusively), so that it never replaces a file
+  of the user's or another writer's temporary."""
+  import tempfile
+  path = Path(path)
+  fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".partial{path.suffix}",
+                              dir=path.parent)
+  os.close(fd)
+  return Path(name)
 
 
 @contextlib.contextmanager
-def atomic(path: Path) -> Iterator[Path]:
+def atomic(path: Path, exclusive: bool = False) -> Iterator[Path]:
   """A temporary file beside `path` to write, renamed onto `path` once written: a full disk
   keeps the old file whole, never a cut one, and leaves no temporary behind. The temporary
-  keeps the suffix (matplotlib picks the format by it). An OSError names `path`."""
+  keeps the suffix (matplotlib picks the format by it). An OSError names `path`.
+  `exclusive`: `path` must not exist when the file is complete (FileExistsError if another
+  writer put it there first): a new file, never a replaced one."""
   path = Path(path)
-  tmp = partial(path)
+  try:
+    tmp = partial(path)
+  except OSError as e:
+    raise OSError(e.errno, e.strerror, str(path)) from None
   try:
     yield tmp
-    os.replace(tmp, path)
+    if exclusive:
+      os.link(tmp, path)  # Fails if `path` exists, a dangling symlink included.
+      tmp.unlink()
+    else:
+      os.replace(tmp, path)
+  except FileExistsError:
+    tmp.unlink(missing_ok=True)
+    raise
   except OSError as e:
     tmp.unlink(missing_ok=True)
     raise OSError(e.errno, e.strerror, str(path)) from None

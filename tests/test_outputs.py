@@ -1,0 +1,80 @@
+"""Files written whole, under a name of their own, never over a user's file: the one way
+results are written (`outdir.atomic`), and export's use of it."""
+
+import hashlib
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_flipper import checkpoint, export, outdir, spec, task, train_tick
+
+
+def _digest(path):
+  return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_the_temporary_never_takes_a_users_file(tmp_path):
+  target = tmp_path / "p.npz"
+  users = tmp_path / ".p.partial.npz"  # The name a fixed temporary would have had.
+  users.write_bytes(b"the user's notes")
+  with outdir.atomic(target) as tmp:
+    assert tmp != users and tmp.parent == tmp_path and tmp.suffix == ".npz"
+    tmp.write_bytes(b"result")
+  assert target.read_bytes() == b"result" and users.read_bytes() == b"the user's notes"
+  assert sorted(p.name for p in tmp_path.iterdir()) == [".p.partial.npz", "p.npz"]
+
+
+def test_an_exclusive_write_never_replaces_what_appeared_meanwhile(tmp_path):
+  target = tmp_path / "p.npz"
+  with pytest.raises(FileExistsError), outdir.atomic(target, exclusive=True) as tmp:
+    tmp.write_bytes(b"mine")
+    target.write_bytes(b"the other writer's")  # Another export finished first.
+  assert target.read_bytes() == b"the other writer's"
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["p.npz"]
+
+
+def _two_checkpoints(run):
+  """A run dir whose checkpoint 0 holds 20/0 in state 5 and checkpoint 7 holds 0/0 there."""
+  cfg = task.EnvConfig(state=spec.TINY)
+  q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  q[5, spec.action_of(20.0, 0.0)] = 1.0
+  checkpoint.save_table(run, q, cfg)
+  train, env, physics, _ = checkpoint.restore(run)
+  q[5] = 0.0
+  q[5, spec.action_of(0.0, 0.0)] = 1.0
+  train = train_tick.with_table(checkpoint.agent_from(checkpoint.read_config(run)), train,
+                                jnp.asarray(q))
+  mgr = checkpoint.manager(run)
+  checkpoint.save(mgr, 7, train, env, physics)
+  mgr.close()
+
+
+def test_export_of_a_named_checkpoint_exports_that_one(tmp_path):
+  run = tmp_path / "run"
+  _two_checkpoints(run)
+  for step, pose in ((0, (20.0, 0.0)), (7, (0.0, 0.0))):
+    out = tmp_path / f"p{step}.npz"
+    assert export.main(["--checkpoint", str(run / "checkpoints" / str(step)),
+                        "--out", str(out)]) == 0
+    q, _ = checkpoint.load_table(out)
+    assert int(np.argmax(q[5])) == spec.action_of(*pose)
+  newest, _ = checkpoint.load_q_table(run)  # The run itself: its newest, checkpoint 7.
+  assert int(np.argmax(newest[5])) == spec.action_of(0.0, 0.0)
+
+
+def test_export_refuses_an_out_that_is_a_link_or_a_file(tmp_path, capsys):
+  run = tmp_path / "run"
+  _two_checkpoints(run)
+  elsewhere = tmp_path / "elsewhere.npz"
+  link = tmp_path / "link.npz"
+  os.symlink(elsewhere, link)  # Dangling: its target does not exist yet.
+  assert export.main(["--checkpoint", str(run), "--out", str(link)]) == 2
+  assert "exists" in capsys.readouterr().err
+  assert link.is_symlink() and not elsewhere.exists()
+  kept = tmp_path / "kept.npz"
+  kept.write_bytes(b"a user's file")
+  before = _digest(kept)
+  assert export.main(["--checkpoint", str(run), "--out", str(kept)]) == 2
+  assert _digest(kept) == before
