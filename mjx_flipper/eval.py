@@ -53,7 +53,7 @@ def parser():
                  "paper's three)")
   p.add_argument("--heldout-stairs", type=positive_int, default=10,
                  help="heldout: stairs per (family, direction) cell (a stream training never "
-                 "draws; 8 cells)")
+                 f"draws; {sum(len(FAMILIES[f].directions) for f in SUITE_FAMILIES)} cells)")
   p.add_argument("--heldout-families", type=_csv_list(tuple(FAMILIES)), default=SUITE_FAMILIES,
                  help=f"heldout: comma list of {', '.join(FAMILIES)} (default: "
                  f"{', '.join(SUITE_FAMILIES)}, the mix's)")

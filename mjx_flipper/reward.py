@@ -28,6 +28,14 @@ class RewardConfig:
   # goal, so that a climb that succeeds is worth more than one that only keeps moving.
   goal_bonus: float = 0.0
 
+  def __post_init__(self):
+    # One penalty per band: below the first edge, between each pair, past the last. A shorter
+    # list would be indexed past its end, which JAX clamps silently.
+    if len(self.pitch_change_penalties) != len(self.pitch_change_edges) + 1:
+      raise ValueError(f"pitch_change_penalties needs {len(self.pitch_change_edges) + 1} "
+                       f"values for {len(self.pitch_change_edges)} pitch_change_edges, got "
+                       f"{len(self.pitch_change_penalties)}")
+
 
 def tipped(cfg: RewardConfig, roll, pitch):
   """Whether roll or pitch (deg, NumPy or JAX) is past the limits: the episode's tip-over, the

@@ -73,6 +73,8 @@ def _refused(run_main, run, *words):
     (("env", "state", "rangefinders"), [0, 99], "env.state.rangefinders"),
     (("env", "state", "rangefinders"), [0, 2, 1], "state spec"),  # Larger than the table.
     (("env", "learn"), "yes", "env.learn"), (("agent", "config", "wobble"), 1, "agent.config.wobble"),
+    # One penalty for three edges: JAX would clamp the index and drop every pitch penalty.
+    (("env", "reward", "pitch_change_penalties"), [0.0], "pitch_change_penalties"),
 ])
 def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
   _edit(copy, path, value)
