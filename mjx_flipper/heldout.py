@@ -86,7 +86,7 @@ TEST_ROWS_KEPT_APART = 200
 
 
 def _cell_rows(family, direction, n, seed, stream, taken=frozenset()) -> list[Row]:
-  rng = np.random.default_rng([stream, seed, list(families_lib.FAMILIES).index(family),
+  rng = np.random.default_rng([stream, seed, families_lib.stream_key(family),
                                ("climb", "descend").index(direction)])
   rows = []
   while len(rows) < n:

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_flipper import task
 from terrains import families, shapes
@@ -40,8 +41,10 @@ def _family_draw(name: str, key, n: int):
   k_seed = jax.random.fold_in(key, 1)  # Apart from the four draws stair runs always made.
   table = lambda f: jnp.asarray([f(fam) for fam in fams], jnp.float32)
   if len(fams) > 1:
-    weights = jnp.asarray([weights_of[m] for m in members])
-    i = jax.random.choice(k_fam, len(fams), (n,), p=weights / weights.sum())
+    # Shares in float64 on the host: weights of any finite size stay finite in float32.
+    shares = np.asarray([weights_of[m] for m in members], np.float64)
+    i = jax.random.choice(k_fam, len(fams), (n,), p=jnp.asarray(shares / shares.sum(),
+                                                              jnp.float32))
   else:
     i = jnp.zeros((n,), jnp.int32)
   pick = lambda f: table(f)[i]

@@ -91,33 +91,102 @@ MIX: dict[str, float] = {"steps": 0.25, "ledges": 0.1, "kerbs": 0.2, "building":
                          "drops": 0.1, "random": 0.15}
 SUITE = tuple(MIX)  # The held-out suite's families.
 MIXES: dict[str, dict[str, float]] = {"mix": MIX}  # Training distributions over families.
+BUILTIN = tuple(FAMILIES)  # Before any plug-in registers: their order is fixed.
+
+
+# Names the commands give other meanings (presets, the LiDAR stair, the held-out suite).
+RESERVED = ("single-step", "multi-step", "lidar", "heldout", "paper")
+# Physical bounds of a family, checked when it is registered. A flight of stairs has at most
+# 20 risers (IBC 1011.8: 3.66 m between landings, 0.18 m a riser); a world holds one box per
+# step. Rises past 1 m are walls to a robot whose flippers reach 0.4 m; a ramp past 60 deg is
+# one too, and one of 0 deg has no run (rise / tan 0).
+MAX_STEPS = 20
+MAX_RISE = 1.0
+MAX_TREAD = 5.0
+SLOPE_DEG = (0.0, 60.0)
+
+
+def _check_family(name, family: Family) -> None:
+  def bad(what):
+    raise ValueError(f"terrain family {name!r}: {what}")
+
+  def number_range(field, lo_ok, hi_ok, positive=False):
+    v = getattr(family, field)
+    if not (isinstance(v, tuple) and len(v) == 2 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)):
+      bad(f"{field} must be a (low, high) pair of finite numbers, got {v!r}")
+    lo, hi = v
+    if not (lo <= hi and lo >= lo_ok and hi <= hi_ok and (lo > 0 or not positive)):
+      bad(f"{field} must be within [{lo_ok}, {hi_ok}]{' and above 0' if positive else ''} "
+          f"with low <= high, got {v!r}")
+
+  if family.kind not in shapes.KINDS:
+    bad(f"kind must be one of {', '.join(shapes.KINDS)}")
+  steps = family.steps
+  if not (isinstance(steps, tuple) and len(steps) == 2 and all(
+      isinstance(x, int) and not isinstance(x, bool) for x in steps)
+          and 1 <= steps[0] <= steps[1] <= MAX_STEPS):
+    bad(f"steps must be a (low, high) pair of integers, 1 <= low <= high <= {MAX_STEPS}, got "
+        f"{steps!r}")
+  number_range("rise", 0.0, MAX_RISE)
+  if family.slope_deg is not None:
+    number_range("slope_deg", *SLOPE_DEG, positive=True)
+    if family.slope_deg[1] >= SLOPE_DEG[1]:
+      bad(f"slope_deg must stay below {SLOPE_DEG[1]} deg, got {family.slope_deg!r}")
+  else:
+    number_range("tread", 0.0, MAX_TREAD, positive=True)
+  if not (isinstance(family.directions, tuple) and family.directions
+          and set(family.directions) <= set(stairs_lib.DIRECTIONS)):
+    bad(f"directions must be a tuple from {stairs_lib.DIRECTIONS}, got {family.directions!r}")
+
+
+def _check_name(what: str, name) -> None:
+  if not isinstance(name, str) or not name.strip() or name in RESERVED or name in names():
+    raise ValueError(f"terrain {what} {name!r}: a new name is needed (a non-empty string, not "
+                     f"one of {', '.join(RESERVED + names())})")
 
 
 def register(name: str, family: Family) -> None:
-  """Adds a terrain family under `name` (a new name: a family is never redefined)."""
-  if name in names() or not name or not isinstance(family, Family):
-    raise ValueError(f"terrain family {name!r}: a new name and a Family are needed")
-  lo, hi = family.steps
-  if family.kind not in shapes.KINDS:
-    raise ValueError(f"terrain family {name!r}: kind must be one of {', '.join(shapes.KINDS)}")
-  if not (1 <= lo <= hi and 0 <= family.rise[0] <= family.rise[1]
-          and (0 < family.tread[0] <= family.tread[1] or family.slope_deg) and family.directions
-          and set(family.directions) <= set(stairs_lib.DIRECTIONS)):
-    raise ValueError(f"terrain family {name!r}: steps, rise, tread need 1 <= low <= high "
-                     f"(tread > 0), directions from {stairs_lib.DIRECTIONS}")
+  """Adds a terrain family under `name` (a new name: a family is never redefined), checked
+  against physical bounds (ValueError naming the family and the field)."""
+  _check_name("family", name)
+  if not isinstance(family, Family):
+    raise ValueError(f"terrain family {name!r}: a Family is needed, got {type(family).__name__}")
+  _check_family(name, family)
   FAMILIES[name] = family
+
+
+# A family drawn less often than this in a mix would never show in training.
+MIN_SHARE = 1e-6
 
 
 def register_mix(name: str, weights: dict[str, float]) -> None:
   """Adds a mix under `name` (a new name): each episode draws family f with probability
   weights[f] / sum(weights), f a family's name (not a mix)."""
-  if name in names() or not name or not isinstance(weights, dict) or not weights:
-    raise ValueError(f"terrain mix {name!r}: a new name and a dict of family weights are needed")
+  _check_name("mix", name)
+  if not isinstance(weights, dict) or not weights:
+    raise ValueError(f"terrain mix {name!r}: a dict of family weights is needed")
   if unknown := [f for f in weights if f not in FAMILIES]:
     raise ValueError(f"terrain mix {name!r}: no family {', '.join(map(repr, unknown))}")
-  if not all(isinstance(w, (int, float)) and 0 < w < np.inf for w in weights.values()):
+  if not all(isinstance(w, (int, float)) and not isinstance(w, bool) and 0 < w < np.inf
+             for w in weights.values()):
     raise ValueError(f"terrain mix {name!r}: every weight must be a finite number > 0")
+  total = float(sum(float(w) for w in weights.values()))
+  shares = {f: float(w) / total for f, w in weights.items()} if np.isfinite(total) else None
+  if shares is None or min(shares.values()) < MIN_SHARE:
+    raise ValueError(f"terrain mix {name!r}: each weight must be at least {MIN_SHARE:g} of "
+                     "their sum, and the sum finite (else a family is never drawn)")
   MIXES[name] = {f: float(w) for f, w in weights.items()}
+
+
+def stream_key(name: str) -> int:
+  """A family's place in seed streams (the held-out suite's, the validation stream's): its
+  index among the built-in families, or for a registered one a number from its name alone,
+  so that its stairs do not depend on which plug-ins registered before it."""
+  if name in BUILTIN:
+    return BUILTIN.index(name)
+  import zlib
+  return 1000 + zlib.crc32(name.encode())
 
 
 def names() -> tuple[str, ...]:

@@ -86,7 +86,7 @@ def test_a_registered_mix_draws_its_families_by_weight_in_jax_and_numpy():
   for weights, match in (({"steps": 1, "no-such": 1}, "no family 'no-such'"),
                          ({"steps": 0}, "> 0"), ({"steps": float("inf")}, "finite"),
                          ({"steps": float("nan")}, "finite"), ({"steps": "1"}, "number"),
-                         ({}, "new name"), ({"mix": 1}, "no family")):
+                         ({}, "dict of family weights"), ({"mix": 1}, "no family")):
     with pytest.raises(ValueError, match=match):
       families.register_mix("test-bad-mix", weights)
   with pytest.raises(ValueError, match="new name"):

@@ -145,3 +145,65 @@ def test_the_held_out_suite_scores_a_registered_family_in_its_spawned_workers():
   finally:
     families.FAMILIES.pop(name)
   assert result["20/0"] and result["40/0"] and result["scripted"]
+
+
+@pytest.mark.parametrize("family, field", [
+    (families.Family((1, 1), (0.1, 0.2), (0.0, 0.0), kind="ramp", slope_deg=(0.0, 10.0)),
+     "slope_deg"),  # Run = rise / tan 0.
+    (families.Family((1, 1), (0.1, float("inf")), (0.3, 0.3)), "rise"),
+    (families.Family((1.0, 2.0), (0.1, 0.2), (0.3, 0.3)), "steps"),
+    (families.Family((1, 100_000), (0.1, 0.2), (0.3, 0.3)), "steps"),
+    (families.Family((1, 1), (0.1, 0.2), (0.3, 0.3), ("up",)), "directions"),
+])
+def test_a_family_past_physical_bounds_is_refused_when_registered(family, field):
+  with pytest.raises(ValueError, match=f"'bad-family': {field}"):
+    families.register("bad-family", family)
+  assert "bad-family" not in families.FAMILIES
+
+
+@pytest.mark.parametrize("name", [3, "", "single-step", "lidar", "heldout", "mix", "kerbs"])
+def test_a_plugin_may_not_take_a_name_the_commands_use(name):
+  with pytest.raises(ValueError, match="a new name is needed"):
+    families.register(name, families.FAMILIES["kerbs"])
+  with pytest.raises(ValueError, match="a new name is needed"):
+    families.register_mix(name, {"kerbs": 1.0})
+
+
+def test_mix_weights_none_too_small_to_draw():
+  for weights in ({"kerbs": 1e-300, "steps": 1.0}, {"kerbs": 1e308, "steps": 1e308}):
+    with pytest.raises(ValueError, match="at least"):
+      families.register_mix("far-apart", weights)
+  families.register_mix("two-to-one", {"kerbs": 2e-5, "steps": 1e-5})
+  try:
+    assert families.members("two-to-one") == {"kerbs": 2e-5, "steps": 1e-5}
+  finally:
+    families.MIXES.pop("two-to-one")
+
+
+def test_a_plugin_familys_held_out_stairs_do_not_depend_on_what_registered_before():
+  from mjx_flipper import heldout
+  fam = families.Family((2, 2), (0.05, 0.10), (0.35, 0.40), ("climb",))
+  families.register("order-b", fam)
+  try:
+    alone = heldout.stairs(3, names=("order-b",))
+    families.register("order-a", fam)
+    families.FAMILIES["order-b"] = families.FAMILIES.pop("order-b")  # Now after order-a.
+    assert heldout.stairs(3, names=("order-b",)) == alone
+    assert heldout.stairs(3, names=("order-a",)) != alone
+  finally:
+    families.FAMILIES.pop("order-a", None)
+    families.FAMILIES.pop("order-b", None)
+
+
+def test_a_mix_of_huge_weights_draws_every_family():
+  import jax
+
+  from mjx_flipper import randomize, task
+  families.register_mix("huge", {"kerbs": 1e38, "drops": 1e38})
+  try:
+    cfg = task.EnvConfig(terrain="huge", schedule="mixed")
+    drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), 400, 0)
+    kerbs = np.asarray(drawn.n_steps) >= 2  # Kerbs have 2-3 steps, drops one.
+    assert 0.4 < kerbs.mean() < 0.6
+  finally:
+    families.MIXES.pop("huge")
