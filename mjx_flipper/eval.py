@@ -314,7 +314,10 @@ def _eval(args) -> int:
     if "heldout" in envs:
       from mjx_flipper import heldout
       rows = heldout.stairs(args.heldout_stairs, args.heldout_seed, args.heldout_families)
+      print(f"held-out suite: {len(rows)} stairs, every fixed pose and the table, C MuJoCo on "
+            "all cores (a few minutes on 2)", flush=True)
       print(heldout.write(heldout.evaluate(table, rows, args.tries), args.out))
+      print(f"wrote {args.out}/heldout.md, heldout.json, heldout_runs.csv")
       envs = tuple(e for e in envs if e != "heldout")
       if not envs:
         return 0

@@ -116,6 +116,7 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   assert res.returncode == 0, res.stderr[-1500:]
   summ = json.loads((tmp_path / "e" / "heldout.json").read_text())
   assert summ["goals"]["stairs"] == 3 and "best single fixed pose" in res.stdout
+  assert f"wrote {tmp_path / 'e'}/heldout.md" in res.stdout  # Says where it wrote.
   runs = heldout.read_runs(tmp_path / "e" / "heldout_runs.csv")
   rows = heldout.stairs(1, names=("steps", "kerbs"))
   assert [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows
