@@ -101,13 +101,22 @@ def run_script(stair, segments, controller, record: Path | None = None, fps: int
   dt = cs.model.opt.timestep
   per_frame = max(1, round(1.0 / (fps * dt)))  # Physics steps between frames (fps divides it).
   next_control, step = 0.0, 0
-  with recorder or contextlib.nullcontext():
+  import sys
+
+  from tqdm import tqdm
+  total = sum(round(seg.seconds / dt) for seg in segments)
+  # Rendering takes about a minute for a 20 s script on 2 cores: a bar where someone watches.
+  bar = tqdm(total=round(total * dt, 1), unit="sim s", desc=f"recording {record}" if record
+             else "driving", disable=not sys.stderr.isatty(), bar_format="{l_bar}{bar}| "
+             "{n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+  with recorder or contextlib.nullcontext(), bar:
     for seg in segments:
       op.speed, op.yaw_rate = COMMANDS[seg.command]
       for _ in range(round(seg.seconds / dt)):  # The script's own duration, whatever the fps.
         if cs.data.time >= next_control - 1e-9:
           cs.apply(op(cs.data.time, cs.measurement()))
           next_control += control_dt
+          bar.update(control_dt)
         cs.advance(1)
         step += 1
         if recorder and step % per_frame == 0:
