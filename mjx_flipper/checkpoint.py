@@ -456,6 +456,8 @@ class SparseTable:
     self.shape = (n_states, spec.N_ACTIONS)
 
   def __getitem__(self, s) -> np.ndarray:
+    if not 0 <= int(s) < self.shape[0]:  # As a dense table would, not a silent zero row.
+      raise IndexError(f"state {int(s)} is outside the table's {self.shape[0]:,} states")
     return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
 
   @classmethod

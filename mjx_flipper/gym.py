@@ -169,7 +169,10 @@ class TablePolicy:
 
   def __call__(self, obs: dict) -> int:
     from mjx_flipper import agents
-    return agents.pick_action(self.q[int(obs["state"])], self.greedy, self.rng)
+    state = int(obs["state"])
+    if not 0 <= state < self.q.shape[0]:  # -1 would read the last row of a dense table.
+      raise ValueError(f"state {state} is outside the table's {self.q.shape[0]:,} states")
+    return agents.pick_action(self.q[state], self.greedy, self.rng)
 
 
 gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",
