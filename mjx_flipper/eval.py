@@ -39,6 +39,9 @@ def _csv_list(choices):
     bad = [t for t in items if t not in choices]
     if bad or not items:
       raise argparse.ArgumentTypeError(f"unknown {bad or text!r}; choose from {', '.join(choices)}")
+    twice = sorted({t for t in items if items.count(t) > 1})
+    if twice:  # It would be scored twice and weigh double in the summary.
+      raise argparse.ArgumentTypeError(f"{', '.join(twice)} named twice")
     return tuple(items)
   return parse
 

@@ -87,6 +87,8 @@ def test_cli_writes_every_output_and_reproduces(trained_run, tmp_path):
     (["--envs", "moon"], "unknown"),
     (["--envs", "lidar", "--policies", "fixed", "--cloud", "{tmp}/no-such.ply"], "no such file"),
     (["--envs", "heldout", "--heldout-seed", "-1"], "seed must be"),
+    (["--envs", "single-step,single-step"], "single-step named twice"),
+    (["--envs", "heldout", "--heldout-families", "kerbs,steps,kerbs"], "kerbs named twice"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
   rc, _, err = run_main(eval_lib.main, *(a.format(tmp=tmp_path) for a in args),
