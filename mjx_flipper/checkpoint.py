@@ -498,6 +498,9 @@ def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
   if rows.shape != (len(states), spec.N_ACTIONS) or np.any(states < 0) or np.any(
       states >= st.n_states):
     raise CheckpointError(f"{path}: its rows do not match its state spec")
+  if len(np.unique(states)) != len(states):  # Which of two rows for a state is meant?
+    raise CheckpointError(f"{path}: it holds {len(states) - len(np.unique(states))} state(s) "
+                          "twice; not a usable table")
   if not np.all(np.isfinite(rows)):
     raise CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
                           "or inf; not a usable table")

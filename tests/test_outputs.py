@@ -92,3 +92,18 @@ def test_a_table_policy_refuses_a_state_outside_its_table(tmp_path):
     for state in (-1, spec.TINY.n_states, 10**9):
       with pytest.raises(ValueError, match="outside the table"):
         policy({"state": state})
+
+
+def test_a_policy_file_with_a_state_twice_is_refused(tmp_path):
+  run = tmp_path / "run"
+  _two_checkpoints(run)
+  good = tmp_path / "p.npz"
+  assert export.main(["--checkpoint", str(run), "--out", str(good)]) == 0
+  with np.load(good) as z:
+    parts = dict(z)
+  parts["states"] = np.array([5, 5])
+  parts["rows"] = np.stack([parts["rows"][0], -parts["rows"][0]])
+  twice = tmp_path / "twice.npz"
+  np.savez(twice, **parts)
+  with pytest.raises(checkpoint.CheckpointError, match="twice"):
+    checkpoint.load_table(twice)
