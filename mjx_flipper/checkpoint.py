@@ -521,7 +521,7 @@ def load_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
   sensors and build."""
   from mjx_flipper import robot
   path = Path(path)
-  if path.is_file() and path.suffix == ".npz":
+  if path.is_file() and path.suffix.lower() == ".npz":
     q, st, robot_cfg = load_policy(path)
     _check_robot_config(path, robot_cfg)
   else:

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
   p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")
   p.add_argument("--out", type=Path, required=True, metavar="POLICY.npz")
   a = p.parse_args(argv)
-  if a.out.suffix != ".npz":
+  if a.out.suffix.lower() != ".npz":
     p.error(f"--out {a.out}: the policy is written as .npz; name it *.npz")
   if a.out.exists() or a.out.is_symlink():  # A dangling link too: it names someone's path.
     print(f"error: --out {a.out} exists; choose a new file", file=sys.stderr)

@@ -107,3 +107,12 @@ def test_a_policy_file_with_a_state_twice_is_refused(tmp_path):
   np.savez(twice, **parts)
   with pytest.raises(checkpoint.CheckpointError, match="twice"):
     checkpoint.load_table(twice)
+
+
+def test_a_policy_file_named_in_capitals_is_a_policy_file(tmp_path):
+  run = tmp_path / "run"
+  _two_checkpoints(run)
+  out = tmp_path / "POLICY.NPZ"
+  assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
+  q, st = checkpoint.load_table(out)
+  assert st == spec.TINY and int(np.argmax(q[5])) == spec.action_of(0.0, 0.0)
