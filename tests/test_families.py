@@ -193,23 +193,28 @@ def test_numpy_draws_and_catalog_names():
 
 
 @pytest.mark.slow
-def test_single_steps_above_every_fixed_pose_are_climbed_by_flipper_control():
-  """The regime of `steps` where flipper control decides: at 0.36 and 0.39 m (neighbours
-  0.35-0.41 m alike, see experiments/RESULTS.md) none of the 25 fixed poses climbs the step
-  and the scripted front-up / rear-push sequence does, and its base rises by the step."""
+def test_which_pose_climbs_a_step_depends_on_its_height_and_ledges_are_past_the_robot():
+  """Physics v4 (benchmarks/RESULTS.md, its 1 cm map with start, yaw, time-step and friction
+  neighbours): flat flippers, the suite's best single pose, climb to 0.20-0.26 m and front up
+  with rear down (40/-40) to 0.28-0.34 m, so a 0.28 m step needs the pose changed; at 0.36 and
+  0.39 m (the ledges) no fixed pose climbs and neither does the scripted front-up / rear-push
+  sequence (0.30-0.31 m): the ledges are past this robot."""
   import itertools
 
   from mjx_flipper import capability, heldout, sim, spec
+  step = stairs.stairs(1, 0.28, families.SINGLE_STEP_TREAD)
+  cs = sim.CpuSim(step)
+  z0 = cs.measurement().pos[2]
+  cs.run(sim.fixed(40.0, -40.0), 40.0, stop=cs.reached_goal)
+  m = cs.measurement()
+  assert cs.reached_goal(m) and not sim.tipped(m, task.EnvConfig().reward)
+  assert m.pos[2] - z0 > 0.28 - 0.02  # It rose by the step.
+  assert not heldout.passes(step, sim.fixed(0.0, 0.0))
   for rise in (0.36, 0.39):
-    stair = stairs.stairs(1, rise, families.SINGLE_STEP_TREAD)
-    assert not any(heldout.passes(stair, sim.fixed(f, r))
+    ledge = stairs.stairs(1, rise, families.SINGLE_STEP_TREAD)
+    assert not any(heldout.passes(ledge, sim.fixed(f, r))
                    for f, r in itertools.product(spec.FLIPPER_ANGLES, spec.FLIPPER_ANGLES))
-    cs = sim.CpuSim(stair)
-    z0 = cs.measurement().pos[2]
-    cs.run(capability.front_up_rear_push(), 40.0, stop=cs.reached_goal)
-    m = cs.measurement()
-    assert cs.reached_goal(m) and not sim.tipped(m, task.EnvConfig().reward)
-    assert m.pos[2] - z0 > rise - 0.02
+    assert not heldout.passes(ledge, capability.front_up_rear_push())
 
 
 def test_gymnasium_env_draws_from_a_family():
