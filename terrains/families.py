@@ -6,15 +6,16 @@ only the boxes' positions, orientations and (blocks) sizes change. A rescue robo
 meets kerbs, single ledges, building stairs and drop-offs; the paper trained and evaluated on
 its `random` stairs, kept for the reproduction.
 
-  steps     one step up, rise U(0.05, 0.50) m: past what any fixed pose climbs (0.30 m)
+  steps     one step up, rise U(0.05, 0.50) m: past what any fixed pose climbs (0.34 m);
+            which pose climbs depends on the height (flat to 0.26 m, 40/-40 to 0.34 m)
   drops     one step down, rise U(0.10, 0.35) m (the descent of `steps`)
   kerbs     2-3 steps, rise U(0.10, 0.30) m, tread U(0.25, 0.50) m, up or down
   building  5-10 steps, rise U(0.14, 0.20) m, tread U(0.24, 0.32) m (building-code range),
             up or down
   random    the paper's: 5 steps, rise U(0, 0.3) m, tread U(0.15, 0.2) m, up or down
-  ledges    one step up, rise U(0.30, 0.40) m: above the reach of every fixed pose but one
-            (20/-40 climbs to about 0.35 m) and within the scripted flipper sequence's
-            (0.41 m): the band where flipper control decides
+  ledges    one step up, rise U(0.30, 0.40) m: on physics v3 the band where only the scripted
+            flipper sequence climbed (to 0.41 m); on physics v4, the default, mostly past the
+            robot (40/-40 climbs to 0.28-0.34 m, the sequence to 0.30-0.31 m)
   mix       the stair families above in `MIX` proportions: the default for a table meant to
             be deployed (another mix of families is one `register_mix` call)
   gaps      a ditch 0.10-0.40 m wide, 0.25-0.35 m deep, between two platforms (forward only)
@@ -23,7 +24,7 @@ its `random` stairs, kept for the reproduction.
             (45 deg faces; forward only)
   blocks    4-8 fixed blocks of debris, each 0.03 m to 0.10-0.15 m high and 0.10-0.40 m long
             and wide, off the centre line by up to 0.30 m and turned any way, 0.35-0.70 m
-            apart (the issue's random boxes: each world sizes its own; forward only)
+            apart (random debris: each world sizes its own; forward only)
   steep     5-8 steps, rise U(0.17, 0.21) m, tread U(0.23, 0.27) m (32-42 deg), up or down:
             at and past the steepest a residential code allows (IRC R311.7.5: rise at most
             0.196 m, tread at least 0.254 m; the paper's LiDAR stair, 0.19 / 0.25 m, is one),
@@ -84,7 +85,8 @@ FAMILIES: dict[str, Family] = {
 # (every pose passes drops; random's steep half nothing passes). `ledges` is in because on
 # the other families one fixed pose (20/0 or 40/0) is within 0.04 of the oracle (the
 # capability map: raised front flippers climb every kerb and building stair, every pose
-# descends): single steps just past the fixed poses' reach are where flipper control pays.
+# descends): single steps just past the fixed poses' reach are where flipper control paid on
+# physics v3; on v4 the steps' own pose (rear down past 0.26 m) is where it pays.
 # `random` stays in: its treads, shorter than the flippers, make ridged slopes, the regime
 # where flat flippers beat raised ones. Weights sum to 1.
 MIX: dict[str, float] = {"steps": 0.25, "ledges": 0.1, "kerbs": 0.2, "building": 0.2,
