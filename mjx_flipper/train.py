@@ -55,10 +55,10 @@ def parser() -> argparse.ArgumentParser:
                  help="transfer RL (eq. 7): start from Q_t + tau * Q_s of this run's table")
   p.add_argument("--transfer-rate", type=cli.rate, default=0.5, metavar="TAU")
   p.add_argument("--heldout-every", type=cli.count, default=200, metavar="EPISODES",
-                 help="log greedy success on held-out stairs to heldout.csv each this many "
-                 "episodes (0: never)")
+                 help="log greedy success on stairs training never draws (the validation "
+                 "stream, not the test suite) to heldout.csv each this many episodes (0: never)")
   p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
-                 help="held-out stairs per direction for that log")
+                 help="stairs per (family, direction) cell for that log")
   p.add_argument("--heldout-share", type=cli.share, default=0.25, metavar="F",
                  help="most of the wall clock those probes may take: a due probe waits until "
                  "the probes so far are within it (default 0.25; 1: every --heldout-every)")
