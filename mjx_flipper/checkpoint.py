@@ -84,7 +84,15 @@ def agent_from(d: dict):
   size = d.get("population") or 1
   if isinstance(size, bool) or not isinstance(size, int) or size < 1:
     raise schema.SchemaError(f"population: expected a positive integer, got {size!r}")
-  return agents.with_population(agents.make(name, config), size)
+  temps = d.get("member_temperatures")
+  if temps is not None and not (
+      isinstance(temps, list) and all(isinstance(t, (int, float)) and not isinstance(t, bool)
+                                      for t in temps)):
+    raise schema.SchemaError(f"member_temperatures: expected a list of numbers, got {temps!r}")
+  try:
+    return agents.with_population(agents.make(name, config), size, temps)
+  except ValueError as e:
+    raise schema.SchemaError(f"member_temperatures: {e}") from None
 
 
 def _register_checks() -> None:
@@ -397,17 +405,22 @@ def _step_named(path: Path, run_dir: Path) -> int | None:
   return int(path.name)
 
 
-def load_q_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
+def load_q_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
   """The Q-table and its state spec from a run directory (its newest checkpoint) or from one
-  of its checkpoints/<tick> (that one)."""
+  of its checkpoints/<tick> (that one): the deployed table, or a population's `member`."""
   path = Path(path)
   if not path.exists():
     raise CheckpointError(f"{path}: no such checkpoint")
   run_dir = run_dir_of(path)
   config = read_config(run_dir)
   cfg, agent = env_config_from(config), agent_from(config)
+  size = getattr(agent, "size", 1)
+  if member is not None and not 0 <= member < size:
+    raise CheckpointError(f"{path}: no member {member}; its population has "
+                          + (f"members 0-{size - 1}" if size > 1 else "one table"))
   train, _, _, _ = restore(run_dir, _step_named(path, run_dir))
-  q = np.asarray(agent.table(train.agent))
+  q = np.asarray(agent.table(train.agent) if member is None or size == 1
+                 else agent.tables(train.agent)[member])
   if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
     raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
   return q, cfg.state
@@ -516,16 +529,18 @@ def _check_robot_config(path, saved: dict) -> None:
                           "; retrain it on this one")
 
 
-def load_table(path: Path) -> tuple[np.ndarray, spec.StateSpec]:
+def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
   """A run's (or an exported policy's) Q-table and state spec, checked against this robot's
-  sensors and build."""
+  sensors and build: the deployed table, or a population's `member`."""
   from mjx_flipper import robot
   path = Path(path)
   if path.is_file() and path.suffix.lower() == ".npz":
+    if member is not None:
+      raise CheckpointError(f"{path}: a policy file holds one table, not a population")
     q, st, robot_cfg = load_policy(path)
     _check_robot_config(path, robot_cfg)
   else:
-    q, st = load_q_table(path)
+    q, st = load_q_table(path, member)
     check_robot(path)
   if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
     raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")

@@ -134,6 +134,11 @@ def temperature(text: str) -> float:
   return _number(text, 0.0, 1e6, "temperature", open_lo=True)
 
 
+def temperatures(text: str) -> list[float]:
+  """argparse type: comma-separated Boltzmann temperatures, e.g. "0.2,0.5,1,2"."""
+  return [temperature(t) for t in text.split(",")]
+
+
 def finite(text: str) -> float:
   """argparse type: any finite number."""
   return _number(text, -1e9, 1e9, "value")

@@ -17,9 +17,10 @@ import numpy as np
 from mjx_flipper import checkpoint, cli, outdir
 
 
-def export(run: Path, out: Path) -> int:
-  """Writes the policy of `run` to `out` (atomically); returns the number of rows kept."""
-  q, st = checkpoint.load_table(run)
+def export(run: Path, out: Path, member: int | None = None) -> int:
+  """Writes the policy of `run` (its deployed table, or its population's `member`) to `out`
+  (atomically); returns the number of rows kept."""
+  q, st = checkpoint.load_table(run, member)
   run_dir = checkpoint.run_dir_of(run)
   config = checkpoint.read_config(run_dir)
   states, rows = checkpoint.visited_rows(np.asarray(q))
@@ -36,6 +37,8 @@ def main(argv=None) -> int:
   p = cli.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")
   p.add_argument("--out", type=Path, required=True, metavar="POLICY.npz")
+  p.add_argument("--member", type=cli.count, default=None, metavar="K",
+                 help="a population's member K (default: the member the run deployed)")
   a = p.parse_args(argv)
   if a.out.suffix.lower() != ".npz":
     p.error(f"--out {a.out}: the policy is written as .npz; name it *.npz")
@@ -43,7 +46,7 @@ def main(argv=None) -> int:
     print(f"error: --out {a.out} exists; choose a new file", file=sys.stderr)
     return 2
   try:
-    n = export(a.checkpoint, a.out)
+    n = export(a.checkpoint, a.out, a.member)
   except checkpoint.CheckpointError as e:
     print(f"error: {e}", file=sys.stderr)
     return 2

@@ -24,8 +24,9 @@ from mjx_flipper import spec as spec_lib
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
               "tipped", "bad", "sim_time")
 HELDOUT_HEADER = "episode,heldout_success,stairs,wall_s"
-# A population's members on the validation stream, and the member it deployed then.
-VALIDATION_HEADER = "episode,member,validation_success,stairs,deployed"
+# A population's members on the validation stream, the member it deployed then, and each
+# member's Boltzmann T.
+VALIDATION_HEADER = "episode,member,validation_success,stairs,deployed,temperature"
 
 
 def new_run_dir(out: Path | None) -> tuple[Path, bool]:

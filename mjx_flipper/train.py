@@ -65,6 +65,9 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--population", type=cli.positive_int, default=1, metavar="K",
                  help="train K tables side by side, each on 1/K of the worlds, and deploy "
                  "the one best on the validation stream (default 1: one table)")
+  p.add_argument("--member-temperatures", type=cli.temperatures, default=None, metavar="T,T,..",
+                 help="--population: each member's Boltzmann T (eq. 2), K values (default: "
+                 "every member at --temperature)")
   p.add_argument("--validation-stairs", type=cli.positive_int, default=8,
                  help="--population: validation stairs per (family, direction) cell")
   p.add_argument("--validate-every", type=cli.count, default=2000, metavar="EPISODES",
@@ -105,7 +108,8 @@ def main(argv=None) -> int:
               "--num-processes")]
   useless += [(flag, args.population == 1 and not args.resume,
                f"--{flag.replace('_', '-')} needs --population 2 or more")
-              for flag in ("validation_stairs", "validate_every", "validation_stream")]
+              for flag in ("validation_stairs", "validate_every", "validation_stream",
+                           "member_temperatures")]
   for flag, idle, message in useless:
     if flag in explicit and idle:
       print(f"error: {message}", file=sys.stderr)
@@ -229,7 +233,8 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         devices=args.devices, num_processes=args.num_processes, init_from=args.init_from,
         transfer_rate=args.transfer_rate, population=args.population,
         validation_stairs=args.validation_stairs, validate_every=args.validate_every,
-        validation_stream=args.validation_stream, options=options,
+        validation_stream=args.validation_stream,
+        member_temperatures=args.member_temperatures, options=options,
         **{f: getattr(args, f) for f in cli.VARIANT_FLAGS})
   cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
   impl = config.get("physics_impl")
@@ -237,9 +242,10 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
   print(f"state spec {args.state_spec}: {cfg.state.describe()}")
   if config.get("population", 1) > 1:
+    temps = config.get("member_temperatures")
     print(f"population of {config['population']}: each on {config['num_envs'] // config['population']}"
-          f"+ worlds; the best on {config['validation_stairs']} validation stairs per cell "
-          "deployed")
+          f"+ worlds" + (f" at T {', '.join(map(str, temps))}" if temps else "")
+          + f"; the best on {config['validation_stairs']} validation stairs per cell deployed")
   print(f"agent {agent.name}, {config['agent'].get('preset') or 'paper'} preset: "
         f"{agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
                                         "paper's reward)" if cfg.reward.goal_bonus else ""))

@@ -88,13 +88,15 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
                devices: int | None = None, num_processes: int | None = None,
                init_from: Path | None = None, transfer_rate: float = 0.5,
                population: int = 1, validation_stairs: int = 8, validate_every: int = 2000,
-               validation_stream: int | None = None, options: Options = Options(),
+               validation_stream: int | None = None,
+               member_temperatures: list[float] | None = None, options: Options = Options(),
                **variants) -> dict:
   """config.json of a new run: train's flags as keywords (`variants`: `cli.VARIANT_FLAGS`,
   e.g. epsilon=0.1, goal_bonus=10.0). The backend and impl are resolved here ("auto" -> the
   one this machine runs). `population` K > 1: K tables side by side, each on 1/K of the
-  worlds, the member best on the validation stream (`validation_stairs` per cell, every
-  `validate_every` episodes and at the end) deployed."""
+  worlds (each at its own T of `member_temperatures`, if given), the member best on the
+  validation stream (`validation_stairs` per cell, every `validate_every` episodes and at the
+  end) deployed."""
   from mjx_flipper import heldout
   cfg, agent = cli.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
                                     preset, variants)
@@ -106,7 +108,7 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
     raise SystemExit(f"error: --validation-stream {stream} is the held-out test suite's; the "
                      "suite chooses nothing, so pick another")
   try:
-    agent = agents.with_population(agent, population)
+    agent = agents.with_population(agent, population, member_temperatures)
   except ValueError as e:
     raise SystemExit(f"error: {e}") from None
   backend_name = pick_backend(backend)
@@ -118,7 +120,8 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       init_from=str(Path(init_from).resolve()) if init_from else None,
       transfer_rate=transfer_rate if init_from else None, population=population,
       **({"validation_stairs": validation_stairs, "validate_every": validate_every,
-          "validation_stream": stream} if population > 1 else {}))
+          "validation_stream": stream} if population > 1 else {}),
+      **({"member_temperatures": list(member_temperatures)} if member_temperatures else {}))
 
 
 def read(out: Path) -> dict:
@@ -322,9 +325,10 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     state["probe_s"] += time.perf_counter() - t0
     bar.set_description(None)
     if primary:
+      temps = backend.agent.member_temperatures(carry.train.agent)
       with validation_csv.open("a") as f:
-        f.writelines(f"{episodes},{k},{v:.4f},{validation.n},{best}\n"
-                     for k, v in enumerate(shares))
+        f.writelines(f"{episodes},{k},{v:.4f},{validation.n},{best},{t:.6g}\n"
+                     for k, (v, t) in enumerate(zip(shares, temps)))
     bar.write(f"validation at {episodes} episodes: member {best} deployed ("
               + ", ".join(f"{v:.2f}" for v in shares) + f" of {validation.n} stairs)")
     agent_state = carry.train.agent

@@ -39,6 +39,24 @@ def test_each_member_learns_only_from_its_own_worlds():
   np.testing.assert_allclose(np.asarray(pop.table(pop.with_deployed(state, 1))), want[1])
 
 
+def test_each_member_explores_at_its_own_temperature():
+  pop = population.Population(tabular.QLearning(), 2, temperatures=(0.01, 100.0))
+  state = pop.init(jax.random.PRNGKey(0), 1, spec.N_ACTIONS)
+  q = np.zeros((2, 1, spec.N_ACTIONS), np.float32)
+  q[:, 0, 3] = 1.0  # Both members rate action 3 best by a gap of 1.
+  state = pop.with_tables(state, q)
+  assert pop.member_temperatures(state) == pytest.approx([0.01, 100.0])
+  obs = task.Observation(**{f: None for f in task.Observation._fields})._replace(
+      index=jnp.zeros(400, jnp.int32))
+  a = np.asarray(pop.act(state, obs, jax.random.PRNGKey(1), jnp.int32(0)))
+  cold, hot = a[:200], a[200:]
+  assert (cold == 3).all()  # exp(-1 / 0.01): never another action.
+  # At T 100 eq. 2 is near uniform: action 3 about 1 in 25, and nearly every action drawn.
+  assert (hot == 3).mean() < 0.15 and len(set(hot)) >= 20
+  with pytest.raises(ValueError, match="needs 2 positive temperatures"):
+    population.Population(tabular.QLearning(), 2, temperatures=(0.2,))
+
+
 def test_the_validation_stream_shares_no_stair_with_the_test_suite_or_training():
   validation = heldout.stairs(20, 0, stream=heldout.VALIDATION_STREAM)
   test = heldout.stairs(heldout.TEST_ROWS_KEPT_APART, 0)
@@ -77,8 +95,23 @@ def test_a_population_deploys_the_member_best_on_validation(tmp_path, monkeypatc
   rows = list(csv.DictReader((out / "validation.csv").open()))
   shares = {int(r["member"]): float(r["validation_success"]) for r in rows}
   assert shares[1] > shares[0] and {int(r["deployed"]) for r in rows} == {1}
+  assert {float(r["temperature"]) for r in rows} == {tabular.QConfig().temperature}
   q, _ = checkpoint.load_q_table(out)  # What export, eval, drive and Gym run.
   assert (np.argmax(q, 1) == spec.action_of(40.0, -40.0)).mean() > 0.99
+  # Any member can be exported on its own; the default is the deployed one.
+  for member in (0, 1):
+    res = subprocess.run([sys.executable, "-m", "mjx_flipper.export", "--checkpoint", str(out),
+                          "--member", str(member), "--out", str(tmp_path / f"m{member}.npz")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+  rows_of = lambda f: np.load(tmp_path / f)["rows"]
+  assert (np.argmax(rows_of("m1.npz"), 1) == spec.action_of(40.0, -40.0)).mean() > 0.99
+  assert (np.argmax(rows_of("m0.npz"), 1) == spec.action_of(40.0, -40.0)).mean() < 0.01
+  res = subprocess.run([sys.executable, "-m", "mjx_flipper.export", "--checkpoint", str(out),
+                        "--member", "2", "--out", str(tmp_path / "m2.npz")],
+                       capture_output=True, text=True, timeout=300)
+  assert res.returncode == 2 and "no member 2" in res.stderr
+  assert not (tmp_path / "m2.npz").exists()
 
 
 def _run(*args):
@@ -116,6 +149,11 @@ def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
     (["--population", "2", "--num-envs", "4", "--validation-stream",
       str(heldout.HELDOUT_STREAM)], "held-out test suite's"),
     (["--validation-stairs", "3"], "needs --population 2 or more"),
+    (["--member-temperatures", "0.2,1"], "needs --population 2 or more"),
+    (["--population", "2", "--num-envs", "4", "--member-temperatures", "0.2"],
+     "needs 2 positive temperatures"),
+    (["--population", "2", "--num-envs", "4", "--member-temperatures", "0.2,-1"],
+     "temperature must be in"),
 ])
 def test_bad_population_settings_are_refused_in_one_line(tmp_path, args, message):
   out = tmp_path / "run"

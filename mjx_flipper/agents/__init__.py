@@ -57,14 +57,18 @@ def make(name: str = DEFAULT, config=None):
   return agent_cls(config if config is not None else config_cls())
 
 
-def with_population(agent, size: int):
-  """`agent` itself (size 1) or a population of `size` of it (`population.Population`)."""
+def with_population(agent, size: int, temperatures=None):
+  """`agent` itself (size 1) or a population of `size` of it (`population.Population`), each
+  member at its own Boltzmann T of `temperatures` (default: the agent's)."""
   if size == 1:
+    if temperatures:
+      raise ValueError("member temperatures need a population of 2 or more")
     return agent
   if not isinstance(agent, tabular.QLearning):
     raise ValueError(f"a population needs a table agent ({', '.join(REGISTRY)}), not "
                      f"{agent.name!r}")
-  return population.Population(agent, size)
+  return population.Population(agent, size,
+                               tuple(float(t) for t in temperatures) if temperatures else None)
 
 
 def config_class(name: str) -> type:

@@ -5,8 +5,11 @@ each member learns only from its own share's transitions and acts there by its o
 The K tables are one table of K * n_states rows: member k's state s is row k * n_states + s,
 so the inner agent's single masked scatter updates every member in the same tick, and a
 member never sees another's transitions. Members differ by their worlds and their noise (one
-seed each would add nothing the split does not). Each member's schedules (annealed T, alpha)
-run on its own share of the episodes.
+seed each would add nothing the split does not) and, if `temperatures` is given, by their
+Boltzmann temperature (eq. 2's T; an annealed T keeps its schedule, scaled to the member's
+start). Each member's schedules (annealed T, alpha) run on its own share of the episodes.
+The temperatures are part of the state, not of the compiled tick: runs that differ only by
+them share one compilation.
 
 The run scores every member on the validation stream (`heldout.validation_stairs`) and
 deploys the best: `table` is the deployed member's, so export, eval, drive and the Gym env
@@ -28,6 +31,7 @@ from mjx_flipper import distributed
 class PopulationState(NamedTuple):
   members: object  # the inner agent's state over size * n_states rows
   deployed: jax.Array  # int32 scalar: the member `table` exports
+  temperature_scale: jax.Array  # (size,) float32: member T / the inner agent's T
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +41,14 @@ class Population:
 
   inner: object
   size: int
+  temperatures: tuple[float, ...] | None = None  # (size,) each member's T; None: the inner's
+
+  def __post_init__(self):
+    if self.temperatures is not None and (
+        len(self.temperatures) != self.size
+        or not all(0.0 < t < float("inf") for t in self.temperatures)):
+      raise ValueError(f"a population of {self.size} needs {self.size} positive temperatures, "
+                       f"got {list(self.temperatures)}")
 
   @property
   def name(self) -> str:
@@ -47,8 +59,10 @@ class Population:
     return self.inner.config
 
   def init(self, key, n_states: int, n_actions: int) -> PopulationState:
+    own = self.temperatures or (self.inner.config.temperature,) * self.size
+    scale = jnp.asarray(own, jnp.float32) / self.inner.config.temperature
     return PopulationState(self.inner.init(key, self.size * n_states, n_actions),
-                           jnp.zeros((), jnp.int32))
+                           jnp.zeros((), jnp.int32), scale)
 
   def member_of(self, n_local: int, shard: distributed.Shard = distributed.Shard()):
     """(n_local,) int32: the member each of this shard's worlds belongs to."""
@@ -59,17 +73,29 @@ class Population:
     n_states = self.inner.table(state.members).shape[0] // self.size
     return self.member_of(index.shape[0], shard) * n_states + index
 
+  def _scale(self, state: PopulationState, n_local: int, shard):
+    return state.temperature_scale[self.member_of(n_local, shard)]
+
   def act(self, state: PopulationState, obs, key, episodes, greedy: bool = False,
           shard: distributed.Shard = distributed.Shard()):
+    n = obs.index.shape[0]
     obs = obs._replace(index=self._rows(state, obs.index, shard))
-    return self.inner.act(state.members, obs, key, episodes // self.size, greedy, shard)
+    return self.inner.act(state.members, obs, key, episodes // self.size, greedy, shard,
+                          temperature_scale=self._scale(state, n, shard))
 
   def learn(self, state: PopulationState, s, a, tr, episodes,
             shard: distributed.Shard = distributed.Shard()) -> PopulationState:
+    n = s.shape[0]
     tr = tr._replace(obs=tr.obs._replace(index=self._rows(state, tr.obs.index, shard)))
     members = self.inner.learn(state.members, self._rows(state, s, shard), a, tr,
-                               episodes // self.size, shard)
+                               episodes // self.size, shard,
+                               temperature_scale=self._scale(state, n, shard))
     return state._replace(members=members)
+
+  def member_temperatures(self, state: PopulationState) -> list[float]:
+    """Each member's starting T (eq. 2), as config.json and validation.csv record it."""
+    scale = [float(x) for x in jax.device_get(state.temperature_scale)]
+    return [self.inner.config.temperature * x for x in scale]
 
   def tables(self, state: PopulationState):
     """(size, n_states, n_actions): every member's table."""

@@ -100,11 +100,17 @@ def td_errors(q, s, a, r, s_next, terminal, gamma: float, next_probs=None):
   return r + gamma * bootstrap - q[s, a]
 
 
-def behaviour_probs(cfg: QConfig, q_rows, episodes):
+def current_temperature(cfg: QConfig, episodes, temperature_scale=None):
+  """Eq. 2's T now: the annealed schedule, times each env's `temperature_scale` (n,) where a
+  population gives its members their own T; a scalar or (n, 1)."""
+  temperature = cfg.annealed(cfg.temperature, cfg.temperature_end, episodes)
+  return temperature if temperature_scale is None else temperature * temperature_scale[:, None]
+
+
+def behaviour_probs(cfg: QConfig, q_rows, episodes, temperature_scale=None):
   """pi(a|s) (n, n_actions) of the exploring agent (`act`): eq. 2 at the current T, mixed
   with the uniform choice of the epsilon floor."""
-  temperature = cfg.annealed(cfg.temperature, cfg.temperature_end, episodes)
-  p = boltzmann_probs(q_rows, temperature)
+  p = boltzmann_probs(q_rows, current_temperature(cfg, episodes, temperature_scale))
   return (1.0 - cfg.epsilon) * p + cfg.epsilon / q_rows.shape[-1]
 
 
@@ -133,12 +139,14 @@ def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
 
 
 def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
-          shard: distributed.Shard = distributed.Shard(), expected: bool = False):
+          shard: distributed.Shard = distributed.Shard(), expected: bool = False,
+          temperature_scale=None):
   """The table after one tick's transitions (each (n,) on this shard), eq. 1 batched
-  (`expected`: expected SARSA's target instead of the max).
+  (`expected`: expected SARSA's target instead of the max, at each env's T).
 
   `episodes`: completed episodes so far (drives the alpha schedule)."""
-  probs = behaviour_probs(cfg, q[s_next], episodes) if expected else None
+  probs = (behaviour_probs(cfg, q[s_next], episodes, temperature_scale) if expected
+           else None)
   delta = td_errors(q, s, a, r, s_next, terminal, cfg.gamma, probs)
   g = shard.gather
   alpha = cfg.annealed(cfg.alpha, cfg.alpha_end, episodes)
@@ -146,8 +154,9 @@ def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
 
 
 def act(cfg: QConfig, q, s, key, episodes, greedy: bool = False,
-        shard: distributed.Shard = distributed.Shard()):
-  """Each env's action (n,) int32 in state `s` (n,): eq. 2 (or the highest Q if `greedy`).
+        shard: distributed.Shard = distributed.Shard(), temperature_scale=None):
+  """Each env's action (n,) int32 in state `s` (n,): eq. 2 (or the highest Q if `greedy`),
+  each env's T scaled by `temperature_scale` (n,) if given.
 
   Noise is drawn for all envs and sliced to this block (see `distributed.Shard`)."""
   rows = q[s]
@@ -156,8 +165,8 @@ def act(cfg: QConfig, q, s, key, episodes, greedy: bool = False,
   n, n_actions = rows.shape
   n_all = shard.n_global(n)
   gumbel = shard.local(jax.random.gumbel(key, (n_all, n_actions)), n)
-  temperature = cfg.annealed(cfg.temperature, cfg.temperature_end, episodes)
-  actions = actions_from_noise(rows, temperature, gumbel)
+  actions = actions_from_noise(rows, current_temperature(cfg, episodes, temperature_scale),
+                               gumbel)
   if cfg.epsilon > 0:
     k_coin, k_any = jax.random.split(jax.random.fold_in(key, 1))
     coin = shard.local(jax.random.uniform(k_coin, (n_all,)), n)
@@ -180,13 +189,15 @@ class QLearning:
     return init(n_states, n_actions)
 
   def act(self, state: AgentState, obs, key, episodes, greedy: bool = False,
-          shard: distributed.Shard = distributed.Shard()):
-    return act(self.config, state.q, obs.index, key, episodes, greedy, shard)
+          shard: distributed.Shard = distributed.Shard(), temperature_scale=None):
+    return act(self.config, state.q, obs.index, key, episodes, greedy, shard,
+               temperature_scale)
 
   def learn(self, state: AgentState, s, a, tr, episodes,
-            shard: distributed.Shard = distributed.Shard()) -> AgentState:
+            shard: distributed.Shard = distributed.Shard(),
+            temperature_scale=None) -> AgentState:
     return AgentState(learn(self.config, state.q, s, a, tr.reward, tr.obs.index, tr.terminal,
-                            tr.learn, episodes, shard, self.expected))
+                            tr.learn, episodes, shard, self.expected, temperature_scale))
 
   def table(self, state: AgentState):
     return state.q
