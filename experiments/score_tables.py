@@ -53,15 +53,17 @@ def _lidar(args) -> bool:
 def main() -> None:
   p = cli.Parser(description=__doc__.split("\n\n")[0])
   p.add_argument("tables", nargs="+", type=Path, help="training output dirs or policy .npz")
-  p.add_argument("--heldout-stairs", type=_shared.positive_int, default=10,
+  p.add_argument("--heldout-stairs", type=cli.suite_stairs, default=10,
                  help="suite stairs per (family, direction) cell (default 10: 90 stairs)")
   p.add_argument("--heldout-families", nargs="+", choices=tuple(families.FAMILIES),
                  default=None, help="the suite's families (default: the six of the suite)")
   p.add_argument("--second", default="steep", choices=tuple(families.FAMILIES),
                  help="the second held-out set's family (default steep)")
-  p.add_argument("--second-stairs", type=cli.count, default=10,
+  p.add_argument("--second-stairs", type=cli.at_most(cli.SUITE_ROWS_KEPT_APART, "the suite's rows kept apart", 0),
+                 default=10,
                  help="its stairs per (family, direction) cell (default 10; 0: none)")
-  p.add_argument("--lidar-starts", type=cli.count, default=3,
+  p.add_argument("--lidar-starts", type=cli.at_most(cli.MAX_REPEATS, "climbs, each a rollout", 0),
+                 default=3,
                  help="LiDAR climbs per table (0: none)")
   p.add_argument("--out", type=Path, default=Path("experiments/out/score_tables"))
   a = p.parse_args()

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import _shared  # noqa: F401  (puts the repo on sys.path)
 
-from mjx_flipper import outdir
+from mjx_flipper import cli, heldout, outdir
 
 
 def _group(text: str) -> tuple[str, str]:
@@ -54,8 +54,10 @@ def spread(groups: dict[str, dict[str, dict]]) -> str:
   md = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
   for fam in fams:
     base = next(r for r in first["families"] if r["family"] == fam)
-    row = [fam, str(base["stairs"]), base["fixed45"], base["untrained"], base["single_pose"],
-           f"{base['family_pose']} ({base['pose']})", base["oracle"]]
+    c = heldout.cell
+    row = [fam, str(base["stairs"]), c(base["fixed45"]), c(base["untrained"]),
+           c(base["single_pose"]), f"{c(base['family_pose'])} ({base['pose']})",
+           c(base["oracle"])]
     for tables in groups.values():
       rates, below = [], 0
       for summ in tables.values():
@@ -75,7 +77,7 @@ def spread(groups: dict[str, dict[str, dict]]) -> str:
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p = cli.Parser(description=__doc__.splitlines()[0])
   p.add_argument("scores", type=Path, help="an experiments/score_tables.py --out dir")
   p.add_argument("--group", type=_group, action="append", required=True,
                  metavar="LABEL=TABLE_PREFIX", help="tables whose names start with the prefix")

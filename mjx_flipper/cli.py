@@ -15,6 +15,8 @@ class Parser(argparse.ArgumentParser):
 
   def __init__(self, *args, **kwargs):
     plugins.load()
+    # A flag is spelled out: an abbreviation could pick a flag the command refuses to take.
+    kwargs.setdefault("allow_abbrev", False)
     super().__init__(*args, **kwargs)
 
   def error(self, message):  # One clear line and exit 2, not the whole usage text.
@@ -66,6 +68,29 @@ def count(text: str) -> int:
 
 MAX_SEED = 2**31 - 1  # JAX's PRNGKey takes a 32-bit seed without x64.
 MAX_ENVS = 2**20  # A million worlds: beyond one GPU's memory (65,536 measured), a typo.
+
+
+def at_most(most: int, why: str, least: int = 1):
+  """argparse type: an integer in [least, most], `why` saying where the cap comes from."""
+  def parse(text: str) -> int:
+    v = positive_int(text) if least > 0 else count(text)
+    if v > most:
+      raise argparse.ArgumentTypeError(f"at most {most} ({why}), got {v}")
+    return v
+  return parse
+
+
+# Counts of C or MJX rollouts a command runs one after another: past these a command runs for
+# hours before its first line, which is a typo, not a study.
+MAX_STAIRS_PER_CELL = 1000
+MAX_REPEATS = 100
+# The held-out test suite's first rows per cell, which the validation stream skips: a larger
+# suite would share stairs with the stream that chose the table.
+SUITE_ROWS_KEPT_APART = 200
+suite_stairs = at_most(SUITE_ROWS_KEPT_APART, "the test suite's rows kept apart from the "
+                       "validation stream")
+stairs_per_cell = at_most(MAX_STAIRS_PER_CELL, "stairs per cell, each a rollout")
+repeats = at_most(MAX_REPEATS, "runs per cell, each a rollout")
 
 
 def seed(text: str) -> int:

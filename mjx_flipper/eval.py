@@ -54,14 +54,14 @@ def parser():
   p.add_argument("--envs", type=_csv_list(catalog.names() + ("heldout",)), default=None,
                  help=f"comma list of {', '.join(catalog.names())}, heldout (default: the "
                  "paper's three)")
-  p.add_argument("--heldout-stairs", type=positive_int, default=10,
+  p.add_argument("--heldout-stairs", type=cli.suite_stairs, default=10,
                  help="heldout: stairs per (family, direction) cell (a stream training never "
                  f"draws; {sum(len(FAMILIES[f].directions) for f in SUITE_FAMILIES)} cells)")
   p.add_argument("--heldout-families", type=_csv_list(tuple(FAMILIES)), default=SUITE_FAMILIES,
                  help=f"heldout: comma list of {', '.join(FAMILIES)} (default: "
                  f"{', '.join(SUITE_FAMILIES)}, the mix's)")
   p.add_argument("--heldout-seed", type=cli.seed, default=0)
-  p.add_argument("--tries", type=positive_int, default=3,
+  p.add_argument("--tries", type=cli.repeats, default=3,
                  help="heldout: Boltzmann tries per stair for best-of-K and the oracle")
   p.add_argument("--directions", type=_csv_list(("climb", "descend")), default=("climb", "descend"))
   p.add_argument("--policies", type=_csv_list(POLICIES), default=POLICIES,
@@ -69,7 +69,7 @@ def parser():
   p.add_argument("--boltzmann", action="store_true", help="sample eq. 2 instead of greedy")
   p.add_argument("--cloud", type=Path, default=None,
                  help="the lidar environment from this point cloud instead of the simulated scan")
-  p.add_argument("--seeds", type=positive_int, default=1,
+  p.add_argument("--seeds", type=cli.repeats, default=1,
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
   p.add_argument("--out", type=Path, default=Path("eval_out"))
   p.add_argument("--overwrite", action="store_true",

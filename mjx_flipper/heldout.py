@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import outdir, spec
+from mjx_flipper import cli, outdir, spec
 from terrains import families as families_lib
 
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
@@ -82,7 +82,7 @@ def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES,
   return rows
 
 
-TEST_ROWS_KEPT_APART = 200
+TEST_ROWS_KEPT_APART = cli.SUITE_ROWS_KEPT_APART
 
 
 def _cell_rows(family, direction, n, seed, stream, taken=frozenset()) -> list[Row]:
@@ -284,14 +284,15 @@ def best_pose(runs: list[dict]) -> tuple[str, int]:
   return POSES[i], counts[i]
 
 
-def _rate(runs, key) -> str:
-  return f"{sum(r[key] for r in runs) / len(runs):.2f}" if runs else "-"
+def _rate(runs, key) -> float | None:
+  return round(sum(r[key] for r in runs) / len(runs), 3) if runs else None
 
 
 def summary(runs: list[dict]) -> dict:
   """The suite's tables: {"cells": per family x direction x rise bin, "families": per
   family and all, "goals": the headline comparison, "smoothness": greedy vs the best single
-  pose on the stairs both pass}. Rates are shares of the stairs in the row."""
+  pose on the stairs both pass}. Rates are shares of the stairs in the row (numbers, to 3
+  places)."""
   single, _ = best_pose(runs)
   fams = list(dict.fromkeys(r["family"] for r in runs))
   fam_best = {f: best_pose([r for r in runs if r["family"] == f])[0] for f in fams}
@@ -389,10 +390,17 @@ def read_baselines(rows: list[Row], path: Path) -> list[dict] | None:
 
 
 def md_table(rows: list[dict]) -> str:
-  """A Markdown table of dict rows (columns: the first row's keys)."""
+  """A Markdown table of dict rows (columns: the first row's keys; rates to 2 places)."""
   cols = list(rows[0])
   md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-  return "\n".join(md + ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows])
+  return "\n".join(md + ["| " + " | ".join(cell(r[c]) for c in cols) + " |" for r in rows])
+
+
+def cell(value) -> str:
+  """A table cell: a rate to 2 places, a missing one as "-", anything else as it is."""
+  if value is None:
+    return "-"
+  return f"{value:.2f}" if isinstance(value, float) else str(value)
 
 
 def shortfalls(goals: dict) -> list[str]:

@@ -1,5 +1,6 @@
-"""Output directories a command owns: one process at a time (an advisory lock file), and
-files written into them whole or not at all (`atomic`)."""
+"""Output directories a command owns: one process at a time (an advisory lock on the
+directory itself, so no lock file is left behind), and files written into them whole or not at
+all (`atomic`)."""
 
 from __future__ import annotations
 
@@ -8,17 +9,18 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-LOCK = ".lock"
-
-
 def lock(out: Path, command: str) -> int:
-  """Holds OUT/.lock for this process's lifetime (the lock goes with the process, however it
-  ends); SystemExit with one line if `out` is not writable or another process holds it."""
+  """Holds a lock on the directory `out` for this process's lifetime (the lock goes with the
+  process, however it ends); SystemExit with one line if `out` is not writable or another
+  process holds it."""
   import fcntl
   try:
-    fd = os.open(Path(out) / LOCK, os.O_CREAT | os.O_RDWR, 0o644)
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
   except OSError as e:
-    raise SystemExit(f"error: output dir {out} is not writable ({e.strerror})") from None
+    raise SystemExit(f"error: output dir {out} is not usable ({e.strerror})") from None
+  if not os.access(out, os.W_OK):
+    os.close(fd)
+    raise SystemExit(f"error: output dir {out} is not writable (Permission denied)")
   try:
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
   except OSError:

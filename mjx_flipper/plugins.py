@@ -22,6 +22,9 @@ def load() -> None:
       continue
     try:
       importlib.import_module(name)
+    except SystemExit as e:  # A plug-in that exits (even with 0) must not end the command.
+      raise SystemExit(f"error: ${ENV}: {name!r} exited while imported (code {e.code!r})") \
+          from None
     except Exception as e:  # noqa: BLE001  Whatever the module raised, the user's line is one.
       raise SystemExit(f"error: ${ENV}: cannot import {name!r} ({type(e).__name__}: {e})") \
           from None

@@ -2,7 +2,8 @@
 
 `decode(cls, data)` rebuilds a (nested) config dataclass from JSON. Every field is checked
 against its default's type (a bool is not a number, a number is finite), a field with a
-positive default must stay positive (a time step, a mass, a friction), and a field that has
+positive default must stay positive (a time step, a mass, a friction) and within
+`SCALE_BAND` times of that default, and a field that has
 a command-line flag is checked by that flag's own argparse type and choices (`FIELD_CHECKS`),
 so `config.json` can hold nothing the flags would refuse. Errors name the field, one line.
 """
@@ -23,6 +24,7 @@ class SchemaError(ValueError):
 # (dataclass name, field) -> check(value) raising ValueError / ArgumentTypeError; filled by
 # `register` from the modules that own the fields (task, tabular, spec) and their flags.
 FIELD_CHECKS: dict[tuple[str, str], typing.Callable] = {}
+SCALE_BAND = 1000.0
 
 
 def register(cls_name: str, field: str, check) -> None:
@@ -40,7 +42,8 @@ def by_flag_type(arg_type):
   """A check from an argparse type: the saved value must pass as the flag's text would."""
   def check(v):
     try:
-      arg_type(str(v))
+      # A list is the text of a comma-separated flag (--member-temperatures 0.2,1).
+      arg_type(",".join(map(str, v)) if isinstance(v, list) else str(v))
     except (argparse.ArgumentTypeError, ValueError, TypeError) as e:
       raise ValueError(str(e)) from None
   return check
@@ -127,9 +130,15 @@ def decode(cls, data, where: str = ""):
       v = tuple(_scalar(x, elem, f"{at}[{k}]") for k, x in enumerate(v))
     else:
       v = _scalar(v, _kind(annotation, default), at)
-      if isinstance(default, (int, float)) and not isinstance(default, bool) and default > 0 \
-          and v <= 0:
-        raise SchemaError(f"{at}: must be more than 0, got {v}")
+      if isinstance(default, (int, float)) and not isinstance(default, bool) and default > 0:
+        if v <= 0:
+          raise SchemaError(f"{at}: must be more than 0, got {v}")
+        # A positive quantity (a mass, a length, a time step, a friction, a count) more than
+        # SCALE_BAND times away from the robot's or the method's own figure is a typo, not
+        # a robot: MuJoCo would step it into NaN or hang, and the run would look done.
+        if not default / SCALE_BAND <= v <= default * SCALE_BAND:
+          raise SchemaError(f"{at}: {v} is more than {SCALE_BAND:g} times from its default "
+                            f"{default}; not a physical value")
     check = FIELD_CHECKS.get((cls.__name__, name))
     if check is not None:
       try:

@@ -57,7 +57,7 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--heldout-every", type=cli.count, default=200, metavar="EPISODES",
                  help="log greedy success on stairs training never draws (the validation "
                  "stream, not the test suite) to heldout.csv each this many episodes (0: never)")
-  p.add_argument("--heldout-stairs", type=cli.positive_int, default=8,
+  p.add_argument("--heldout-stairs", type=cli.stairs_per_cell, default=8,
                  help="stairs per (family, direction) cell for that log")
   p.add_argument("--heldout-share", type=cli.share, default=0.25, metavar="F",
                  help="most of the wall clock those probes may take: a due probe waits until "
@@ -68,7 +68,7 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--member-temperatures", type=cli.temperatures, default=None, metavar="T,T,..",
                  help="--population: each member's Boltzmann T (eq. 2), K values (default: "
                  "every member at --temperature)")
-  p.add_argument("--validation-stairs", type=cli.positive_int, default=8,
+  p.add_argument("--validation-stairs", type=cli.stairs_per_cell, default=8,
                  help="--population: validation stairs per (family, direction) cell")
   p.add_argument("--validate-every", type=cli.count, default=2000, metavar="EPISODES",
                  help="--population: score the members each this many episodes to "
@@ -106,6 +106,9 @@ def main(argv=None) -> int:
   useless = [("transfer_rate", not args.init_from, "--transfer-rate needs --init-from"),
              ("process_id", not args.coordinator, "--process-id needs --coordinator and "
               "--num-processes")]
+  useless += [(flag, args.heldout_every == 0, f"--{flag.replace('_', '-')} needs "
+               "--heldout-every above 0 (0 switches the learning-curve probe off)")
+              for flag in ("heldout_stairs", "heldout_share")]
   useless += [(flag, args.population == 1 and not args.resume,
                f"--{flag.replace('_', '-')} needs --population 2 or more")
               for flag in ("validation_stairs", "validate_every", "validation_stream",
@@ -219,12 +222,18 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
       args.steps = config.get("steps")
     if "checkpoint_every" not in explicit:
       args.checkpoint_every = config.get("checkpoint_every") or args.checkpoint_every
+    for flag, value in training_run.probe_options(config).items():
+      if flag not in explicit:  # The learning curve goes on as the run logged it.
+        setattr(args, flag, value)
     args.backend, args.state_spec = config["backend"], config.get("state_spec", "(from checkpoint)")
   else:
     backend_name = pick_backend(args.backend)
     if backend_name == "cpu" and "physics_impl" in explicit and args.physics_impl != "auto":
       raise SystemExit(f"error: --physics-impl {args.physics_impl} is for the mjx backend; this "
                        "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
+    if backend_name == "cpu" and "devices" in explicit:
+      raise SystemExit("error: --devices shards the mjx backend's worlds; this run uses cpu "
+                       "(MuJoCo C, --threads sets its processes): drop it or pass --backend mjx")
     options = _options(args)
     config = training_run.new_config(
         terrain=args.terrain, schedule=args.schedule, state_spec=args.state_spec,

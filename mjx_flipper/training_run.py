@@ -117,6 +117,8 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       physics_impl=pick_impl(backend_name, physics_impl), devices=devices,
       num_processes=num_processes, state_spec=state_spec, episodes=options.episodes,
       steps=options.steps, checkpoint_every=options.checkpoint_every, threads=options.threads,
+      heldout_every=options.heldout_every, heldout_stairs=options.heldout_stairs,
+      heldout_share=options.heldout_share,
       init_from=str(Path(init_from).resolve()) if init_from else None,
       transfer_rate=transfer_rate if init_from else None, population=population,
       **({"validation_stairs": validation_stairs, "validate_every": validate_every,
@@ -165,7 +167,7 @@ def start(out: Path | None, config: dict, options: Options = Options(),
     out.mkdir(parents=True, exist_ok=True)
   lock = outdir.lock(out, "train") if primary else None
   try:
-    if primary and any(p.name != ".lock" for p in out.iterdir()):
+    if primary and any(out.iterdir()):
       raise SystemExit(f"error: another run started in {out} at the same time")
     return _record(out, config, cfg, backend, options, primary, False, q_source)
   except BaseException:
@@ -177,6 +179,15 @@ def start(out: Path | None, config: dict, options: Options = Options(),
       os.close(lock)
 
 
+PROBE_OPTIONS = ("heldout_every", "heldout_stairs", "heldout_share")
+
+
+def probe_options(saved: dict) -> dict:
+  """The learning-curve probe's settings a run was started with (config.json; absent in runs
+  from before they were saved: the defaults), so that a resume logs what the run would."""
+  return {k: saved[k] for k in PROBE_OPTIONS if saved.get(k) is not None}
+
+
 def resume(out: Path, options: Options | None = None, saved: dict | None = None) -> Summary:
   """Continues the run in `out` exactly where its last checkpoint left off (bit for bit), to
   `options` (default: where it was going, from its config.json); `saved`: its config as
@@ -185,7 +196,7 @@ def resume(out: Path, options: Options | None = None, saved: dict | None = None)
   if options is None:
     options = Options(episodes=saved.get("episodes") or 1000, steps=saved.get("steps"),
                       checkpoint_every=saved.get("checkpoint_every") or 200,
-                      threads=saved.get("threads"))
+                      threads=saved.get("threads"), **probe_options(saved))
   cfg, agent = checkpoint.env_config_from(saved), checkpoint.agent_from(saved)
   backend = _backend(saved, cfg, agent, options)
   lock = outdir.lock(out, "train")

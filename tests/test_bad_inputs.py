@@ -567,7 +567,7 @@ def test_a_full_disk_keeps_an_earlier_eval_result_whole(tmp_path, run_dir):
                             "single-step", "--directions", "climb", "--policies", "fixed",
                             "--out", str(out), "--overwrite")
   _refused(res, "could not write", str(out / "table2.md"), "File too large", "--overwrite")
-  assert {k: v for k, v in _snapshot(out).items() if k != ".lock"} == before
+  assert _snapshot(out) == before
 
 
 def test_a_full_disk_keeps_results_md_whole(tmp_path):

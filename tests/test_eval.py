@@ -118,7 +118,7 @@ def test_two_evals_into_one_out_dir_are_refused(tmp_path, run_main):
   finally:
     os.close(fd)
   assert rc == 2 and "another eval process" in err, err
-  assert sorted(p.name for p in out.iterdir()) == [".lock"]
+  assert sorted(p.name for p in out.iterdir()) == []
 
 
 def test_a_directory_where_a_result_goes_is_refused_before_the_runs(tmp_path, run_main):

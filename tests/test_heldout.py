@@ -61,12 +61,12 @@ def test_summary_names_the_best_single_pose_and_each_familys_own():
                                            family_pose_passes=2)
   assert g["per_family"]["steps"]["family_pose"] == "40/0"
   fam = {r["family"]: r for r in s["families"]}
-  assert fam["random"]["single_pose"] == "0.50" and fam["random"]["family_pose"] == "1.00"
-  assert fam["all"]["stairs"] == 5 and fam["all"]["greedy"] == "0.80"
+  assert fam["random"]["single_pose"] == 0.5 and fam["random"]["family_pose"] == 1.0
+  assert fam["all"]["stairs"] == 5 and fam["all"]["greedy"] == 0.8
   cells = {(r["family"], r["direction"], r["rise"]): r for r in s["cells"]}
-  assert cells[("steps", "climb", "0.30-0.40")]["oracle"] == "1.00"
-  assert cells[("steps", "climb", "0.30-0.40")]["single_pose"] == "0.00"
-  assert cells[("steps", "climb", "0.40-0.50")]["oracle"] == "0.00"
+  assert cells[("steps", "climb", "0.30-0.40")]["oracle"] == 1.0
+  assert cells[("steps", "climb", "0.30-0.40")]["single_pose"] == 0.0
+  assert cells[("steps", "climb", "0.40-0.50")]["oracle"] == 0.0
   # The ride: the stairs both greedy and 40/0 pass (the first and the last), E of 40/0 = 10.
   assert s["smoothness"] == dict(stairs=2, pose="40/0", greedy_E=5.0, pose_E=10.0,
                                  greedy_V=0.5, pose_V=1.0)
@@ -116,6 +116,9 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   assert res.returncode == 0, res.stderr[-1500:]
   summ = json.loads((tmp_path / "e" / "heldout.json").read_text())
   assert summ["goals"]["stairs"] == 3 and "best single fixed pose" in res.stdout
+  # Rates are stored as numbers, not as the Markdown's text.
+  assert all(isinstance(r[c], float) for r in summ["families"] + summ["cells"]
+             for c in ("fixed45", "greedy", "oracle"))
   assert f"wrote {tmp_path / 'e'}/heldout.md" in res.stdout  # Says where it wrote.
   runs = heldout.read_runs(tmp_path / "e" / "heldout_runs.csv")
   rows = heldout.stairs(1, names=("steps", "kerbs"))

@@ -75,6 +75,12 @@ def _refused(run_main, run, *words):
     (("env", "learn"), "yes", "env.learn"), (("agent", "config", "wobble"), 1, "agent.config.wobble"),
     # One penalty for three edges: JAX would clamp the index and drop every pitch penalty.
     (("env", "reward", "pitch_change_penalties"), [0.0], "pitch_change_penalties"),
+    # Finite but not a robot: MuJoCo would step these into NaN (friction), a hang (the time
+    # steps) or an episode that never ends.
+    (("env", "world", "robot", "friction"), 1e300, "not a physical value"),
+    (("env", "world", "robot", "timestep"), 1e-300, "not a physical value"),
+    (("env", "control_dt"), 1e-12, "not a physical value"),
+    (("env", "episode_time"), 1e300, "not a physical value"),
 ])
 def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
   _edit(copy, path, value)

@@ -102,6 +102,11 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     (["--seed", "100000000000000000000000"], "seed must be"),
     (["--num-envs", "100000000"], "at most"),
     (["--coordinator", "not a host", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+    # Flags that would do nothing, and counts no machine finishes.
+    (["--heldout-every", "0", "--heldout-stairs", "3"], "needs --heldout-every above 0"),
+    (["--backend", "cpu", "--devices", "2", "--out", "{tmp}/r"], "--devices shards"),
+    (["--back", "cpu"], "unrecognized arguments"),  # No abbreviations.
+    (["--heldout-stairs", "3000000"], "at most 1000"),
 ])
 def test_bad_flags_give_one_line_and_exit_2(args, message, tmp_path, run_main):
   from mjx_flipper import train
@@ -113,6 +118,23 @@ def test_bad_flags_give_one_line_and_exit_2(args, message, tmp_path, run_main):
   assert len(lines) == 1 and message in lines[0], err
   assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "empty-dir"]  # Nothing made.
   assert list((tmp_path / "empty-dir").iterdir()) == []
+
+
+def test_a_plain_resume_keeps_the_learning_curves_settings(tmp_path, run_main):
+  from mjx_flipper import train
+  out = tmp_path / "run"
+  common = ("--backend", "cpu", "--state-spec", "tiny", "--terrain", "steps", "--num-envs", "2",
+            "--no-progress")
+  rc, _, err = run_main(train.main, *common, "--episodes", "2", "--heldout-every", "2",
+                        "--heldout-stairs", "1", "--heldout-share", "1", "--out", out)
+  assert rc == 0, err
+  rc, _, err = run_main(train.main, "--resume", out, "--episodes", "4", "--no-progress")
+  assert rc == 0, err
+  rows = (out / "heldout.csv").read_text().splitlines()[1:]
+  # Every 2 episodes on 1 stair per cell, as started (the defaults are 200 and 8): a row
+  # from each call.
+  assert len(rows) == 2, rows
+  assert {r.split(",")[2] for r in rows} == {"1"}
 
 
 @pytest.mark.slow

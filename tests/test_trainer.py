@@ -53,7 +53,7 @@ def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
   first = training_run.start(out, config, options)
   assert first.out == out and not first.interrupted
   assert sorted(p.name for p in out.iterdir()) == [
-      ".lock", "checkpoints", "config.json", "episodes.csv", "learning_curve.png"]
+      "checkpoints", "config.json", "episodes.csv", "learning_curve.png"]
   saved = checkpoint.read_config(out)
   assert saved["agent"]["config"]["epsilon"] == 0.1 and saved["num_envs"] == 2
   assert checkpoint.latest_step(out) == 20
