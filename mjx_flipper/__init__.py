@@ -20,3 +20,19 @@ __version__ = "0.1.0"
 # Named here, where every module (and the import-light CLIs) can read them without MuJoCo.
 DRIVE_SPEED = 0.3  # m/s: the operator's "go forward", in training, evaluation and drive.
 FIXED_BASELINE_DEG = 45.0  # The paper's baseline holds both flipper pairs here.
+
+
+def register_gym_env() -> None:
+  """Registers `FlipperStairs-v0` with Gymnasium (`mjx_flipper.gym`), once; done at import, so
+  `import mjx_flipper` is enough for `gymnasium.make`. The env's module (MuJoCo, JAX) loads
+  only when an env is made."""
+  try:
+    import gymnasium
+  except ImportError:  # Gymnasium is a dependency; a trimmed install still imports.
+    return
+  if "FlipperStairs-v0" not in gymnasium.registry:
+    gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",
+                       max_episode_steps=None)
+
+
+register_gym_env()

@@ -1,7 +1,7 @@
 """`FlipperStairs-v0`: the paper's MDP as a Gymnasium environment on C MuJoCo.
 
   import gymnasium as gym
-  import mjx_flipper.gym  # registers FlipperStairs-v0
+  import mjx_flipper  # registers FlipperStairs-v0
   env = gym.make("FlipperStairs-v0", render_mode="rgb_array")
   obs, info = env.reset(seed=0)
   obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -24,6 +24,7 @@ A learned table runs on it as a policy of the observation (a run directory or an
 from __future__ import annotations
 
 import dataclasses
+import weakref
 
 import gymnasium
 import jax.numpy as jnp
@@ -31,7 +32,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mjx_flipper import gl, measure, randomize, sim, spec, task, world
+from mjx_flipper import gl, measure, plugins, randomize, sim, spec, task, world
 from terrains import families
 from terrains import stairs as stairs_lib
 
@@ -46,6 +47,7 @@ class FlipperStairsEnv(gymnasium.Env):
 
   def __init__(self, cfg: task.EnvConfig = task.EnvConfig(), render_mode=None,
                terrain: str = "random", policy: str | None = None):
+    plugins.load()  # Plug-in terrains and agents, as every command loads them.
     self.policy = None if policy is None else TablePolicy(policy)
     if self.policy is not None:
       cfg = dataclasses.replace(cfg, state=self.policy.state_spec)
@@ -145,12 +147,15 @@ class FlipperStairsEnv(gymnasium.Env):
       except Exception as e:  # GL load errors come in many types.
         raise gl.RenderError(f"cannot render offscreen ({type(e).__name__}: {e}); "
                              f"{gl.HINT}") from None
+      # Closed at interpreter exit if the user never calls `close`: after the GL library's
+      # module is torn down, the renderer's own __del__ prints tracebacks.
+      self._close_at_exit = weakref.finalize(self, self._renderer.close)
     self._renderer.update_scene(self._sim.data, camera="side")
     return self._renderer.render()
 
   def close(self):
     if self._renderer is not None:
-      self._renderer.close()
+      self._close_at_exit()  # Closes it, once.
       self._renderer = None
 
 
@@ -174,6 +179,3 @@ class TablePolicy:
       raise ValueError(f"state {state} is outside the table's {self.q.shape[0]:,} states")
     return agents.pick_action(self.q[state], self.greedy, self.rng)
 
-
-gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",
-                   max_episode_steps=None)

@@ -116,6 +116,20 @@ def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
                        env={**os.environ, "MJX_FLIPPER_PLUGINS": ""})
   assert bad.returncode != 0 and "Traceback" not in bad.stderr
   assert "agent.name" in bad.stderr or "toy-kerbs" in bad.stderr, bad.stderr
+  # The Gym env knows the plug-in's family and mix, as train does; `import mjx_flipper` is
+  # enough to make it.
+  gym = subprocess.run([sys.executable, "-c", (
+      "import gymnasium, mjx_flipper\n"
+      "for t in ('toy-kerbs', 'toy-mix'):\n"
+      "  env = gymnasium.make('FlipperStairs-v0', terrain=t); env.reset(seed=0); env.close()\n"
+      "print('ok')")], capture_output=True, text=True, timeout=300, env=env)
+  assert gym.returncode == 0 and gym.stdout.strip() == "ok", gym.stderr[-800:]
+  (tmp_path / "exits_plugin.py").write_text("import sys\nsys.exit(0)\n")
+  exits = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--episodes", "1",
+                          "--out", str(tmp_path / "never")], capture_output=True, text=True,
+                         timeout=300, env={**env, "MJX_FLIPPER_PLUGINS": "exits_plugin"})
+  assert exits.returncode != 0 and "exited while imported" in exits.stderr, exits.stderr
+  assert not (tmp_path / "never").exists()
   missing = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--episodes", "1"],
                            capture_output=True, text=True, timeout=300,
                            env={**os.environ, "MJX_FLIPPER_PLUGINS": "no_such_plugin_here"})
