@@ -223,7 +223,7 @@ def read_config(run_dir: Path) -> dict:
     raise CheckpointError(f"{run_dir}: no config.json; not a training output directory")
   try:
     config = json.loads(path.read_text())
-  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+  except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
     raise CheckpointError(f"{path}: corrupt config ({type(e).__name__})") from None
   except OSError as e:
     raise CheckpointError(f"{path}: unreadable ({e.strerror})") from None
@@ -501,7 +501,7 @@ def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
       states, rows = np.asarray(z["states"]), np.asarray(z["rows"], np.float32)
   except schema.SchemaError as e:
     raise CheckpointError(f"{path}: bad field {e}") from None
-  except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError,
+  except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError, RecursionError,
           zipfile.BadZipFile) as e:
     raise CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
   if not isinstance(robot_cfg, dict):

@@ -43,9 +43,17 @@ def by_flag_type(arg_type):
   def check(v):
     try:
       # A list is the text of a comma-separated flag (--member-temperatures 0.2,1).
-      arg_type(",".join(map(str, v)) if isinstance(v, list) else str(v))
+      parsed = arg_type(",".join(map(str, v)) if isinstance(v, list) else str(v))
     except (argparse.ArgumentTypeError, ValueError, TypeError) as e:
       raise ValueError(str(e)) from None
+    # The flag's text "8" is a count; the saved "8" is a string, which the code would compare
+    # with numbers. JSON keeps the kind: an int where the flag makes one (a float may hold an
+    # int), a list where it makes a list.
+    if isinstance(parsed, (bool, int, float, list)) and not (
+        type(v) is type(parsed) or (type(parsed) is float and type(v) is int)):
+      kind = {"int": "an integer", "float": "a number", "bool": "true or false",
+              "list": "a list"}[type(parsed).__name__]
+      raise ValueError(f"expected {kind}, got {v!r}")
   return check
 
 

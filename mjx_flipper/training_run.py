@@ -141,6 +141,22 @@ def read(out: Path) -> dict:
     raise SystemExit(f"error: {out / 'config.json'}: bad field num_envs: {num_envs!r}")
   if backend not in ("mjx", "cpu"):
     raise SystemExit(f"error: {out / 'config.json'}: bad field backend: {backend!r}")
+  # Fields that must agree with each other as `new_config` wrote them: the backend and its
+  # physics, the processes, the state spec's name and its bins.
+  impl, bad = saved.get("physics_impl"), None
+  if backend == "mjx" and impl not in ("jax", "warp"):
+    bad = f"physics_impl {impl!r}: an mjx run has jax or warp"
+  elif backend == "cpu" and impl is not None:
+    bad = f"physics_impl {impl!r}: a cpu run has none (MuJoCo C)"
+  elif saved.get("num_processes") not in (None, jax.process_count()):
+    bad = (f"num_processes {saved.get('num_processes')!r}: this is {jax.process_count()} "
+           "process(es); pass --num-processes as the run did")
+  label = saved.get("state_spec")
+  if bad is None and label in spec_lib.PRESETS:
+    if spec_lib.PRESETS[label] != checkpoint.env_config_from(saved).state:
+      bad = f"state_spec {label!r}: env.state holds another state spec"
+  if bad:
+    raise SystemExit(f"error: {out / 'config.json'}: bad field {bad}")
   return saved
 
 

@@ -81,10 +81,22 @@ def _refused(run_main, run, *words):
     (("env", "world", "robot", "timestep"), 1e-300, "not a physical value"),
     (("env", "control_dt"), 1e-12, "not a physical value"),
     (("env", "episode_time"), 1e300, "not a physical value"),
+    # Numbers written as strings: the flag would read "8", the code compares it with numbers.
+    (("steps",), "8", "expected an integer"), (("checkpoint_every",), "5", "expected an integer"),
+    # Fields that contradict each other.
+    (("backend",), "mjx", "an mjx run has jax or warp"),
+    (("physics_impl",), "jax", "a cpu run has none"),
+    (("num_processes",), 2, "num_processes"),
+    (("state_spec",), "paper", "another state spec"),
 ])
 def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
   _edit(copy, path, value)
   _refused(run_main, copy, "config.json", field)
+
+
+def test_a_config_nested_past_pythons_stack_is_one_line(copy, run_main):
+  (copy / "config.json").write_text('{"env": ' + '{"a": ' * 100_000 + "1" + "}" * 100_001)
+  _refused(run_main, copy, "config.json", "corrupt config")
 
 
 def test_another_runs_checkpoints_are_refused(copy, tmp_path, run_main):
