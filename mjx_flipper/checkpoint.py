@@ -183,11 +183,28 @@ def _from_tree(tree: dict, template):
 
 
 def _agent_template(run_dir: Path):
-  """The structure of the agent state a run's config.json says it trained."""
+  """The structure of the agent state a run's config.json says it trained, and its run id."""
   config = read_config(run_dir)
   cfg, agent = env_config_from(config), agent_from(config)
   return jax.eval_shape(lambda: agent.init(jax.random.PRNGKey(0), cfg.state.n_states,
-                                           spec.N_ACTIONS))
+                                           spec.N_ACTIONS)), config.get("run_id")
+
+
+def _not_this_runs(mgr, run_dir: Path, k: int, train, run_id: str | None) -> str | None:
+  """Why checkpoint `k` is not one this run saved as `k`, or None: a link to elsewhere, a
+  renamed step (its tick is not its name), another run's (its run id)."""
+  if (Path(run_dir) / "checkpoints" / str(k)).is_symlink():
+    return f"checkpoint {k} is a link, not a checkpoint this run saved"
+  tick = int(train.counters.ticks)
+  if tick != k:
+    return f"checkpoint {k} holds tick {tick} (renamed or copied)"
+  try:
+    theirs = (mgr.metadata(k).custom_metadata or {}).get("run_id")
+  except Exception:  # noqa: BLE001  No step metadata (an older checkpoint): no id to compare.
+    theirs = None
+  if run_id and theirs and theirs != run_id:
+    return f"checkpoint {k} is another run's (run id {theirs}, config.json's {run_id})"
+  return None
 
 
 @contextlib.contextmanager
@@ -238,7 +255,10 @@ def read_config(run_dir: Path) -> dict:
   return config
 
 
-def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
+def save(mgr: ocp.CheckpointManager, step: int, train, env, physics,
+         run_id: str | None = None) -> None:
+  """Writes checkpoint `step` (the run's tick) of the run `run_id` (config.json's; its
+  checkpoints carry it, so another run's copied in are told apart)."""
   # Orbax refuses zero-size arrays (e.g. MJX's empty `act`); a backend restores those itself.
   physics = {k: v for k, v in physics.items() if np.size(v)}
   # Host arrays, so that any machine can restore (and resume or evaluate) the checkpoint. With
@@ -247,7 +267,8 @@ def save(mgr: ocp.CheckpointManager, step: int, train, env, physics) -> None:
   _drop_the_noise_of_failed_saves()
   try:
     with _orbax_quiet():  # A failed write logs orbax's traceback from its thread; we raise.
-      mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
+      mgr.save(step, args=ocp.args.StandardSave(tree), force=True,
+               custom_metadata={"run_id": run_id} if run_id else None)
       mgr.wait_until_finished()
   except Exception as e:
     code = _write_errno(e)
@@ -336,7 +357,7 @@ def restore(run_dir: Path, step: int | None = None, set_aside_damaged: bool = Fa
 
 
 def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
-  template = _agent_template(run_dir)
+  template, run_id = _agent_template(run_dir)
   mgr = manager(run_dir)
   try:
     # Orbax keeps the newest two: a damaged newest one falls back to the intact older one.
@@ -353,6 +374,10 @@ def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
       except Exception as e:  # noqa: BLE001  Orbax raises many types for a damaged directory.
         errors.append(f"checkpoint {k} is unreadable ({type(e).__name__})")
       else:
+        foreign = _not_this_runs(mgr, run_dir, k, train, run_id)
+        if foreign:
+          errors.append(foreign)
+          continue
         if errors:
           moved = _set_aside(run_dir, [b for b in steps if b > k]) if set_aside_damaged else ""
           print(f"warning: {run_dir}: {errors[0]}; using checkpoint {k}{moved}", file=sys.stderr)

@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import time
+import uuid
 from pathlib import Path
 from typing import NamedTuple
 
@@ -112,8 +113,11 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
   except ValueError as e:
     raise SystemExit(f"error: {e}") from None
   backend_name = pick_backend(backend)
+  # The id its checkpoints carry, so that another run's copied in are refused. Several hosts
+  # would each draw their own; their checkpoints go without one.
+  run_id = uuid.uuid4().hex if jax.process_count() == 1 else None
   return checkpoint.config_dict(
-      cfg, agent, preset, backend=backend_name, num_envs=num_envs, seed=seed,
+      cfg, agent, preset, run_id=run_id, backend=backend_name, num_envs=num_envs, seed=seed,
       physics_impl=pick_impl(backend_name, physics_impl), devices=devices,
       num_processes=num_processes, state_spec=state_spec, episodes=options.episodes,
       steps=options.steps, checkpoint_every=options.checkpoint_every, threads=options.threads,
@@ -395,7 +399,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
       state["next_validation"] = after(progress.episodes, config.get("validate_every") or 10**12)
     if progress.episodes >= state["next_ckpt"]:
       checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
-                      backend.physics_state(carry))
+                      backend.physics_state(carry), config.get("run_id"))
       state["next_ckpt"] = after(progress.episodes, o.checkpoint_every)
     return carry
 
@@ -409,7 +413,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     print("saving the last checkpoint and learning_curve.png ...", flush=True)
   if mgr.latest_step() != int(carry.train.counters.ticks):  # The last chunk may have saved it.
     checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,
-                    backend.physics_state(carry))
+                    backend.physics_state(carry), config.get("run_id"))
   mgr.close()
   if primary and not stop.requested:
     runs.plot_learning_curve(csv_path, out / "learning_curve.png",

@@ -104,7 +104,31 @@ def test_another_runs_checkpoints_are_refused(copy, tmp_path, run_main):
   assert train.main([*TRAIN, "--num-envs", "3", "--out", str(other)]) == 0
   shutil.rmtree(copy / "checkpoints")
   shutil.copytree(other / "checkpoints", copy / "checkpoints")
-  _refused(run_main, copy, "config.json", "num_envs 2", "3 envs")
+  _refused(run_main, copy, "another run's")
+
+
+def test_another_runs_checkpoints_of_the_same_shape_are_refused(copy, tmp_path, run_main):
+  other = tmp_path / "other"  # The same command: only the run id tells them apart.
+  assert train.main([*TRAIN, "--out", str(other)]) == 0
+  shutil.rmtree(copy / "checkpoints")
+  shutil.copytree(other / "checkpoints", copy / "checkpoints")
+  _refused(run_main, copy, "another run's")
+
+
+def test_a_renamed_or_linked_checkpoint_is_not_read_as_its_name(copy, tmp_path, run_main):
+  from mjx_flipper import export
+  (newest,) = (copy / "checkpoints").iterdir()  # The short run saved one.
+  newest.rename(newest.with_name("99999999"))
+  rc, _, err = run_main(export.main, "--checkpoint", copy / "checkpoints" / "99999999",
+                        "--out", tmp_path / "p.npz")
+  assert rc == 2 and "holds tick" in err and not (tmp_path / "p.npz").exists()
+  # A link to another run's checkpoint is never trained on, and stays.
+  other = tmp_path / "other"
+  assert train.main([*TRAIN, "--out", str(other)]) == 0
+  shutil.rmtree(copy / "checkpoints" / "99999999")
+  newest.symlink_to(other / "checkpoints" / newest.name)
+  _refused(run_main, copy, "is a link")
+  assert newest.is_symlink()
 
 
 @pytest.mark.parametrize("name", ["episodes.csv", "heldout.csv"])
