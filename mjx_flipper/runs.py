@@ -81,6 +81,9 @@ def truncate_csv(path: Path, n_rows: int) -> None:
   lines = path.read_text().splitlines(keepends=True) if path.exists() else []
   if not lines:
     lines = [",".join(CSV_FIELDS) + "\n"]
+  if len(lines) - 1 < n_rows:  # Rows are written before the checkpoint that counts them.
+    raise SystemExit(f"error: {path} holds {len(lines) - 1} episodes, the checkpoint "
+                     f"{n_rows}: the log was cut or replaced; put the whole log back to resume")
   outdir.write_atomic(path, "".join(lines[: n_rows + 1]))  # A full disk keeps the whole log.
 
 

@@ -142,6 +142,19 @@ def test_damaged_logs_are_refused_before_any_training(copy, run_main, name, dama
   _refused(run_main, copy, name)
 
 
+@pytest.mark.parametrize("keep", [1, 0])  # The header and one row; an empty file.
+def test_a_cut_episodes_log_is_refused(tmp_path, run_main, keep):
+  run = tmp_path / "run"
+  assert train.main(["--backend", "cpu", "--num-envs", "2", "--episodes", "3", "--state-spec",
+                     "tiny", "--terrain", "steps", "--heldout-every", "0", "--no-progress",
+                     "--out", str(run)]) == 0
+  log = run / "episodes.csv"
+  lines = log.read_text().splitlines(keepends=True)
+  assert len(lines) > 2  # The run logged its episodes.
+  log.write_text("".join(lines[:keep + 1]) if keep else "")
+  _refused(run_main, run, "episodes.csv", "was cut")
+
+
 def test_checkpoints_that_is_a_file_is_refused(copy, run_main):
   shutil.rmtree(copy / "checkpoints")
   (copy / "checkpoints").write_text("not a dir")
