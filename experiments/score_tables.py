@@ -24,25 +24,39 @@ import _shared  # noqa: F401  (puts the repo on sys.path)
 from mjx_flipper import checkpoint, cli, eval as eval_lib, heldout, outdir
 from terrains import families
 
+# Beside a table's stored runs: the digest of the table they are of (a name is not enough: a
+# second table of the same name would be given the first one's scores).
+TABLE_DIGEST = "table.sha256"
 FIELDS = ("table", "heldout_stairs", "heldout_greedy", "best_single_pose", "oracle",
           "second_set", "second_greedy", "second_best_pose", "lidar_climbs")
 
 
 def _suite(rows, out: Path, stem: str, table_dir: Path, table) -> list[dict]:
-  """The suite's runs of `table`: stored ones when they are of these rows, else scored now."""
+  """The suite's runs of `table`: stored ones when they are of these rows and this table (its
+  digest, `TABLE_DIGEST` beside them), else scored now."""
   base_file = out / f"{stem}_baselines.csv"
   base = heldout.read_baselines(rows, base_file)
   if base is None:
     base = heldout.baselines(rows)
     heldout.write_baselines(rows, base, base_file)
-  done = table_dir / stem / "heldout_runs.csv"
-  if done.is_file():
+  done, digest = table_dir / stem / "heldout_runs.csv", table_dir / stem / TABLE_DIGEST
+  same_table = digest.is_file() and digest.read_text().strip() == _digest(table)
+  if done.is_file() and same_table:
     runs = heldout.read_runs(done)
     if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows:
       return runs
   runs = heldout.evaluate(table, rows, tries=3, base=base)
+  digest.unlink(missing_ok=True)  # The runs and their table's digest are replaced together.
   heldout.write(runs, table_dir / stem)
+  outdir.write_atomic(digest, _digest(table) + "\n")
   return runs
+
+
+def _digest(table) -> str:
+  """The digest of a (SparseTable, state spec): its rows and the spec that indexes them."""
+  import hashlib
+  q, st = table
+  return hashlib.sha256((q.digest() + repr(st)).encode()).hexdigest()
 
 
 def _lidar(args) -> bool:
@@ -107,7 +121,7 @@ def main() -> None:
     print("  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
     rows.append(row)
   fields = list(FIELDS) + sorted({k for r in rows for k in r} - set(FIELDS))
-  with (a.out / "summary.tsv").open("w", newline="") as f:
+  with outdir.atomic(a.out / "summary.tsv") as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fields, delimiter="\t", restval="")
     w.writeheader()
     w.writerows(rows)

@@ -498,6 +498,14 @@ class SparseTable:
       raise IndexError(f"state {int(s)} is outside the table's {self.shape[0]:,} states")
     return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
 
+  def digest(self) -> str:
+    """A hash of what the table does: its shape and its stored rows (SHA-256, hex)."""
+    import hashlib
+    h = hashlib.sha256(repr(self.shape).encode())
+    for s in sorted(self.rows):
+      h.update(np.int64(s).tobytes() + np.asarray(self.rows[s], np.float32).tobytes())
+    return h.hexdigest()
+
   @classmethod
   def of(cls, q) -> "SparseTable":
     """`q` (n_states, 25) with its visited rows kept: what a worker or a list of tables needs

@@ -107,6 +107,11 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
   # Again: every table and both sets' baselines are reused; nothing is scored anew.
   res = _run("score_tables.py", *args)
   assert "policies" not in res.stdout and "runs of the table" not in res.stdout
+  # Another table of the same name is scored anew, not given the first one's scores.
+  checkpoint.save_table(tmp_path / "b" / "untrained", q, task.EnvConfig(state=spec.TINY))
+  res = _run("score_tables.py", str(tmp_path / "b" / "untrained"), *args[2:])
+  for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
+    assert r["greedy"] == r["40/0"]
   # A table that is not one: one line, exit 2, and --out untouched.
   before = sorted(p.name for p in out.rglob("*"))
   res = subprocess.run([sys.executable, str(ROOT / "experiments" / "score_tables.py"),
