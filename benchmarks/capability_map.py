@@ -73,7 +73,7 @@ def heat_map(rows: list[dict], rises, path: Path) -> None:
 
 def main(argv=None) -> int:
   p = cli.Parser(prog="capability_map.py", description=__doc__.splitlines()[0])
-  p.add_argument("--out", type=Path, default=Path("benchmarks/out/capability"))
+  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out/capability"))
   p.add_argument("--results", type=Path, default=None, help="append the map to this .md")
   p.add_argument("--offsets", action="store_true", help="also start +-5 cm and yawed +-3 deg")
   p.add_argument("--processes", type=cli.positive_int, default=None)

@@ -39,7 +39,7 @@ def main() -> None:
   p = cli.Parser()
   p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[4096, 16384])
   p.add_argument("--specs", nargs="+", default=["tiny", "paper"], choices=tuple(spec.PRESETS))
-  p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.

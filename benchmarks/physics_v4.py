@@ -223,7 +223,7 @@ def building_map(robot_name: str, poses, variants, processes: int = 2):
 def main(argv=None) -> int:
   p = cli.Parser(prog="physics_v4.py", description=__doc__.splitlines()[0])
   p.add_argument("--robot", choices=sorted(ROBOTS), default="v4", help="physics v3 or v4")
-  p.add_argument("--out", type=Path, default=Path("benchmarks/out/physics_v4"))
+  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out/physics_v4"))
   p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
                  help="variants of the fine map (default all)")
   p.add_argument("--processes", type=cli.positive_int, default=2)

@@ -132,7 +132,7 @@ def main() -> None:
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--robot", nargs="+", choices=sorted(ROBOTS), default=["v4"],
                  help="physics versions to time, one after another (default the robot, v4)")
-  p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.

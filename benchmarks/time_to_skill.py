@@ -59,7 +59,7 @@ def main() -> None:
   p.add_argument("--budget-s", type=common.positive_float, default=240.0, help="training wall-clock budget")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--physics-impl", default=None, choices=cli.PHYSICS_IMPLS[1:])
-  p.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   p.add_argument("--climbable-cache", type=Path, default=None, metavar="FILE.npy",
                  help="keep the climbable subset here for the next run on the same suite "

@@ -74,7 +74,7 @@ def main(argv=None) -> int:
   p.add_argument("--quick", action="store_true")
   p.add_argument("--checkpoint", type=Path, default=None,
                  help="table to map (default: train a short one into --out)")
-  p.add_argument("--out", type=Path, default=Path("experiments/out/generalization_map"))
+  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
   from mjx_flipper import eval as eval_lib
   table = None

@@ -92,7 +92,7 @@ def main() -> None:
                  help="the suite's families (default: the six suite families and the "
                       "terrain's own)")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
-  p.add_argument("--out", type=Path, default=Path("experiments/out/learning_study"))
+  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
   outdir.claim_or_exit(a.out, "experiments/learning_study")  # Before any work; never a user's dir.
   q = a.quick

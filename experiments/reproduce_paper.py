@@ -65,7 +65,7 @@ def main(argv=None) -> int:
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
-  p.add_argument("--out", type=Path, default=Path("experiments/out/reproduce_paper"))
+  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)
   outdir.claim_or_exit(a.out, "experiments/reproduce_paper")  # Before any work; never a user's dir.
   seeds = a.seeds or (2 if a.quick else 5)

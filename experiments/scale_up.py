@@ -30,7 +30,7 @@ def main(argv=None) -> int:
   p = cli.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
-  p.add_argument("--out", type=Path, default=Path("experiments/out/scale_up"))
+  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/scale_up"))
   p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)

@@ -79,7 +79,7 @@ def main() -> None:
   p.add_argument("--lidar-starts", type=cli.at_most(cli.MAX_REPEATS, "climbs, each a rollout", 0),
                  default=3,
                  help="LiDAR climbs per table (0: none)")
-  p.add_argument("--out", type=Path, default=Path("experiments/out/score_tables"))
+  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/score_tables"))
   a = p.parse_args()
   names = [t.stem if t.suffix == ".npz" else t.name for t in a.tables]
   if len(set(names)) != len(names):

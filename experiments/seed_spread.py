@@ -81,7 +81,7 @@ def main(argv=None) -> int:
   p.add_argument("scores", type=Path, help="an experiments/score_tables.py --out dir")
   p.add_argument("--group", type=_group, action="append", required=True,
                  metavar="LABEL=TABLE_PREFIX", help="tables whose names start with the prefix")
-  p.add_argument("--out", type=Path, required=True, help="the Markdown file to write")
+  p.add_argument("--out", type=cli.out_path, required=True, help="the Markdown file to write")
   a = p.parse_args(argv)
   if a.out.exists() or a.out.is_symlink():
     raise SystemExit(f"error: --out {a.out} exists; choose a new file")

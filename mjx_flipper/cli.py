@@ -93,6 +93,15 @@ stairs_per_cell = at_most(MAX_STAIRS_PER_CELL, "stairs per cell, each a rollout"
 repeats = at_most(MAX_REPEATS, "runs per cell, each a rollout")
 
 
+def out_path(text: str):
+  """argparse type: where a command writes; an empty one would be the current directory."""
+  from pathlib import Path
+  if not text.strip():
+    raise argparse.ArgumentTypeError("an empty path would write into the current directory; "
+                                     "name the output")
+  return Path(text)
+
+
 def seed(text: str) -> int:
   """argparse type: a random seed in [0, 2**31)."""
   try:

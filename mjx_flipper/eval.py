@@ -71,7 +71,7 @@ def parser():
                  help="the lidar environment from this point cloud instead of the simulated scan")
   p.add_argument("--seeds", type=cli.repeats, default=1,
                  help="runs per cell; seed k > 0 perturbs the start (+-5 cm, +-2 deg yaw)")
-  p.add_argument("--out", type=Path, default=Path("eval_out"))
+  p.add_argument("--out", type=cli.out_path, default=Path("eval_out"))
   p.add_argument("--overwrite", action="store_true",
                  help="replace the files of an earlier eval in --out (refused otherwise)")
   p.add_argument("--video", action="store_true",

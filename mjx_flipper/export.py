@@ -36,7 +36,7 @@ def export(run: Path, out: Path, member: int | None = None) -> int:
 def main(argv=None) -> int:
   p = cli.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")
-  p.add_argument("--out", type=Path, required=True, metavar="POLICY.npz")
+  p.add_argument("--out", type=cli.out_path, required=True, metavar="POLICY.npz")
   p.add_argument("--member", type=cli.count, default=None, metavar="K",
                  help="a population's member K (default: the member the run deployed)")
   a = p.parse_args(argv)

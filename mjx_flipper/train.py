@@ -46,7 +46,7 @@ def parser() -> argparse.ArgumentParser:
                  help="multi-host: jax.distributed coordinator address")
   p.add_argument("--num-processes", type=cli.positive_int, default=None)
   p.add_argument("--process-id", type=int, default=None)
-  p.add_argument("--out", type=Path, default=None, help="output dir (default runs/<timestamp>)")
+  p.add_argument("--out", type=cli.out_path, default=None, help="output dir (default runs/<timestamp>)")
   p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                  help="continue the run in DIR exactly where its last checkpoint left off")
   p.add_argument("--checkpoint-every", type=cli.positive_int, default=200, metavar="EPISODES",
@@ -253,7 +253,8 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   if config.get("population", 1) > 1:
     temps = config.get("member_temperatures")
     print(f"population of {config['population']}: each on {config['num_envs'] // config['population']}"
-          f"+ worlds" + (f" at T {', '.join(map(str, temps))}" if temps else "")
+          f"+ worlds" + (f" at T {temps[0]} each" if temps and len(set(temps)) == 1
+                         else f" at T {', '.join(map(str, temps))}" if temps else "")
           + f"; the best on {config['validation_stairs']} validation stairs per cell deployed")
   print(f"agent {agent.name}, {config['agent'].get('preset') or 'paper'} preset: "
         f"{agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "

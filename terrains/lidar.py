@@ -12,6 +12,7 @@ used. Writes, all at once (a failure leaves nothing behind):
 from __future__ import annotations
 
 import argparse
+import errno
 import functools
 import json
 import os
@@ -156,11 +157,21 @@ def write(out: Path, points: np.ndarray, t: reconstruct.Reconstruction,
     np.save(tmp / "points.npy", points.astype(np.float32))
     plot(points, t, tmp / "reconstruction.png")
     old = None
-    if out.exists():
+    # Only a previous terrain the user asked to replace is moved aside. Otherwise the rename
+    # itself decides: onto nothing or an empty dir it succeeds, onto a terrain another writer
+    # put there since `check_out` it fails, and that terrain stays.
+    if overwrite and out.is_dir() and any(out.iterdir()):
       old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
       os.rename(out, old / "previous")
     try:
       os.rename(tmp, out)
+    except OSError as e:
+      if old is not None:
+        os.rename(old / "previous", out)
+      if e.errno in (errno.ENOTEMPTY, errno.EEXIST):
+        raise OutputError(f"--out {out}: another process wrote a terrain there meanwhile; "
+                          "it is kept") from None
+      raise
     except BaseException:
       if old is not None:
         os.rename(old / "previous", out)
@@ -193,6 +204,13 @@ def _finite(text: str) -> float:
   return v
 
 
+def _out_path(text: str) -> Path:
+  if not text.strip():
+    raise argparse.ArgumentTypeError("an empty path would write into the current directory; "
+                                     "name the output")
+  return Path(text)
+
+
 def main(argv=None) -> int:
   p = _Parser(prog="python -m terrains.lidar", description=__doc__.splitlines()[0])
   p.add_argument("--cloud", type=Path, default=None,
@@ -200,7 +218,7 @@ def main(argv=None) -> int:
   p.add_argument("--flip-axes", default=None, metavar="AXES",
                  help="put the stair along +x with z up, e.g. x,z,-y")
   p.add_argument("--translate", type=_finite, nargs=3, default=None, metavar=("X", "Y", "Z"))
-  p.add_argument("--out", type=Path, required=True,
+  p.add_argument("--out", type=_out_path, required=True,
                  help="a new or empty dir (or a previous output, with --overwrite)")
   p.add_argument("--overwrite", action="store_true",
                  help="replace --out if it holds a previous output of this command")

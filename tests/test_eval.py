@@ -177,3 +177,12 @@ def test_a_refused_eval_leaves_no_out_dir_behind(tmp_path, run_main, args):
                         "--out", tmp_path / "new" / "e")
   assert rc == 2, err
   assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("command", ["eval", "export", "train"])
+def test_an_empty_out_is_refused(command, run_main, tmp_path):
+  import importlib
+  main = importlib.import_module(f"mjx_flipper.{command}").main
+  extra = ("--checkpoint", str(tmp_path)) if command == "export" else ()
+  rc, _, err = run_main(main, *extra, "--out", "")
+  assert rc == 2 and "current directory" in err, err

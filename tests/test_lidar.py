@@ -152,3 +152,24 @@ def test_transform_flags_without_a_cloud_are_refused(tmp_path, run_main, args):
   rc, _, err = run_main(lidar.main, *args, "--out", tmp_path / "t")
   assert rc == 2 and "--cloud" in err and len(err.strip().splitlines()) == 1, err
   assert not (tmp_path / "t").exists()
+
+
+def test_a_terrain_another_writer_put_at_out_meanwhile_is_kept(tmp_path, scanned, monkeypatch):
+  from terrains import lidar
+  _, points, terrain = scanned
+  out = tmp_path / "t"
+  lidar.write(out, points, terrain)
+  first = (out / "points.npy").read_bytes()
+  # The second writer checked --out before the first one finished (a race): its rename
+  # fails onto the first one's terrain, which stays; it leaves no temporary behind.
+  monkeypatch.setattr(lidar, "check_out", lambda *_: None)
+  with pytest.raises(lidar.OutputError, match="another process"):
+    lidar.write(out, points + 0.01, terrain)
+  assert (out / "points.npy").read_bytes() == first
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["t"]
+
+
+def test_an_empty_out_is_refused(run_main):
+  from terrains import lidar
+  rc, _, err = run_main(lidar.main, "--out", "")
+  assert rc == 2 and "current directory" in err
