@@ -106,14 +106,14 @@ def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False)
     raise EvalError(f"--out {out}: cannot create or write it")
 
 
-def _make_out(out: Path) -> None:
-  """Creates --out once every input passed, and locks it for this process."""
+def _make_out(out: Path) -> int:
+  """Creates --out once every input passed, and locks it (returns the lock's descriptor)."""
   try:
     out.mkdir(parents=True, exist_ok=True)
   except OSError as e:
     raise EvalError(f"--out {out}: cannot create it ({e.strerror})") from None
   try:  # Two evals into one --out would lose one's results.
-    outdir.lock(out, "eval")
+    return outdir.lock(out, "eval")
   except SystemExit as e:
     raise EvalError(str(e.code).removeprefix("error: ")) from None
 
@@ -277,6 +277,7 @@ def cells(envs, directions) -> list[tuple[str, str]]:
 
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
+  args.lock = None
   try:
     return _eval(args)
   except OSError as e:
@@ -287,6 +288,9 @@ def main(argv=None) -> int:
                                         for f in TABLE_FILES + HELDOUT_FILES) else ""
     print(f"{line}; free space, then run it again{again}", file=sys.stderr)
     return 2
+  finally:
+    if args.lock is not None:  # The lock is the process's; a caller in-process may eval again.
+      os.close(args.lock)
 
 
 def _eval(args) -> int:
@@ -313,13 +317,16 @@ def _eval(args) -> int:
       if args.checkpoint is None:
         print(f"evaluating the newest run, {run} (pass --checkpoint DIR for another)")
       table = load_table(run)
-    _make_out(args.out)  # Only now: a refused command leaves no empty --out behind.
+    args.lock = _make_out(args.out)  # Only now: a refused command leaves no empty --out.
     if "heldout" in envs:
       from mjx_flipper import heldout
       rows = heldout.stairs(args.heldout_stairs, args.heldout_seed, args.heldout_families)
       print(f"held-out suite: {len(rows)} stairs, every fixed pose and the table, C MuJoCo on "
             "all cores (a few minutes on 2)", flush=True)
-      print(heldout.write(heldout.evaluate(table, rows, args.tries), args.out))
+      runs = heldout.evaluate(table, rows, args.tries)
+      with outdir.result_set(args.out) as stage:
+        report = heldout.write(runs, stage)
+      print(report)
       print(f"wrote {args.out}/heldout.md, heldout.json, heldout_runs.csv")
       envs = tuple(e for e in envs if e != "heldout")
       if not envs:
@@ -329,8 +336,15 @@ def _eval(args) -> int:
   except (EvalError, VideoError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
-  out = args.out
-  out.mkdir(parents=True, exist_ok=True)
+  args.out.mkdir(parents=True, exist_ok=True)
+  with outdir.result_set(args.out) as out:
+    _write_results(runs, out)
+  print(f"wrote {args.out}/table2.*, table3.*, angular_velocity.csv, runs.json, fig21/fig22 PNGs")
+  return 0
+
+
+def _write_results(runs: list[dict], out: Path) -> None:
+  """Tables II and III, the angular velocity traces, the runs and Figs. 21-22 into `out`."""
   t2, t3 = tables(runs)
   print(_write_table(t2, out, "table2", "Table II: success per environment and policy"))
   print(_write_table(t3, out, "table3", "Table III: E and V of the pseudo angular velocity "
@@ -344,8 +358,6 @@ def _eval(args) -> int:
   summary = [{k: v for k, v in r.items() if k not in ("t", "omega")} for r in runs]
   outdir.write_atomic(out / "runs.json", json.dumps(summary, indent=2))
   plot(runs, out)
-  print(f"wrote {out}/table2.*, table3.*, angular_velocity.csv, runs.json, fig21/fig22 PNGs")
-  return 0
 
 
 if __name__ == "__main__":

@@ -71,6 +71,23 @@ def atomic(path: Path, exclusive: bool = False) -> Iterator[Path]:
     raise
 
 
+@contextlib.contextmanager
+def result_set(out: Path) -> Iterator[Path]:
+  """A fresh hidden dir inside `out` to write a set of result files into; once all are
+  written they are renamed into `out` (renames need no space), else none is: a full disk or
+  a failure leaves `out` holding the earlier set whole, never half of each."""
+  import shutil
+  import tempfile
+  out = Path(out)
+  stage = Path(tempfile.mkdtemp(prefix=".results.", dir=out))
+  try:
+    yield stage
+    for f in sorted(stage.iterdir()):
+      os.replace(f, out / f.name)
+  finally:
+    shutil.rmtree(stage, ignore_errors=True)
+
+
 def write_atomic(path: Path, text: str) -> None:
   """`text` into `path` through `atomic`."""
   with atomic(path) as tmp:

@@ -186,3 +186,24 @@ def test_an_empty_out_is_refused(command, run_main, tmp_path):
   extra = ("--checkpoint", str(tmp_path)) if command == "export" else ()
   rc, _, err = run_main(main, *extra, "--out", "")
   assert rc == 2 and "current directory" in err, err
+
+
+def test_a_full_disk_during_overwrite_keeps_the_earlier_result_set_whole(tmp_path, run_main,
+                                                                       monkeypatch):
+  import errno
+  import hashlib
+  out = tmp_path / "e"
+  args = ("--policies", "fixed", "--envs", "single-step", "--directions", "climb", "--out", out)
+  rc, _, err = run_main(eval_lib.main, *args)
+  assert rc == 0, err
+  digest = lambda: {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.iterdir()}
+  before = digest()
+  assert set(eval_lib.TABLE_FILES) <= set(before)
+
+  def full(*_):  # The disk fills after the tables are written, at the figures.
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+  monkeypatch.setattr(eval_lib, "plot", full)
+  rc, _, err = run_main(eval_lib.main, *args, "--overwrite")
+  assert rc == 2 and "space" in err, err
+  assert digest() == before  # Not 4 files of the new run and 4 of the old.
