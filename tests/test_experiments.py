@@ -144,6 +144,15 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
        "--out", str(out))
   rows = list(csv.DictReader((out / "study.csv").open()))
   assert sorted(r["variant"] for r in rows) == ["step", "tiny"]
+  # A variant trained with other settings is not reused under its name: refused, kept.
+  before = (out / "study.csv").read_text()
+  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "learning_study.py"),
+                        "--episodes", "24", "--num-envs", "8", "--terrain", "drops",
+                        "--heldout-families", "drops", "--heldout-stairs", "2",
+                        "--variants", "step", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+  assert res.returncode != 0 and "holds a run with episodes 16" in res.stderr, res.stderr
+  assert (out / "study.csv").read_text() == before
 
 
 def _suite_run(family, rise, passing, greedy):
