@@ -14,10 +14,20 @@ ENV = "MJX_FLIPPER_CACHE"
 
 
 def cache_dir() -> Path:
+  """The cache directory; SystemExit in one line where it, or what it must be made in, is a
+  file (the compilers would fail on every program and keep going, minutes slower)."""
   if os.environ.get(ENV):
-    return Path(os.environ[ENV]).expanduser()
-  base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-  return Path(base) / "mjx_flipper"
+    d = Path(os.environ[ENV]).expanduser()
+  else:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    d = Path(base) / "mjx_flipper"
+  for p in (d, *d.parents):
+    if p.exists():
+      if not p.is_dir():
+        raise SystemExit(f"error: the cache dir {d}: {p} is a file, not a directory (set "
+                         f"${ENV} to a directory)")
+      break
+  return d
 
 
 def enable_jax_cache() -> Path:
