@@ -157,10 +157,23 @@ def claim_or_exit(out: Path, command: str) -> Path:
         _refuse(f"--out {out} holds {what}; choose a new or empty directory")
   try:
     target.mkdir(parents=True, exist_ok=True)
+  except OSError as e:
+    _refuse(f"--out {out}: cannot write there ({e.strerror})")
+  # Held until the process ends: two runs of a command into one --out would lose one's
+  # results (train and eval take the same lock).
+  if target not in _CLAIMED:  # This process may claim it again (a script calling twice).
+    try:
+      _CLAIMED[target] = lock(target, command.rsplit("/", 1)[-1])
+    except SystemExit as e:
+      _refuse(str(e.code).removeprefix("error: "))
+  try:
     (target / MARKER).write_text(command + "\n")
   except OSError as e:
     _refuse(f"--out {out}: cannot write there ({e.strerror})")
   return out
+
+
+_CLAIMED: dict[Path, int] = {}
 
 
 def creatable(path: Path) -> Path | None:

@@ -73,6 +73,10 @@ def parser() -> argparse.ArgumentParser:
   p.add_argument("--validate-every", type=cli.count, default=2000, metavar="EPISODES",
                  help="--population: score the members each this many episodes to "
                  "validation.csv (0: at the end only; they are always scored at the end)")
+  p.add_argument("--pbt", action="store_true",
+                 help="--population: population-based training: at each validation but the "
+                 "last, the worst quarter restart from the best member's table at its T times "
+                 "0.8 or 1.25")
   p.add_argument("--validation-stream", type=cli.seed, default=None, metavar="SEED",
                  help="--population: the validation stairs' seed stream (default "
                  "heldout.VALIDATION_STREAM; never the held-out test suite's)")
@@ -112,7 +116,9 @@ def main(argv=None) -> int:
   useless += [(flag, args.population == 1 and not args.resume,
                f"--{flag.replace('_', '-')} needs --population 2 or more")
               for flag in ("validation_stairs", "validate_every", "validation_stream",
-                           "member_temperatures")]
+                           "member_temperatures", "pbt")]
+  useless.append(("pbt", args.validate_every == 0, "--pbt acts at the validations before the "
+                  "last; --validate-every 0 leaves none"))
   for flag, idle, message in useless:
     if flag in explicit and idle:
       print(f"error: {message}", file=sys.stderr)
@@ -243,7 +249,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         transfer_rate=args.transfer_rate, population=args.population,
         validation_stairs=args.validation_stairs, validate_every=args.validate_every,
         validation_stream=args.validation_stream,
-        member_temperatures=args.member_temperatures, options=options,
+        member_temperatures=args.member_temperatures, pbt=args.pbt, options=options,
         **{f: getattr(args, f) for f in cli.VARIANT_FLAGS})
   cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
   impl = config.get("physics_impl")

@@ -90,14 +90,16 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
                init_from: Path | None = None, transfer_rate: float = 0.5,
                population: int = 1, validation_stairs: int = 8, validate_every: int = 2000,
                validation_stream: int | None = None,
-               member_temperatures: list[float] | None = None, options: Options = Options(),
+               member_temperatures: list[float] | None = None, pbt: bool = False,
+               options: Options = Options(),
                **variants) -> dict:
   """config.json of a new run: train's flags as keywords (`variants`: `cli.VARIANT_FLAGS`,
   e.g. epsilon=0.1, goal_bonus=10.0). The backend and impl are resolved here ("auto" -> the
   one this machine runs). `population` K > 1: K tables side by side, each on 1/K of the
   worlds (each at its own T of `member_temperatures`, if given), the member best on the
   validation stream (`validation_stairs` per cell, every `validate_every` episodes and at the
-  end) deployed."""
+  end) deployed; `pbt`: population-based training at each validation but the last
+  (`population.Population.exploit`)."""
   from mjx_flipper import heldout
   cfg, agent = cli.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
                                     preset, variants)
@@ -105,6 +107,8 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
   if population > num_envs:
     raise SystemExit(f"error: --population {population} needs at least one world per member; "
                      f"--num-envs is {num_envs}")
+  if pbt and population == 1:
+    raise SystemExit("error: --pbt needs --population 2 or more")
   if stream == heldout.HELDOUT_STREAM:
     raise SystemExit(f"error: --validation-stream {stream} is the held-out test suite's; the "
                      "suite chooses nothing, so pick another")
@@ -126,7 +130,7 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       init_from=str(Path(init_from).resolve()) if init_from else None,
       transfer_rate=transfer_rate if init_from else None, population=population,
       **({"validation_stairs": validation_stairs, "validate_every": validate_every,
-          "validation_stream": stream} if population > 1 else {}),
+          "validation_stream": stream, "pbt": pbt} if population > 1 else {}),
       **({"member_temperatures": list(member_temperatures)} if member_temperatures else {}))
 
 
@@ -347,8 +351,9 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
            "ticks": int(carry.train.counters.ticks), "probe_s": 0.0,
            "next_validation": after(done_eps, config.get("validate_every") or 10**12)}
 
-  def validate(carry, episodes: int):
-    """Scores every member on the validation stream and deploys the best (ties: the lowest)."""
+  def validate(carry, episodes: int, last: bool):
+    """Scores every member on the validation stream and deploys the best (ties: the lowest);
+    with population-based training, before the last one, the worst take the best's table."""
     bar.set_description("validation")
     t0 = time.perf_counter()
     shares = validation.members_passed(carry.train.agent).mean(1)
@@ -362,11 +367,16 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
                      for k, (v, t) in enumerate(zip(shares, temps)))
     bar.write(f"validation at {episodes} episodes: member {best} deployed ("
               + ", ".join(f"{v:.2f}" for v in shares) + f" of {validation.n} stairs)")
-    agent_state = carry.train.agent
-    old = agent_state.deployed
-    new = jax.numpy.asarray(best, jax.numpy.int32)
-    new = jax.device_put(new, old.sharding) if hasattr(old, "sharding") else new
-    return carry._replace(train=carry.train._replace(agent=agent_state._replace(deployed=new)))
+    old = carry.train.agent
+    new = backend.agent.with_deployed(old, best)
+    if config.get("pbt") and not last:
+      new = backend.agent.exploit(new, shares)
+      bar.write(f"population-based training: member(s) {backend.agent.worst(shares)} restart "
+                f"from member {best}'s table")
+    # Where the old state lives (sharded runs): the tick is compiled for that placement.
+    new = jax.tree.map(lambda n, o: jax.device_put(n, o.sharding) if hasattr(o, "sharding")
+                       else n, new, old)
+    return carry._replace(train=carry.train._replace(agent=new))
 
   def on_chunk(carry, episodes, progress):
     if primary:
@@ -395,7 +405,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
       state["next_probe"] = after(progress.episodes, o.heldout_every)
     last = progress.ticks >= o.steps if o.steps else progress.episodes >= o.episodes
     if validation is not None and (progress.episodes >= state["next_validation"] or last):
-      carry = validate(carry, progress.episodes)
+      carry = validate(carry, progress.episodes, last)
       state["next_validation"] = after(progress.episodes, config.get("validate_every") or 10**12)
     if progress.episodes >= state["next_ckpt"]:
       checkpoint.save(mgr, int(carry.train.counters.ticks), carry.train, carry.env,

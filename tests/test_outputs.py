@@ -46,6 +46,9 @@ def _two_checkpoints(run):
   q[5, spec.action_of(0.0, 0.0)] = 1.0
   train = train_tick.with_table(checkpoint.agent_from(checkpoint.read_config(run)), train,
                                 jnp.asarray(q))
+  # Saved at tick 7, as a run would: a checkpoint's name is its tick.
+  train = train._replace(counters=train.counters._replace(
+      ticks=jnp.asarray(7, train.counters.ticks.dtype)))
   mgr = checkpoint.manager(run)
   checkpoint.save(mgr, 7, train, env, physics)
   mgr.close()
@@ -116,3 +119,22 @@ def test_a_policy_file_named_in_capitals_is_a_policy_file(tmp_path):
   assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
   q, st = checkpoint.load_table(out)
   assert st == spec.TINY and int(np.argmax(q[5])) == spec.action_of(0.0, 0.0)
+
+
+def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
+  import subprocess
+  import sys
+  out = tmp_path / "o"
+  hold = ("import sys, time; from mjx_flipper import outdir; "
+          "outdir.claim_or_exit(__import__('pathlib').Path(sys.argv[1]), 'experiments/x'); "
+          "print('held', flush=True); time.sleep(30)")
+  first = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
+                           text=True)
+  try:
+    assert first.stdout.readline().strip() == "held"
+    second = subprocess.run([sys.executable, "-c", hold, str(out)], capture_output=True,
+                            text=True, timeout=60)
+    assert second.returncode == 2 and "another x process" in second.stderr, second.stderr
+  finally:
+    first.kill()
+    first.wait()

@@ -57,6 +57,20 @@ def test_each_member_explores_at_its_own_temperature():
     population.Population(tabular.QLearning(), 2, temperatures=(0.2,))
 
 
+def test_population_based_training_restarts_the_worst_from_the_best():
+  pop = population.Population(tabular.QLearning(), 4, temperatures=(0.2, 0.4, 0.2, 0.2))
+  state = pop.init(jax.random.PRNGKey(0), 2, spec.N_ACTIONS)
+  tables = np.arange(4 * 2 * spec.N_ACTIONS, dtype=np.float32).reshape(4, 2, spec.N_ACTIONS)
+  state = pop.exploit(pop.with_tables(state, tables), [0.5, 0.9, 0.1, 0.7])
+  got = np.asarray(pop.tables(state))
+  # The worst quarter (member 2) takes member 1's table and T 0.4 * 0.8; the rest keep theirs.
+  np.testing.assert_array_equal(got[2], tables[1])
+  for k in (0, 1, 3):
+    np.testing.assert_array_equal(got[k], tables[k])
+  assert pop.member_temperatures(state) == pytest.approx([0.2, 0.4, 0.32, 0.2])
+  assert pop.worst([0.5, 0.5, 0.5, 0.5]) == [3]  # Ties: the higher member counts as worse.
+
+
 def test_the_validation_stream_shares_no_stair_with_the_test_suite_or_training():
   validation = heldout.stairs(20, 0, stream=heldout.VALIDATION_STREAM)
   test = heldout.stairs(heldout.TEST_ROWS_KEPT_APART, 0)
@@ -114,6 +128,31 @@ def test_a_population_deploys_the_member_best_on_validation(tmp_path, monkeypatc
   assert not (tmp_path / "m2.npz").exists()
 
 
+def test_a_population_with_pbt_restarts_the_worse_member_mid_run(tmp_path, monkeypatch):
+  good = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  good[:, spec.action_of(40.0, -40.0)] = 1.0
+  init = population.Population.init
+
+  def planted(self, key, n_states, n_actions):  # Member 1 climbs, member 0 does not.
+    state = init(self, key, n_states, n_actions)
+    return self.with_tables(state, np.stack([np.zeros_like(good), good]))
+
+  monkeypatch.setattr(population.Population, "init", planted)
+  config = training_run.new_config(terrain="steps", state_spec="tiny", backend="cpu",
+                                   num_envs=2, population=2, validation_stairs=2,
+                                   validate_every=1, pbt=True, schedule="mixed")
+  out = tmp_path / "run"
+  training_run.start(out, config, training_run.Options(episodes=6, heldout_every=0,
+                                                       progress=False))
+  rows = list(csv.DictReader((out / "validation.csv").open()))
+  first, second = (rows[k:k + 2] for k in (0, 2))  # The first two validations.
+  assert first[0]["episode"] != second[0]["episode"]
+  assert float(first[0]["validation_success"]) < float(first[1]["validation_success"])
+  # Member 0 went on from member 1's table at T 0.2 * 0.8.
+  assert [float(r["temperature"]) for r in second] == pytest.approx([0.16, 0.2])
+  assert float(second[0]["validation_success"]) == float(second[1]["validation_success"])
+
+
 def _run(*args):
   return subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",
                          "--no-progress", "--backend", "cpu", "--terrain", "steps",
@@ -150,6 +189,9 @@ def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
       str(heldout.HELDOUT_STREAM)], "held-out test suite's"),
     (["--validation-stairs", "3"], "needs --population 2 or more"),
     (["--member-temperatures", "0.2,1"], "needs --population 2 or more"),
+    (["--pbt"], "needs --population 2 or more"),
+    (["--population", "2", "--num-envs", "4", "--pbt", "--validate-every", "0"],
+     "leaves none"),
     (["--population", "2", "--num-envs", "4", "--member-temperatures", "0.2"],
      "needs 2 positive temperatures"),
     (["--population", "2", "--num-envs", "4", "--member-temperatures", "0.2,-1"],

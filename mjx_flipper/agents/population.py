@@ -12,7 +12,8 @@ The temperatures are part of the state, not of the compiled tick: runs that diff
 them share one compilation.
 
 The run scores every member on the validation stream (`heldout.validation_stairs`) and
-deploys the best: `table` is the deployed member's, so export, eval, drive and the Gym env
+deploys the best; with population-based training (`exploit`) the worst quarter then restart
+from a copy of the best member's table at a perturbed T. The best is deployed: `table` is the deployed member's, so export, eval, drive and the Gym env
 run it without knowing there was a population. `deployed` is part of the state, so a resumed
 run deploys what the uninterrupted one would.
 """
@@ -24,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_flipper import distributed
 
@@ -118,3 +120,24 @@ class Population:
 
   def with_deployed(self, state: PopulationState, member: int) -> PopulationState:
     return state._replace(deployed=jnp.asarray(member, jnp.int32))
+
+  def worst(self, shares) -> list[int]:
+    """The members `exploit` restarts: the worst quarter by `shares` (at least one; ties:
+    the higher member counts as worse), worst first."""
+    order = sorted(range(self.size), key=lambda k: (float(shares[k]), -k))
+    return order[:max(1, self.size // 4)]
+
+  def exploit(self, state: PopulationState, shares) -> PopulationState:
+    """Population-based training's step (Jaderberg et al. 2017) after a validation: the
+    worst quarter of the members (`worst`; `shares` (size,) their validation success) take a
+    copy of the best member's table and its
+    T times 0.8 or 1.25 (alternately, so the copies explore both ways). Deterministic: a
+    resume redoes exactly this."""
+    best, worst = int(np.argmax(shares)), self.worst(shares)
+    tables = np.array(self.tables(state))
+    scale = np.array(state.temperature_scale)
+    for i, k in enumerate(worst):
+      tables[k] = tables[best]
+      scale[k] = scale[best] * (0.8 if i % 2 == 0 else 1.25)
+    state = self.with_tables(state, tables)
+    return state._replace(temperature_scale=jnp.asarray(scale, jnp.float32))
