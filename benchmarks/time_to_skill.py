@@ -63,7 +63,7 @@ def main() -> None:
   p.add_argument("--results", type=Path, default=None)
   p.add_argument("--climbable-cache", type=Path, default=None, metavar="FILE.npy",
                  help="keep the climbable subset here for the next run on the same suite "
-                      "and robot (gpu_variants.sh: one per call)")
+                      "and robot (one per call of a GPU script)")
   cli.add_variant_flags(p)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.

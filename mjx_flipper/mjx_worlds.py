@@ -53,7 +53,7 @@ NJMAX = 192
 # up front (`preload_warp_kernels`); "0": on first use, one after another (Warp's own way).
 # On dev's 2 CPU cores, from an empty cache, the first step came 19-32 % sooner (the same 38
 # modules built, in parallel); preloading every module (59) was no faster than not at all
-# (benchmarks/RESULTS.md, benchmarks/warp_preload.py). On a GPU host it is unmeasured.
+# (benchmarks/RESULTS.md, "Warp preload"). On a GPU host it is unmeasured.
 PRELOAD_ENV, PRELOAD_DEFAULT = "MJX_FLIPPER_WARP_PRELOAD", "1"
 
 
@@ -81,7 +81,7 @@ def step_tick(m: mjx.Model, d: mjx.Data, substeps: int, sensors_every_substep: b
 
 
 # The MuJoCo Warp modules a training tick of this robot builds (the lazy build's log on dev,
-# benchmarks/warp_preload.py): its sphere / capsule vs box / plane pairs use primitive
+# benchmarks/RESULTS.md): its sphere / capsule vs box / plane pairs use primitive
 # colliders only, so the convex, SDF, flex, BVH and render modules are never needed.
 STEP_MODULES = tuple(f"mujoco.mjx.third_party.mujoco_warp._src.{m}" for m in (
     "smooth", "passive", "sensor", "derivative", "forward", "solver", "support",

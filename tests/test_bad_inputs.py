@@ -323,8 +323,6 @@ def test_video_without_osmesa_gets_the_hint(tmp_path):
     ("benchmarks/scaling.py", ("--devices", "0")),
     ("benchmarks/scaling.py", ("--devices", "2")),  # One CPU device here.
     ("benchmarks/time_to_skill.py", ("--budget-s", "-1")),
-    ("benchmarks/fixed_baseline.py", ("--stairs", "0")),
-    ("benchmarks/fixed_baseline.py", ("--stairs", "-3")),
     ("experiments/scale_up.py", ("--scaled-envs", "0")),
     ("experiments/reproduce_paper.py", ("--seeds", "0")),
 ])
@@ -427,16 +425,6 @@ def test_solver_outcomes_refuses_a_bad_solver_setting_in_one_line(tmp_path, args
   assert not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("args, words", [
-    (("--jacobian", "sparser"), ("--jacobian",)),
-    (("--num-envs", "0"), ("--num-envs",)),
-    (("--csv", "."), ("--csv", "not a regular file")),
-    (("--results", "."), ("--results", "not a regular file"))])
-def test_step_trace_refuses_bad_flags_in_one_line_before_any_step(tmp_path, args, words):
-  """Each flag named in its own line (a --csv that is a directory is --csv's fault, not
-  --results'), and nothing written."""
-  _refused(_run("benchmarks/step_trace.py", *args, cwd=tmp_path), *words)
-  assert not list(tmp_path.iterdir())
 
 
 def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):

@@ -11,7 +11,6 @@ import pytest
 BENCH = Path(__file__).parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
-import fixed_baseline
 import time_to_skill
 
 from terrains import stairs
@@ -93,21 +92,6 @@ def test_steady_rate_is_episodes_between_first_and_last_evaluation():
   assert time_to_skill.steady_s_per_1000(rows[:1]) == "-"
 
 
-def test_fixed_baseline_passes_a_low_stair_and_fails_the_single_step():
-  assert fixed_baseline.passes(stairs.stairs(3, 0.05, 0.3, "climb"), 45.0, 45.0)
-  # The paper's fixed 45 deg robot fails the single step (tests/test_robot.py shows why).
-  assert not fixed_baseline.passes(stairs.preset("single-step"), 45.0, 45.0)
-
-
-def test_poses_on_named_terrains_list_the_poses_that_pass(monkeypatch):
-  # Two poses of the 25: front up, rear pushing down (40/-40) climbs the paper's 0.22 m single
-  # step (it climbs 0.28-0.34 m); both pairs raised (40/40) do not (no rear support, 0.07 m);
-  # both descend it.
-  monkeypatch.setattr(fixed_baseline, "POSES", [(40.0, -40.0), (40.0, 40.0)])
-  out = fixed_baseline.poses_on_terrains(["single-step"])
-  assert out == {"single-step climb": ["40/-40"], "single-step descend": ["40/-40", "40/40"]}
-
-
 def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, monkeypatch):
   import numpy as np
   calls = []
@@ -180,74 +164,3 @@ def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
   assert free.shape == capped.shape == (4, 2)
   assert free.min() >= 1 and 2 < free.max() <= 10, free  # Some step needs more than 2.
   assert capped.min() >= 1 and capped.max() <= 2, capped
-
-
-def test_step_trace_sums_each_functions_calls_under_the_path_it_ran_in():
-  """Hand-made EventTracer tree: step (two calls) holding forward, which holds collision."""
-  import step_trace
-  trace = {"step": ((1.0, 1.5), {"forward": ((0.75, 1.0), {"collision": ((0.25,), {})}),
-                                 "implicit": ((0.125,), {})})}
-  assert step_trace.flatten(trace) == {"step": 2.5, "step/forward": 1.75,
-                                       "step/forward/collision": 0.25, "step/implicit": 0.125}
-
-
-def test_step_trace_splits_each_functions_time_into_fixed_and_per_world_parts():
-  """Hand-computed: the step takes 1.5 ms at 1,000 worlds and 2.5 ms at 3,000, i.e. 1.0 ms
-  fixed + 0.5 us a world (a bound of 2 M env-steps/s); a function seen at one size only has
-  no fit, and the wall-clock row is not a function."""
-  import step_trace
-  rows = [{"function": "step", "num_envs": 1000, "ms_quiet_step": 1.5},
-          {"function": "step", "num_envs": 3000, "ms_quiet_step": 2.5},
-          {"function": "step/solve", "num_envs": 3000, "ms_quiet_step": 1.0},
-          {"function": "(wall clock, graph replay + sync)", "num_envs": 1000,
-           "ms_quiet_step": 1.6},
-          {"function": "(wall clock, graph replay + sync)", "num_envs": 3000,
-           "ms_quiet_step": 2.6}]
-  step, solve = step_trace.fit_rows(rows + [
-      {"function": "step/solve", "num_envs": 1000, "ms_quiet_step": 0.5}])
-  assert step == {"function": "step", "sizes": 2, "fixed_us": 1000.0, "ns_per_world": 500.0,
-                  "env_steps_per_s_bound": 2_000_000}
-  # Rows of one table share their columns (a Markdown table, a CSV): the bound is the step's.
-  assert solve == {"function": "step/solve", "sizes": 2, "fixed_us": 250.0,
-                   "ns_per_world": 250.0, "env_steps_per_s_bound": ""}
-  assert step_trace.fit_rows(rows) == [step]  # step/solve at one size only: no fit.
-
-
-@pytest.mark.slow
-def test_the_traced_worlds_step_as_mjx_warp_steps_them_in_training():
-  """The trace measures training's physics: its worlds, put into MuJoCo Warp directly, move
-  through one control tick as the same worlds under MJX-Warp (`mjx_worlds.Worlds.step`) do
-  from the same start, robots and flipper targets, and the robots drove forward."""
-  pytest.importorskip("warp")
-  import jax.numpy as jnp
-  import numpy as np
-  import profile_step
-  import step_trace
-  traced = step_trace.traced_worlds(2)
-  start = traced.data.qpos.numpy().copy()
-  step_trace.tick(traced)
-  _, worlds, stair = profile_step.profiled_worlds(2, "warp")
-  ctrl = worlds.flipper_ctrl(jnp.full(2, 20.0), jnp.zeros(2))
-  data = worlds.fresh_data(stair)
-  np.testing.assert_allclose(np.asarray(data.qpos), start, atol=1e-6)
-  moved = worlds.step(worlds.geom_pos(stair), data, ctrl)
-  np.testing.assert_allclose(traced.data.qpos.numpy(), np.asarray(moved.qpos), atol=1e-4)
-  assert (traced.data.qpos.numpy()[:, 0] - start[:, 0] > 0.005).all()  # 0.1 s at 0.3 m/s.
-
-
-def test_step_trace_builds_the_variant_it_is_asked_for():
-  """`--jacobian sparse` stores the rows sparse and `--unrolled-solve` drops the
-  graph-conditional loop, in the sensor step's model and the quiet one alike; by default the
-  trace steps training's model (dense rows below 33 dofs, the loop on)."""
-  pytest.importorskip("warp")
-  import step_trace
-
-  from mujoco.mjx.third_party.mujoco_warp._src import types as warp_types
-  default = step_trace.traced_worlds(2)
-  variant = step_trace.traced_worlds(2, jacobian="sparse", unrolled_solve=True)
-  sensor_off = int(warp_types.DisableBit.SENSOR)
-  for model, sparse, loop in ((default.model, False, True), (default.quiet, False, True),
-                              (variant.model, True, False), (variant.quiet, True, False)):
-    assert (model.is_sparse, model.opt.graph_conditional) == (sparse, loop)
-  assert not default.model.opt.disableflags & sensor_off
-  assert default.quiet.opt.disableflags & sensor_off
