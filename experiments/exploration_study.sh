@@ -4,8 +4,10 @@
 # NUM_ENVS / K worlds and EPISODES / K episodes), every member scored on the validation stream
 # at the end and exported; score the tables after with experiments/score_tables.py.
 # Runs that differ only by T share one compilation (the members' T is data, not code).
-#   [EXTRA_FLAGS=...] bash experiments/exploration_study.sh OUT K NUM_ENVS EPISODES T...
-# Needs mujoco, mujoco-mjx and warp-lang importable (the GPU machine: ../shared/gpu/README.md).
+#   [BACKEND=cpu] [VALIDATION_STAIRS=8] [EXTRA_FLAGS=...] \
+#     bash experiments/exploration_study.sh OUT K NUM_ENVS EPISODES T...
+# By default MJX-Warp on a GPU (mujoco, mujoco-mjx and warp-lang importable: the GPU machine's
+# ../shared/gpu/README.md); BACKEND=cpu runs MuJoCo C on the CPU cores instead.
 set -uo pipefail
 out=$1 k=$2 envs=$3 episodes=$4; shift 4
 # A new or empty OUT only: the study never writes over results it did not make.
@@ -14,15 +16,18 @@ if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ]; then
 fi
 mkdir -p "$out/tables"
 source benchmarks/gpu_lib.sh
+backend="--backend mjx --physics-impl warp"
+[ "${BACKEND:-mjx}" = cpu ] && backend="--backend cpu"
 echo "temperature,population,num_envs,episodes,wall_s,member,validation_success,stairs" \
   > "$out/runs.csv"
 for t in "$@"; do
   run=$(mktemp -d /tmp/explore_XXXXXX)/T$t
   temps=$(python3 -c "print(','.join(['$t'] * $k))")
   t0=$(date +%s.%N)
-  python3 -m mjx_flipper.train --backend mjx --physics-impl warp --terrain mix --state-spec tuned \
+  python3 -m mjx_flipper.train $backend --terrain mix --state-spec tuned \
     --agent tuned --schedule mixed --num-envs "$envs" --episodes "$episodes" --seed 0 \
     --population "$k" --member-temperatures "$temps" --validate-every 0 --heldout-every 0 \
+    --validation-stairs "${VALIDATION_STAIRS:-8}" \
     --no-progress ${EXTRA_FLAGS:-} --out "$run" 2>&1 | quiet | grep -v "^$" | tail -2
   wall=$(python3 -c "import time; print(f'{time.time() - $t0:.1f}')")
   for m in $(seq 0 $((k - 1))); do

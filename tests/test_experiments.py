@@ -1,6 +1,7 @@
 """Smoke test of the experiments' --quick modes: they run end to end and write their outputs."""
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -189,3 +190,23 @@ def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp
                         str(scores), "--group", "t=t_", "--out", str(out)],
                        capture_output=True, text=True)
   assert res.returncode != 0 and "exists" in res.stderr and len(res.stderr.splitlines()) == 1
+
+
+def test_the_exploration_study_trains_a_population_per_temperature(tmp_path):
+  out = tmp_path / "study"
+  env = {**os.environ, "BACKEND": "cpu", "VALIDATION_STAIRS": "1",
+         "EXTRA_FLAGS": "--state-spec tiny --terrain steps"}
+  res = subprocess.run(["bash", "experiments/exploration_study.sh", str(out), "2", "2", "2",
+                        "0.2", "1"], capture_output=True, text=True, timeout=1200, cwd=ROOT,
+                       env=env)
+  assert res.returncode == 0, res.stderr[-2000:]
+  rows = list(csv.DictReader((out / "runs.csv").open()))
+  assert [(r["temperature"], r["member"]) for r in rows] == [
+      ("0.2", "0"), ("0.2", "1"), ("1", "0"), ("1", "1")]
+  assert all(0.0 <= float(r["validation_success"]) <= 1.0 for r in rows)
+  assert sorted(p.name for p in (out / "tables").iterdir()) == [
+      "T0.2_m0.npz", "T0.2_m1.npz", "T1_m0.npz", "T1_m1.npz"]
+  # Into a directory that holds files: refused, nothing touched.
+  again = subprocess.run(["bash", "experiments/exploration_study.sh", str(out), "2", "2", "2",
+                          "0.2"], capture_output=True, text=True, timeout=60, cwd=ROOT, env=env)
+  assert again.returncode == 2 and "holds files" in again.stderr
