@@ -24,6 +24,7 @@ A learned table runs on it as a policy of the observation (a run directory or an
 from __future__ import annotations
 
 import dataclasses
+import json
 import weakref
 
 import gymnasium
@@ -42,12 +43,24 @@ def terrains() -> tuple[str, ...]:
   return (*families.names(), "single-step", "multi-step")
 
 
+def _checked(cfg: task.EnvConfig) -> task.EnvConfig:
+  """`cfg` if config.json could hold it (the same schema: types, signs, physical ranges),
+  else ValueError naming the field."""
+  from mjx_flipper import checkpoint, schema
+  try:
+    checkpoint.env_config_from({"env": json.loads(json.dumps(dataclasses.asdict(cfg)))})
+  except schema.SchemaError as e:
+    raise ValueError(f"FlipperStairs-v0 cfg: {e}") from None
+  return cfg
+
+
 class FlipperStairsEnv(gymnasium.Env):
   metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
   def __init__(self, cfg: task.EnvConfig = task.EnvConfig(), render_mode=None,
                terrain: str = "random", policy: str | None = None):
     plugins.load()  # Plug-in terrains and agents, as every command loads them.
+    cfg = _checked(cfg)
     self.policy = None if policy is None else TablePolicy(policy)
     if self.policy is not None:
       cfg = dataclasses.replace(cfg, state=self.policy.state_spec)

@@ -223,7 +223,7 @@ def main(argv=None) -> int:
   p.add_argument("--overwrite", action="store_true",
                  help="replace --out if it holds a previous output of this command")
   a = p.parse_args(argv)
-  if a.cloud is None and (a.flip_axes or a.translate):
+  if a.cloud is None and (a.flip_axes is not None or a.translate is not None):
     print("error: --flip-axes and --translate transform a --cloud; give one", file=sys.stderr)
     return 2
   try:
@@ -236,7 +236,7 @@ def main(argv=None) -> int:
     print(f"error: {e}", file=sys.stderr)
     return 2
   except OSError as e:
-    print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)
+    print(f"error: cannot write {a.out}: {e.strerror or e}", file=sys.stderr)
     return 2
   n = t.stair.n_steps
   print(f"{n} steps: rises {np.round(t.rises[:n], 3).tolist()} m, treads "

@@ -238,3 +238,21 @@ def test_gymnasium_env_refuses_an_unknown_terrain_at_make():
   import mjx_flipper.gym  # noqa: F401
   with pytest.raises(ValueError, match="random"):
     gymnasium.make("FlipperStairs-v0", terrain="mars")
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("control_dt", -0.1, "must be more than 0"), ("episode_time", 1e300, "not a physical")])
+def test_gymnasium_env_refuses_a_config_that_config_json_could_not_hold(field, value, words):
+  import dataclasses
+
+  from mjx_flipper.gym import FlipperStairsEnv
+  with pytest.raises(ValueError, match=words):
+    FlipperStairsEnv(dataclasses.replace(TINY, **{field: value}))
+
+
+def test_a_sampled_action_of_a_row_near_float32s_limit_is_no_nan():
+  from mjx_flipper import agents
+  row = np.zeros(25, np.float32)
+  row[[3, 7]] = 3e38  # Divided by T 0.2 in float32: inf, and the softmax NaN.
+  picks = {agents.pick_action(row, False, np.random.default_rng(k)) for k in range(20)}
+  assert picks == {3, 7}

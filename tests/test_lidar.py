@@ -146,7 +146,8 @@ def test_malformed_clouds_are_one_clear_error(tmp_path, make, message):
     cloud_io.read(path)
 
 
-@pytest.mark.parametrize("args", [("--flip-axes", "x,-z,y"), ("--translate", "0", "0", "1")])
+@pytest.mark.parametrize("args", [("--flip-axes", "x,-z,y"), ("--flip-axes=",),
+                                  ("--translate", "0", "0", "1")])
 def test_transform_flags_without_a_cloud_are_refused(tmp_path, run_main, args):
   from terrains import lidar
   rc, _, err = run_main(lidar.main, *args, "--out", tmp_path / "t")

@@ -88,5 +88,8 @@ def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int
   if greedy:
     return int(np.argmax(row))
   t = tabular.QConfig().temperature if temperature is None else temperature
-  p = np.asarray(tabular.boltzmann_probs(jnp.asarray(row), t))
+  # Eq. 2 in float64 from the row's best: values near float32's limit divided by T would
+  # overflow to inf (and the probabilities to NaN) in the table's own float32.
+  z = (row.astype(np.float64) - np.max(row)) / t
+  p = np.exp(z)
   return int(rng.choice(len(row), p=p / p.sum()))
