@@ -107,6 +107,7 @@ def main() -> None:
   if base is None:  # Table-free: once per suite, for every variant.
     base = heldout.baselines(suite_rows)
     heldout.write_baselines(suite_rows, base, base_file)
+  _earlier_rows(a.out / "study.csv", set(), len(suite_rows), a.terrain)  # Before any work.
   rows = []
   for name in a.variants:
     t0 = time.perf_counter()
@@ -116,7 +117,7 @@ def main() -> None:
                             terrain=a.terrain, **VARIANTS[name](episodes))
     if not wall_file.is_file():  # Trained now, not reused from an earlier invocation.
       wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
-    wall = float(wall_file.read_text())
+    wall = _read_number(wall_file)
     suite = a.out / name / "heldout_suite"
     runs = heldout.read_runs(suite / "heldout_runs.csv") \
         if (suite / "heldout_runs.csv").is_file() else []
@@ -136,20 +137,43 @@ def main() -> None:
     print(rows[-1], flush=True)
   # A study extended by a later invocation keeps the variants scored before (on this suite).
   ran = {r["variant"] for r in rows}
-  if (a.out / "study.csv").is_file():
-    with (a.out / "study.csv").open(newline="") as f:
-      rows += [r for r in csv.DictReader(f) if r["variant"] not in ran
-               and r.get("stairs") == str(len(suite_rows)) and r.get("terrain") == a.terrain]
+  rows += _earlier_rows(a.out / "study.csv", ran, len(suite_rows), a.terrain)
   rows.sort(key=lambda r: -float(r["greedy"]))
-  with (a.out / "study.csv").open("w", newline="") as f:
+  with outdir.atomic(a.out / "study.csv") as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
-  (a.out / "study.md").write_text(
+  outdir.write_atomic(a.out / "study.md",
       "Learning study: variants ranked by held-out greedy success over the whole suite\n\n"
       + _shared.md_table(rows))
   _plot(a.out, [r["variant"] for r in rows])
   print(_shared.md_table(rows))
+
+
+def _read_number(path: Path) -> float:
+  try:
+    return float(path.read_text())
+  except (OSError, UnicodeDecodeError, ValueError):
+    raise SystemExit(f"error: {path} is not this study's (a number of seconds); move it "
+                     "away to train that variant again") from None
+
+
+def _earlier_rows(path: Path, ran: set, stairs: int, terrain: str) -> list:
+  """The rows of an earlier invocation's study.csv to keep: other variants scored on this
+  suite and terrain. A file that is not a study.csv is one line, not a traceback."""
+  if not path.is_file():
+    return []
+  try:
+    with path.open(newline="", encoding="utf-8") as f:
+      earlier = list(csv.DictReader(f))
+    for r in earlier:
+      if not {"variant", "stairs", "terrain", "greedy"} <= set(r) or None in r.values():
+        raise ValueError("its columns are not a study's")
+      float(r["greedy"])
+  except (OSError, UnicodeDecodeError, ValueError, csv.Error) as e:
+    raise SystemExit(f"error: {path} is not this study's ({e}); move it away") from None
+  return [r for r in earlier if r["variant"] not in ran and r["stairs"] == str(stairs)
+          and r["terrain"] == terrain]
 
 
 def _plot(out: Path, names) -> None:

@@ -154,6 +154,15 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
                        capture_output=True, text=True, timeout=600, cwd=ROOT)
   assert res.returncode != 0 and "holds a run with episodes 16" in res.stderr, res.stderr
   assert (out / "study.csv").read_text() == before
+  # A study.csv that is not one: one line before any work, the file kept.
+  (out / "study.csv").write_text("garbage\x00,\n1,2\n")
+  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "learning_study.py"),
+                        "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
+                        "--heldout-families", "drops", "--heldout-stairs", "2",
+                        "--variants", "step", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+  assert res.returncode != 0 and "is not this study's" in res.stderr, res.stderr
+  assert "Traceback" not in res.stderr
 
 
 def _suite_run(family, rise, passing, greedy):
