@@ -45,3 +45,24 @@ def run_main(capsys):
     captured = capsys.readouterr()
     return rc, captured.out, captured.err
   return run
+
+
+def _suite_row(family, direction, rise, passing, greedy, **extra):
+  """A held-out suite row (`heldout.evaluate`'s) where the poses in `passing` pass (E 10),
+  greedy as given (E 5), and `extra` sets any other column."""
+  from mjx_flipper import heldout
+  r = dict(family=family, direction=direction, n_steps=1, rise=rise, tread=0.3)
+  for p in heldout.POSES:
+    r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 10.0, 1.0
+  r.update(fixed45=False, scripted=False, sequence=False, untrained=False, greedy=greedy,
+           best_of_K=greedy, **{"greedy:E": 5.0, "greedy:V": 0.5})
+  r.update(extra)
+  r["oracle"] = any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
+  return r
+
+
+@pytest.fixture
+def suite_row():
+  """Builds held-out suite rows by hand: `suite_row(family, direction, rise, passing, greedy,
+  **extra)`."""
+  return _suite_row

@@ -165,18 +165,7 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   assert "Traceback" not in res.stderr
 
 
-def _suite_run(family, rise, passing, greedy):
-  from mjx_flipper import heldout
-  r = dict(family=family, direction="climb", n_steps=1, rise=rise, tread=0.3)
-  for p in heldout.POSES:
-    r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 1.0, 1.0
-  r.update(fixed45=False, scripted=False, sequence=False, untrained=False, greedy=greedy,
-           best_of_K=greedy, **{"greedy:E": 1.0, "greedy:V": 1.0})
-  r["oracle"] = any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
-  return r
-
-
-def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp_path):
+def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp_path, suite_row):
   sys.path.insert(0, str(ROOT / "experiments"))
   import seed_spread
 
@@ -185,8 +174,8 @@ def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp
   # passes all but one random stair (within one in 20), table b loses two steps stairs.
   scores = tmp_path / "scores"
   for name, lost_steps, lost_random in (("t_a", 0, 1), ("t_b", 2, 0), ("u_c", 0, 0)):
-    runs = [_suite_run("steps", 0.1, {"40/0"}, k >= lost_steps) for k in range(20)]
-    runs += [_suite_run("random", 0.1, {"0/0"}, k >= lost_random) for k in range(20)]
+    runs = [suite_row("steps", "climb", 0.1, {"40/0"}, k >= lost_steps) for k in range(20)]
+    runs += [suite_row("random", "climb", 0.1, {"0/0"}, k >= lost_random) for k in range(20)]
     heldout.write(runs, scores / name / "heldout")
   out = tmp_path / "spread.md"
   assert seed_spread.main([str(scores), "--group", "tables t=t_", "--out", str(out)]) == 0

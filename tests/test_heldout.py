@@ -34,24 +34,12 @@ def test_heldout_stairs_are_reproducible_by_cell_and_not_trainings():
   assert not set(np.round(np.asarray(train.rise), 4)) & {r.rise for r in a}
 
 
-def _run(family, direction, rise, passing, greedy, **extra):
-  """A suite row where the poses in `passing` pass (with E = 10), greedy as given."""
-  r = dict(family=family, direction=direction, n_steps=1, rise=rise, tread=0.3)
-  for p in heldout.POSES:
-    r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 10.0, 1.0
-  r.update(fixed45=False, scripted=False, sequence=False, untrained=False, greedy=greedy,
-           best_of_K=greedy, **{"greedy:E": 5.0, "greedy:V": 0.5})
-  r.update(extra)
-  r["oracle"] = any(r[p] for p in heldout.BASELINES + heldout.TABLE_POLICIES)
-  return r
-
-
-def test_summary_names_the_best_single_pose_and_each_familys_own():
-  runs = [_run("steps", "climb", 0.15, {"40/0", "20/0"}, True),
-          _run("steps", "climb", 0.35, set(), True, sequence=True),   # Only flipper control.
-          _run("steps", "climb", 0.45, set(), False),                 # Nothing climbs it.
-          _run("random", "climb", 0.10, {"0/0"}, True),
-          _run("random", "descend", 0.10, {"0/0", "40/0"}, True)]
+def test_summary_names_the_best_single_pose_and_each_familys_own(suite_row):
+  runs = [suite_row("steps", "climb", 0.15, {"40/0", "20/0"}, True),
+          suite_row("steps", "climb", 0.35, set(), True, sequence=True),   # Only flipper control.
+          suite_row("steps", "climb", 0.45, set(), False),                 # Nothing climbs it.
+          suite_row("random", "climb", 0.10, {"0/0"}, True),
+          suite_row("random", "descend", 0.10, {"0/0", "40/0"}, True)]
   s = heldout.summary(runs)
   g = s["goals"]
   # 40/0 passes 2 of 5 (as 0/0 does; 40/0 comes first in POSES), greedy 4, the oracle 4.
@@ -72,22 +60,22 @@ def test_summary_names_the_best_single_pose_and_each_familys_own():
                                  greedy_V=0.5, pose_V=1.0)
 
 
-def test_the_report_names_each_place_a_fixed_pose_beats_the_table():
+def test_the_report_names_each_place_a_fixed_pose_beats_the_table(suite_row):
   # The table passes the one 0.35 m step a pose does not, but loses two random stairs 0/0
   # passes: it still beats 40/0 over the suite (3 vs 2 of 5), but not 0/0 on random (0 vs 2).
-  runs = [_run("steps", "climb", 0.15, {"40/0"}, True),
-          _run("steps", "climb", 0.35, set(), True, sequence=True),
-          _run("steps", "climb", 0.20, {"40/0"}, True),
-          _run("random", "climb", 0.10, {"0/0"}, False),
-          _run("random", "descend", 0.10, {"0/0"}, False)]
+  runs = [suite_row("steps", "climb", 0.15, {"40/0"}, True),
+          suite_row("steps", "climb", 0.35, set(), True, sequence=True),
+          suite_row("steps", "climb", 0.20, {"40/0"}, True),
+          suite_row("random", "climb", 0.10, {"0/0"}, False),
+          suite_row("random", "descend", 0.10, {"0/0"}, False)]
   lines = heldout.shortfalls(heldout.summary(runs)["goals"])
   assert lines == ["on random the table passes 0 of 2, flippers held at 0/0 2"]
   assert "**Below a fixed pose**: on random" in heldout.report(heldout.summary(runs))
   # Losing one stair of 20 to a family's pose is within the margin; of the suite, it is not.
-  runs = [_run("steps", "climb", 0.15, {"40/0"}, k > 0) for k in range(20)]
+  runs = [suite_row("steps", "climb", 0.15, {"40/0"}, k > 0) for k in range(20)]
   assert heldout.shortfalls(heldout.summary(runs)["goals"]) == [
       "the table passes 19 of 20 stairs, fewer than flippers held at 40/0 (20)"]
-  runs = [_run("steps", "climb", 0.15, {"40/0"}, True) for _ in range(20)]
+  runs = [suite_row("steps", "climb", 0.15, {"40/0"}, True) for _ in range(20)]
   assert heldout.shortfalls(heldout.summary(runs)["goals"]) == []
   assert "Below a fixed pose" not in heldout.report(heldout.summary(runs))
 
