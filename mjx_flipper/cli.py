@@ -188,9 +188,9 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
                  "expected-sarsa: the TD target's bootstrap is the mean of Q(s', .) under the "
                  "exploring policy")
   g.add_argument("--agent", choices=tuple(agents.PRESETS), default="paper",
-                 help="paper: alpha 0.1, T 0.2 throughout; tuned: the learning study's best (on "
-                 "the terrain mix: the paper's); anneal: T 1.0 cooled to 0.05 over the first "
-                 "200 episodes; the flags below override it")
+                 help="paper: alpha 0.1, T 0.2 throughout; tuned (the deploy preset): alpha "
+                 "0.1, T 1.0, the exploration study's choice; anneal: T 1.0 cooled to 0.05 "
+                 "over the first 200 episodes; the flags below override it")
   g.add_argument("--alpha", type=share, default=None, help="learning rate (paper 0.1)")
   g.add_argument("--temperature", type=temperature, default=None,
                  help="Boltzmann temperature T (paper 0.2)")

@@ -37,6 +37,10 @@ def partial(path: Path) -> Path:
   path = Path(path)
   fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".partial{path.suffix}",
                               dir=path.parent)
+  # mkstemp makes it private (0600); the file it becomes is an ordinary one, as `open` makes.
+  umask = os.umask(0)
+  os.umask(umask)
+  os.fchmod(fd, 0o666 & ~umask)
   os.close(fd)
   return Path(name)
 

@@ -138,3 +138,13 @@ def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
   finally:
     first.kill()
     first.wait()
+
+
+def test_a_file_written_whole_has_the_mode_open_would_give(tmp_path):
+  from mjx_flipper import outdir
+  umask = os.umask(0o022)
+  try:
+    outdir.write_atomic(tmp_path / "r.md", "x")
+  finally:
+    os.umask(umask)
+  assert (tmp_path / "r.md").stat().st_mode & 0o777 == 0o644

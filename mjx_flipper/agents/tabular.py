@@ -52,14 +52,16 @@ class QConfig:
     return start + f * (end - start)
 
 
-# Named agents (`train --agent`). `tuned`: what experiments/learning_study.py ranked best with
-# the `tuned` state spec on the terrain mix (experiments/RESULTS.md, 2026-12-15): the
-# paper's own alpha 0.1 and T 0.2, ahead of the T-anneal (`anneal`: a hot start T 1.0 cooled
-# to near-greedy T 0.05 over the first 200 episodes, the physics v2 study's best) and an
-# epsilon floor.
+# Named agents (`train --agent`). `tuned`, the deploy preset: the paper's alpha 0.1 at T 1.0,
+# the temperature the exploration study chose on the validation stream (experiments/
+# RESULTS.md, "Exploration"; 10 seeds each of T 0.2, 1.0, 2.0 on one H200): at the paper's
+# T 0.2 a Q-gap of 1-2 between poses makes eq. 2 all but greedy after the first penalties,
+# and a table locks in the first pose that paid (ledges 0 of 10 on 9 seeds in 10). `anneal`:
+# a hot start T 1.0 cooled to near-greedy T 0.05 over the first 200 episodes (the physics v2
+# study's best).
 PRESETS = {
     "paper": QConfig(),
-    "tuned": QConfig(),
+    "tuned": QConfig(temperature=1.0),
     "anneal": QConfig(temperature=1.0, temperature_end=0.05, anneal_episodes=200),
 }
 
