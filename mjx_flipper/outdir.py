@@ -88,6 +88,10 @@ def result_set(out: Path) -> Iterator[Path]:
     yield stage
     for f in sorted(stage.iterdir()):
       os.replace(f, out / f.name)
+  except OSError as e:  # Named as the file it was to become, not as its staging copy.
+    if e.filename and Path(e.filename).parent == stage:
+      raise OSError(e.errno, e.strerror, str(out / Path(e.filename).name)) from None
+    raise
   finally:
     shutil.rmtree(stage, ignore_errors=True)
 

@@ -180,6 +180,9 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag in ("terrain", "schedule"):
       was = saved["env"][flag]
       same = given == was
+    elif flag == "devices" and saved.get("backend") == "cpu":
+      raise SystemExit(f"error: --resume {args.resume}: --devices shards the mjx backend's "
+                       "worlds; this run uses cpu (MuJoCo C): drop it")
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
@@ -191,6 +194,9 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
       was = saved["agent"].get("preset" if flag == "agent" else "name")
       same = given == was
     elif flag == "physics_impl":
+      if saved.get("backend") == "cpu" and given != "auto":
+        raise SystemExit(f"error: --resume {args.resume}: --physics-impl {given} is for the "
+                         "mjx backend; this run uses cpu (MuJoCo C): drop it")
       was, given = saved.get("physics_impl"), pick_impl(saved.get("backend"), given)
       same = given == was
     else:

@@ -134,6 +134,15 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       **({"member_temperatures": list(member_temperatures)} if member_temperatures else {}))
 
 
+# Every top-level field of a run's config.json (`new_config`'s; runs saved before some of them
+# existed lack those).
+RUN_FIELDS = ("env", "agent", "run_id", "backend", "num_envs", "seed", "physics_impl",
+              "devices", "num_processes", "state_spec", "episodes", "steps", "checkpoint_every",
+              "threads", "init_from", "transfer_rate", "population", "validation_stairs",
+              "validate_every", "validation_stream", "pbt", "member_temperatures",
+              "heldout_every", "heldout_stairs", "heldout_share")
+
+
 def read(out: Path) -> dict:
   """A run dir's config.json, checked (SystemExit names what is wrong), and its files."""
   if not out.is_dir():
@@ -143,6 +152,9 @@ def read(out: Path) -> dict:
   except checkpoint.CheckpointError as e:
     raise SystemExit(f"error: {e}") from None
   runs.check_run_files(out)
+  unknown = sorted(set(saved) - set(RUN_FIELDS))
+  if unknown:  # A typo or another program's field: nothing reads it, so it must not be there.
+    raise SystemExit(f"error: {out / 'config.json'}: bad field {unknown[0]}: unknown field")
   # What `resume` reads beside the checked sections (train's CLI checks every field).
   num_envs, backend = saved.get("num_envs"), saved.get("backend")
   if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs > 0):

@@ -16,6 +16,13 @@ from mjx_flipper import gl, outdir
 VideoError = gl.RenderError
 
 
+# imageio starts ffmpeg (writing and reading) with a preexec_fn (its own process group, so
+# Ctrl-C reaches only us), which runs fork handlers: JAX's warns that a fork of a threaded
+# process may deadlock. Without it a Ctrl-C stops ffmpeg too, and `Recorder.abort` drops the
+# partial file.
+os.environ.setdefault("IMAGEIO_FFMPEG_NO_PREVENT_SIGINT", "1")
+
+
 def ensure_backend() -> None:
   """Raises VideoError (one line, what to install) unless offscreen rendering can work; the
   backend itself was picked at `import mjx_flipper`, before mujoco (`mjx_flipper.gl`)."""
@@ -41,10 +48,6 @@ class Recorder:
     # Written beside the target and renamed over it only when complete: an earlier video of
     # that name survives a run that fails or is stopped.
     self.partial = outdir.partial(self.path)
-    # imageio starts ffmpeg with a preexec_fn (its own process group, so Ctrl-C reaches only
-    # us), which runs fork handlers: JAX's warns that a fork of a threaded process may
-    # deadlock. Without it a Ctrl-C stops ffmpeg too, and `abort` drops the partial file.
-    os.environ.setdefault("IMAGEIO_FFMPEG_NO_PREVENT_SIGINT", "1")
     self.writer = imageio.get_writer(str(self.partial), fps=fps, codec="libx264",
                                      macro_block_size=16, quality=6)
     self.frames = 0

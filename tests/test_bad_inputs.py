@@ -165,7 +165,9 @@ def test_a_run_dir_in_use_is_refused(run_dir):
                                   ("--schedule", "mixed"), ("--seed", "5"), ("--num-envs", "4"),
                                   ("--backend", "mjx"), ("--out", "elsewhere"),
                                   ("--epsilon", "0.1"), ("--goal-bonus", "5"),
-                                  ("--agent", "anneal")])
+                                  ("--agent", "anneal"),
+                                  # Flags that would do nothing on this cpu run.
+                                  ("--physics-impl", "jax"), ("--devices", "2")])
 def test_resume_refuses_a_changed_configuration_naming_it(run_dir, flag):
   before = _snapshot(run_dir)
   res = _run("mjx_flipper.train", "--resume", str(run_dir), *flag, "--no-progress")

@@ -88,6 +88,7 @@ def _refused(run_main, run, *words):
     (("physics_impl",), "jax", "a cpu run has none"),
     (("num_processes",), 2, "num_processes"),
     (("state_spec",), "paper", "another state spec"),
+    (("wobble",), 1, "wobble: unknown field"),  # A top-level field nothing reads.
 ])
 def test_an_edited_config_is_refused_naming_the_field(copy, run_main, path, value, field):
   _edit(copy, path, value)
@@ -264,3 +265,10 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
   checkpoint.save_table(run, np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32), v3)
   with pytest.raises(checkpoint.CheckpointError, match="trained on another robot"):
     checkpoint.load_table(run)
+
+
+def test_every_field_a_new_run_writes_is_one_a_resume_knows():
+  from mjx_flipper import training_run
+  config = training_run.new_config(backend="cpu", num_envs=2, population=2, pbt=True,
+                                   member_temperatures=[0.2, 1.0])
+  assert set(config) <= set(training_run.RUN_FIELDS)

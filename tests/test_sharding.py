@@ -25,22 +25,28 @@ CACHE = str(cache.cache_dir() / "jax")
 SHARDED_VS_UNSHARDED = """
 import json, jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", %r)
-from mjx_flipper import mjx_backend, robot, spec, task, world
+from mjx_flipper import agents, mjx_backend, robot, spec, task, world
 
 cfg = task.EnvConfig(state=spec.TINY, schedule="mixed",
                      world=world.WorldConfig(robot=robot.RobotConfig()))
-out = {}
+out, pop = {}, {}
+population = agents.with_population(agents.make(), 2, (0.2, 1.0))
 for k in (1, 4):
   b = mjx_backend.MjxBackend(cfg, 8, devices=k)
   c, _ = b.run(b.init(jax.random.PRNGKey(0)), 30)
   out[k] = c
+  b = mjx_backend.MjxBackend(cfg, 8, devices=k, agent=population)  # Members over devices.
+  c, _ = b.run(b.init(jax.random.PRNGKey(0)), 30)
+  pop[k] = np.asarray(population.tables(c.train.agent))
 shards = [np.asarray(s.data) for s in out[4].train.agent.q.addressable_shards]
 print("RESULT", json.dumps(dict(
     devices=len(jax.devices()), replicas=len(shards),
     replicas_equal=all(np.array_equal(shards[0], s) for s in shards),
     q_equal=bool(np.array_equal(np.asarray(out[1].train.agent.q), np.asarray(out[4].train.agent.q))),
     decisions=[int(out[1].train.counters.decisions), int(out[4].train.counters.decisions)],
-    visited=int(np.count_nonzero(np.asarray(out[4].train.agent.q))))))
+    visited=int(np.count_nonzero(np.asarray(out[4].train.agent.q))),
+    population_equal=bool(np.array_equal(pop[1], pop[4])),
+    members_visited=[int(np.count_nonzero(t)) for t in pop[4]])))
 """
 
 
@@ -60,6 +66,9 @@ def test_sharded_run_equals_unsharded_and_replicas_stay_identical():
   assert r["devices"] == 4 and r["replicas"] == 4
   assert r["replicas_equal"] and r["q_equal"]
   assert r["decisions"][0] == r["decisions"][1] > 0 and r["visited"] > 0
+  # A population of 2 at their own T, its members' worlds split over the 4 devices: the same
+  # tables as on one device, and both members learned.
+  assert r["population_equal"] and min(r["members_visited"]) > 0
 
 
 def _train(out, *extra, env=None):
