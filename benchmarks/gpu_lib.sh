@@ -7,3 +7,10 @@ cuda_binaries() { find "$1/warp" -name "*.sm[0-9]*.cubin" -o -name "*.sm[0-9]*.p
 # unpack_prebuilt FILE CACHE: kernels built without a GPU (a tar.xz of a cache's warp/
 # directory, from `python -m mjx_flipper.prebuild` or `profile_step.py --prebuild`) into CACHE.
 unpack_prebuilt() { mkdir -p "$2/warp" && tar -xJf "$1" -C "$2/warp"; }
+# new_or_empty_out OUT: succeeds for a new or empty OUT, else says so (a study never writes
+# over results it did not make).
+new_or_empty_out() {
+  if [ -e "$1" ] && [ -n "$(ls -A "$1" 2>/dev/null)" ]; then
+    echo "error: $1 holds files; choose a new or empty directory" >&2; return 2
+  fi
+}

@@ -10,12 +10,9 @@
 # ../shared/gpu/README.md); BACKEND=cpu runs MuJoCo C on the CPU cores instead.
 set -uo pipefail
 out=$1 k=$2 envs=$3 episodes=$4; shift 4
-# A new or empty OUT only: the study never writes over results it did not make.
-if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ]; then
-  echo "error: $out holds files; choose a new or empty directory" >&2; exit 2
-fi
-mkdir -p "$out/tables"
 source benchmarks/gpu_lib.sh
+new_or_empty_out "$out" || exit 2
+mkdir -p "$out/tables"
 backend="--backend mjx --physics-impl warp"
 [ "${BACKEND:-mjx}" = cpu ] && backend="--backend cpu"
 echo "temperature,population,num_envs,episodes,wall_s,member,validation_success,stairs" \

@@ -4,12 +4,9 @@
 # Needs mujoco, mujoco-mjx and warp-lang importable (the GPU machine: ../shared/gpu/README.md).
 set -uo pipefail
 out=$1 k=$2 envs=$3 episodes=$4; shift 4
-# A new or empty OUT only: the study never writes over results it did not make.
-if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ]; then
-  echo "error: $out holds files; choose a new or empty directory" >&2; exit 2
-fi
-mkdir -p "$out/tables"
 source benchmarks/gpu_lib.sh
+new_or_empty_out "$out" || exit 2
+mkdir -p "$out/tables"
 echo "seed,population,num_envs,episodes,wall_s,deployed,validation" > "$out/runs.csv"
 for seed in "$@"; do
   run=/tmp/pop_runs/k${k}_s${seed}

@@ -147,22 +147,23 @@ def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   assert sorted(r["variant"] for r in rows) == ["step", "tiny"]
   # A variant trained with other settings is not reused under its name: refused, kept.
   before = (out / "study.csv").read_text()
-  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "learning_study.py"),
-                        "--episodes", "24", "--num-envs", "8", "--terrain", "drops",
-                        "--heldout-families", "drops", "--heldout-stairs", "2",
-                        "--variants", "step", "--out", str(out)],
-                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+  res = _refused_study("24", out)
   assert res.returncode != 0 and "holds a run with episodes 16" in res.stderr, res.stderr
   assert (out / "study.csv").read_text() == before
   # A study.csv that is not one: one line before any work, the file kept.
   (out / "study.csv").write_text("garbage\x00,\n1,2\n")
-  res = subprocess.run([sys.executable, str(ROOT / "experiments" / "learning_study.py"),
-                        "--episodes", "16", "--num-envs", "8", "--terrain", "drops",
-                        "--heldout-families", "drops", "--heldout-stairs", "2",
-                        "--variants", "step", "--out", str(out)],
-                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+  res = _refused_study("16", out)
   assert res.returncode != 0 and "is not this study's" in res.stderr, res.stderr
   assert "Traceback" not in res.stderr
+
+
+def _refused_study(episodes, out):
+  """learning_study's drops study into `out`, expected to be refused (not asserted here)."""
+  return subprocess.run([sys.executable, str(ROOT / "experiments" / "learning_study.py"),
+                         "--episodes", episodes, "--num-envs", "8", "--terrain", "drops",
+                         "--heldout-families", "drops", "--heldout-stairs", "2",
+                         "--variants", "step", "--out", str(out)],
+                        capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp_path, suite_row):
