@@ -1,4 +1,4 @@
-"""Score many trained tables alike: the held-out suite, a second held-out set, the LiDAR climb.
+"""Score many trained policies (tables or PPO networks) alike: the held-out suite, a second held-out set, the LiDAR climb.
 
 A seed study trains the same command several times and asks how far apart the tables land.
 `eval --envs heldout` answers for one table and runs the suite's 28 table-free policies every
@@ -21,7 +21,9 @@ from pathlib import Path
 
 import _shared  # noqa: F401  (puts the repo on sys.path)
 
-from mjx_flipper import checkpoint, cli, eval as eval_lib, heldout, outdir
+import numpy as np
+
+from mjx_flipper import checkpoint, cli, eval as eval_lib, heldout, outdir, policy
 from terrains import families
 
 # Beside a table's stored runs: the digest of the table they are of (a name is not enough: a
@@ -52,11 +54,17 @@ def _suite(rows, out: Path, stem: str, table_dir: Path, table) -> list[dict]:
   return runs
 
 
-def _digest(table) -> str:
-  """The digest of a (SparseTable, state spec): its rows and the spec that indexes them."""
+def _digest(pol) -> str:
+  """The digest of a policy: a table's rows or a network's arrays, and the spec it reads."""
   import hashlib
-  q, st = table
-  return hashlib.sha256((q.digest() + repr(st)).encode()).hexdigest()
+  if pol.kind == "table":
+    what = pol.q.digest()
+  else:
+    h = hashlib.sha256()
+    for k, v in sorted(pol.arrays().items()):
+      h.update(k.encode() + np.ascontiguousarray(v).tobytes())
+    what = h.hexdigest()
+  return hashlib.sha256((what + repr(pol.state_spec)).encode()).hexdigest()
 
 
 def _lidar(args) -> bool:
@@ -87,8 +95,10 @@ def main() -> None:
   loaded = []
   for t in a.tables:  # Every table checked before any work or any write.
     try:
-      q, st = checkpoint.load_table(t)
-      loaded.append((checkpoint.SparseTable.of(q), st))  # Not 1 GiB a `paper` table.
+      pol = policy.load(t)
+      if pol.kind == "table":  # Not 1 GiB a `paper` table.
+        pol = policy.Table(checkpoint.SparseTable.of(pol.q), pol.state_spec)
+      loaded.append(pol)
     except checkpoint.CheckpointError as e:
       p.error(str(e))
   outdir.claim_or_exit(a.out, "experiments/score_tables")

@@ -186,8 +186,10 @@ def _agent_template(run_dir: Path):
   """The structure of the agent state a run's config.json says it trained, and its run id."""
   config = read_config(run_dir)
   cfg, agent = env_config_from(config), agent_from(config)
-  return jax.eval_shape(lambda: agent.init(jax.random.PRNGKey(0), cfg.state.n_states,
-                                           spec.N_ACTIONS)), config.get("run_id")
+  n_envs = config.get("num_envs")  # A per-env agent state (PPO's rollout) needs it.
+  n_envs = n_envs if isinstance(n_envs, int) and not isinstance(n_envs, bool) and n_envs > 0 else 1
+  return jax.eval_shape(lambda: agents.init_state(agent, jax.random.PRNGKey(0), cfg.state.n_states,
+                                                 spec.N_ACTIONS, n_envs)), config.get("run_id")
 
 
 def _not_this_runs(mgr, run_dir: Path, k: int, train, run_id: str | None) -> str | None:
@@ -439,6 +441,8 @@ def load_q_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spe
   run_dir = run_dir_of(path)
   config = read_config(run_dir)
   cfg, agent = env_config_from(config), agent_from(config)
+  if not hasattr(agent, "table"):
+    raise CheckpointError(f"{path}: a {agent.name} run holds a network policy, not a Q-table")
   size = getattr(agent, "size", 1)
   if member is not None and not 0 <= member < size:
     raise CheckpointError(f"{path}: no member {member}; its population has "
@@ -523,15 +527,19 @@ def visited_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   return states, q[states]
 
 
-def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
-  """(table, state spec, robot config) of an exported policy file (`mjx_flipper.export`)."""
+def read_policy_file(path: Path):
+  """(kind, state spec, robot config, payload) of an exported policy file (`policy.save`):
+  kind "table" with a `SparseTable` of the file's visited rows, or another kind (a network's)
+  with its arrays {name: array}, checked by `policy.load`."""
   import zipfile
   _register_checks()
   try:
     with np.load(path, allow_pickle=False) as z:
+      kind = str(z["kind"]) if "kind" in z else "table"  # Files of before networks: tables.
       st = schema.decode(spec.StateSpec, json.loads(str(z["spec"])), "spec")
       robot_cfg = json.loads(str(z["robot"]))
-      states, rows = np.asarray(z["states"]), np.asarray(z["rows"], np.float32)
+      arrays = {k: np.asarray(z[k]) for k in z.files if k not in ("kind", "spec", "robot",
+                                                                   "source")}
   except schema.SchemaError as e:
     raise CheckpointError(f"{path}: bad field {e}") from None
   except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError, RecursionError,
@@ -539,6 +547,12 @@ def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
     raise CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
   if not isinstance(robot_cfg, dict):
     raise CheckpointError(f"{path}: bad field robot: expected an object, got {robot_cfg!r}")
+  if kind != "table":
+    return kind, st, robot_cfg, arrays
+  states, rows = arrays.get("states"), arrays.get("rows")
+  if states is None or rows is None:
+    raise CheckpointError(f"{path}: not a policy file (no states or rows)")
+  rows = rows.astype(np.float32) if np.issubdtype(rows.dtype, np.number) else rows
   if states.ndim != 1 or not np.issubdtype(states.dtype, np.integer):
     raise CheckpointError(f"{path}: its states are not a list of state indices")
   if rows.shape != (len(states), spec.N_ACTIONS) or np.any(states < 0) or np.any(
@@ -550,7 +564,7 @@ def load_policy(path: Path) -> tuple[SparseTable, spec.StateSpec, dict]:
   if not np.all(np.isfinite(rows)):
     raise CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
                           "or inf; not a usable table")
-  return SparseTable(states, rows, st.n_states), st, robot_cfg
+  return kind, st, robot_cfg, SparseTable(states, rows, st.n_states)
 
 
 def _check_robot_config(path, saved: dict) -> None:
@@ -562,19 +576,26 @@ def _check_robot_config(path, saved: dict) -> None:
                           "; retrain it on this one")
 
 
+def check_rangefinders(path, st: spec.StateSpec) -> None:
+  from mjx_flipper import robot
+  if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
+    raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
+
+
 def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
   """A run's (or an exported policy's) Q-table and state spec, checked against this robot's
-  sensors and build: the deployed table, or a population's `member`."""
-  from mjx_flipper import robot
+  sensors and build: the deployed table, or a population's `member`. A network policy is
+  refused (`policy.load` reads any kind)."""
   path = Path(path)
   if path.is_file() and path.suffix.lower() == ".npz":
     if member is not None:
-      raise CheckpointError(f"{path}: a policy file holds one table, not a population")
-    q, st, robot_cfg = load_policy(path)
+      raise CheckpointError(f"{path}: a policy file holds one policy, not a population")
+    kind, st, robot_cfg, q = read_policy_file(path)
+    if kind != "table":
+      raise CheckpointError(f"{path}: holds a {kind} policy, not a Q-table")
     _check_robot_config(path, robot_cfg)
   else:
     q, st = load_q_table(path, member)
     check_robot(path)
-  if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
-    raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
+  check_rangefinders(path, st)
   return q, st

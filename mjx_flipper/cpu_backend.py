@@ -66,7 +66,7 @@ class CpuBackend:
   def init(self, key, stair: task.Stairs | None = None) -> Carry:
     """A fresh carry; `stair` (n,) fixes the first stairs instead of sampling them."""
     k_train, k_stair = jax.random.split(key)
-    train = train_tick.init_train_state(self.cfg, self.agent, k_train)
+    train = train_tick.init_train_state(self.cfg, self.agent, k_train, self.n)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     stair = jax.device_get(stair)

@@ -211,8 +211,7 @@ def main(argv=None) -> int:
     stair = terrain(a.terrain)
     controller = None
     if not a.fixed:
-      q, st = eval_lib.load_table(a.checkpoint or eval_lib.newest_run())
-      controller = policy.TableController(q, st)
+      controller = policy.Controller(eval_lib.load_policy(a.checkpoint or eval_lib.newest_run()))
     if segments is None:
       interactive(stair, controller)
       return 0

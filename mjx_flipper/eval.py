@@ -135,6 +135,15 @@ def load_table(path: Path):
     raise EvalError(str(e)) from None
 
 
+def load_policy(path: Path):
+  """`policy.load` (a table or a network), its errors as `EvalError`."""
+  from mjx_flipper import checkpoint, policy
+  try:
+    return policy.load(path)
+  except checkpoint.CheckpointError as e:
+    raise EvalError(str(e)) from None
+
+
 def lidar_stair(direction: str, cloud: Path | None = None):
   """The LiDAR stair (`terrains.catalog.lidar_stair`), a bad cloud as `EvalError`."""
   from terrains import catalog, cloud_io
@@ -155,6 +164,7 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
              cloud: Path | None = None, video_dir: Path | None = None, stair=None) -> dict:
   """One run: success, tipped, time, decisions, E and V, and the omega series.
 
+  `table`: the learned `policy.Policy` (or a (Q-table, state spec) pair) that "auto" runs.
   `stair` (a `terrains.stairs.Stair`) replaces the named environment's stair when given.
   """
   from mjx_flipper import policy, sim, task
@@ -166,8 +176,8 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
   if policy_name == "fixed":
     ctl = sim.fixed(speed=cfg.speed)  # The paper's 45 deg baseline.
   else:
-    q, st = table
-    ctl = policy.TableController(q, st, cfg, greedy=not boltzmann, seed=seed)
+    learned = policy.Table(*table) if isinstance(table, tuple) else table
+    ctl = policy.Controller(learned, cfg, greedy=not boltzmann, seed=seed)
   lim = cfg.reward
   tipped = lambda m: sim.tipped(m, lim)
   recorder = None
@@ -316,7 +326,7 @@ def _eval(args) -> int:
       run = args.checkpoint or newest_run()
       if args.checkpoint is None:
         print(f"evaluating the newest run, {run} (pass --checkpoint DIR for another)")
-      table = load_table(run)
+      table = load_policy(run)
     args.lock = _make_out(args.out)  # Only now: a refused command leaves no empty --out.
     if "heldout" in envs:
       from mjx_flipper import heldout

@@ -1,36 +1,34 @@
-"""Export a trained table as a small policy file: `python -m mjx_flipper.export --help`.
+"""Export a trained policy as a small file: `python -m mjx_flipper.export --help`.
 
 A paper-spec checkpoint is a 1 GiB table of which a trained run visits a few dozen rows. The
 policy file (`.npz`) holds the state spec, the robot it was trained on and only the visited
-rows (kilobytes): what a team copies onto a robot. `eval --checkpoint`, `drive --checkpoint`
+rows (kilobytes), or a PPO run's actor network and normalizer (tens of kilobytes): what a
+team copies onto a robot. `eval --checkpoint`, `drive --checkpoint`
 and the Gymnasium env take it wherever they take a run directory (`checkpoint.load_table`).
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import checkpoint, cli, outdir
+from mjx_flipper import checkpoint, cli, policy
 
 
-def export(run: Path, out: Path, member: int | None = None) -> int:
-  """Writes the policy of `run` (its deployed table, or its population's `member`) to `out`
-  (atomically); returns the number of rows kept."""
-  q, st = checkpoint.load_table(run, member)
-  run_dir = checkpoint.run_dir_of(run)
-  config = checkpoint.read_config(run_dir)
-  states, rows = checkpoint.visited_rows(np.asarray(q))
-  # A new file only: a second export to the same name gets FileExistsError, not a mix.
-  with outdir.atomic(out, exclusive=True) as tmp, open(tmp, "wb") as f:
-    np.savez_compressed(f, states=states, rows=rows.astype(np.float32),
-                        spec=json.dumps(st.to_dict()),
-                        robot=json.dumps(config["env"]["world"]["robot"]),
-                        source=str(Path(run).resolve()))
-  return len(states)
+def export(run: Path, out: Path, member: int | None = None) -> str:
+  """Writes the policy of `run` (its deployed table or network, or its population's
+  `member`) to `out` (atomically; a second export to the same name gets FileExistsError, not
+  a mix); returns what it holds ("31 visited states", "a 2x64 network")."""
+  pol = policy.load(run, member)
+  config = checkpoint.read_config(checkpoint.run_dir_of(run))
+  if pol.kind == "table":  # The visited rows only, of a table of up to 1 GiB.
+    pol = policy.Table(checkpoint.SparseTable.of(np.asarray(pol.q)), pol.state_spec)
+  policy.save(pol, out, config["env"]["world"]["robot"], str(Path(run).resolve()))
+  if pol.kind == "table":
+    return f"{len(pol.q.rows)} visited states"
+  return f"a {len(pol.layers) - 1}x{pol.layers[0][0].shape[1]} network"
 
 
 def main(argv=None) -> int:
@@ -57,7 +55,7 @@ def main(argv=None) -> int:
   except OSError as e:
     print(f"error: cannot write {a.out}: {e.strerror}", file=sys.stderr)
     return 2
-  print(f"{n} visited states -> {a.out} ({a.out.stat().st_size:,} bytes)")
+  print(f"{n} -> {a.out} ({a.out.stat().st_size:,} bytes)")
   return 0
 
 

@@ -13,8 +13,9 @@ is one decision, as in `mjx_flipper.envs` (same rules: `task.tick` and
 (0/1), `flippers` (4,) deg) and the discrete `state` index of the state spec. `terminated`:
 goal or tip-over; `truncated`: the 40 s limit or a NaN/exploded state.
 
-A learned table runs on it as a policy of the observation (a run directory or an exported
-`policy.npz`; the env then uses the table's state spec, so `obs["state"]` indexes it):
+A learned policy (a table or a PPO network) runs on it as a policy of the observation (a
+run directory or an exported `policy.npz`; the env then uses the policy's state spec, so
+`obs["state"]` indexes a table):
 
   env = gym.make("FlipperStairs-v0", policy="policy.npz")
   obs, _ = env.reset(seed=0)
@@ -61,7 +62,7 @@ class FlipperStairsEnv(gymnasium.Env):
                terrain: str = "random", policy: str | None = None):
     plugins.load()  # Plug-in terrains and agents, as every command loads them.
     cfg = _checked(cfg)
-    self.policy = None if policy is None else TablePolicy(policy)
+    self.policy = None if policy is None else LearnedPolicy(policy)
     if self.policy is not None:
       cfg = dataclasses.replace(cfg, state=self.policy.state_spec)
     self.cfg = cfg
@@ -172,23 +173,33 @@ class FlipperStairsEnv(gymnasium.Env):
       self._renderer = None
 
 
-class TablePolicy:
-  """A learned table as a policy of this env's observations: `policy(obs) -> action`.
+class LearnedPolicy:
+  """A learned policy (a table or a network, `mjx_flipper.policy`) of this env's
+  observations: `policy(obs) -> action`.
 
   `path`: a training run directory or an exported `policy.npz` (`mjx_flipper.export`),
-  checked against this robot. Greedy (the highest Q, ties to the first, as in training's
-  greedy mode), or Boltzmann (eq. 2, the table's temperature) with `greedy=False`.
+  checked against this robot. Greedy (the highest score, ties to the first, as in training's
+  greedy mode), or sampled (eq. 2 at the table's T; a network's own softmax) with
+  `greedy=False`.
   """
 
   def __init__(self, path, greedy: bool = True, seed: int = 0):
-    from mjx_flipper import checkpoint
-    self.q, self.state_spec = checkpoint.load_table(path)
+    from mjx_flipper import policy
+    self.policy = policy.load(path)
+    self.state_spec = self.policy.state_spec
     self.greedy, self.rng = greedy, np.random.default_rng(seed)
 
   def __call__(self, obs: dict) -> int:
-    from mjx_flipper import agents
-    state = int(obs["state"])
-    if not 0 <= state < self.q.shape[0]:  # -1 would read the last row of a dense table.
-      raise ValueError(f"state {state} is outside the table's {self.q.shape[0]:,} states")
-    return agents.pick_action(self.q[state], self.greedy, self.rng)
+    from mjx_flipper import policy
+    if self.policy.kind == "table":  # It reads the state index alone.
+      o = task.Observation(None, None, None, None, None, int(obs["state"]))
+    else:
+      ranges = np.asarray(obs["ranges"], np.float32)
+      o = task.Observation(np.where(ranges >= MAX_RANGE, np.inf, ranges),
+                           float(np.asarray(obs["roll"]).reshape(-1)[0]),
+                           float(np.asarray(obs["pitch"]).reshape(-1)[0]),
+                           bool(obs["moved_forward"]), np.asarray(obs["flippers"], np.float32),
+                           int(obs["state"]))
+    return policy.pick_action(self.policy.scores(o), self.greedy, self.rng,
+                              self.policy.temperature)
 

@@ -202,18 +202,19 @@ def _baseline_row(row: Row) -> dict:
 
 
 def _table_row(args) -> dict:
-  """The table's policies on one stair: {policy: passed, "greedy:E": ..., ...}."""
+  """The learned policy on one stair: {policy: passed, "greedy:E": ..., ...}."""
   row, tries = args
   from mjx_flipper import checkpoint, policy
   stair = stair_of(row)
-  q, st = _TABLE["table"]
+  learned = _TABLE["table"]
+  st = learned.state_spec
   # The untrained table without its 1 GiB: no stored rows, every row reads zero.
   untrained = checkpoint.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
                                      st.n_states)
   out = {}
-  _record(out, "untrained", ride(stair, policy.TableController(untrained, st)))
-  _record(out, "greedy", ride(stair, policy.TableController(q, st)))
-  out["best_of_K"] = any(passes(stair, policy.TableController(q, st, greedy=False, seed=k))
+  _record(out, "untrained", ride(stair, policy.table_controller(untrained, st)))
+  _record(out, "greedy", ride(stair, policy.Controller(learned)))
+  out["best_of_K"] = any(passes(stair, policy.Controller(learned, greedy=False, seed=k))
                          for k in range(tries))
   return out
 
@@ -242,19 +243,23 @@ def climbable(rows: list[Row], processes: int | None = None) -> np.ndarray:
   return np.array([any(b[p] for p in BASELINES) for b in baselines(rows, processes)], bool)
 
 
-def evaluate(table, rows: list[Row], tries: int = 3, processes: int | None = None,
+def evaluate(learned, rows: list[Row], tries: int = 3, processes: int | None = None,
              base: list[dict] | None = None) -> list[dict]:
   """One dict per stair: the row's fields, every policy's pass/fail (and E, V where kept)
-  and the oracle. `base`: the rows' `baselines`, when already run for this suite."""
-  from mjx_flipper import checkpoint
-  q, st = table
-  q = checkpoint.SparseTable.of(q)  # Workers get the visited rows, not 1 GiB.
+  and the oracle. `learned`: a `policy.Policy`, or a (table, state spec) pair. `base`: the
+  rows' `baselines`, when already run for this suite."""
+  from mjx_flipper import checkpoint, policy
+  if isinstance(learned, tuple):
+    learned = policy.Table(*learned)
+  if learned.kind == "table":  # Workers get the visited rows, not 1 GiB.
+    learned = policy.Table(checkpoint.SparseTable.of(learned.q), learned.state_spec)
   if base is None:
     base = baselines(rows, processes)
   if len(base) != len(rows):
     raise ValueError(f"{len(base)} baseline rows for {len(rows)} stairs")
-  print(f"held-out suite: {len(rows)} stairs x {2 + tries} runs of the table", flush=True)
-  tab = _run_pool(_table_row, [(r, tries) for r in rows], processes, ((q, st),),
+  print(f"held-out suite: {len(rows)} stairs x {2 + tries} runs of the {learned.kind}",
+        flush=True)
+  tab = _run_pool(_table_row, [(r, tries) for r in rows], processes, (learned,),
                   "held-out table")
   runs = []
   for row, b, t in zip(rows, base, tab):
@@ -482,6 +487,12 @@ class Probe:
   def success(self, q) -> float:
     """Share of the stairs whose first episode under greedy `q` succeeded."""
     return float(np.mean(self.passed(q)))
+
+  def agent_success(self, agent, agent_state) -> float:
+    """`success` of what `agent` (the run's, one member) deploys from `agent_state`."""
+    if hasattr(agent, "table"):
+      return self.success(agent.table(agent_state))
+    return float(np.mean(self.members_passed(agent.with_envs(agent_state, self.n))[0]))
 
   def passed(self, q) -> np.ndarray:
     """(n,) bool: whether each stair's first episode under greedy `q` succeeded."""

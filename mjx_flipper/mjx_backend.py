@@ -36,6 +36,8 @@ class MjxBackend:
     self.cfg, self.n = cfg, num_envs
     self.agent = agent if agent is not None else agents.make()
     self.impl = impl or mjx_worlds.default_impl()  # Checked by `mjx_worlds.Worlds`, with graph_mode.
+    if devices is None and not hasattr(self.agent, "table"):
+      devices = 1  # A per-env rollout (PPO) is not split over devices.
     devs = jax.devices()[:devices] if devices else jax.devices()
     if devices and len(devs) < devices:
       raise ValueError(f"--devices {devices}: JAX sees only {len(devs)} devices")
@@ -63,7 +65,7 @@ class MjxBackend:
 
   def _fresh_carry(self, key, stair: task.Stairs | None) -> Carry:
     k_train, k_stair = jax.random.split(key)
-    train = train_tick.init_train_state(self.cfg, self.agent, k_train)
+    train = train_tick.init_train_state(self.cfg, self.agent, k_train, self.n)
     if stair is None:
       stair = randomize.sample_stairs(self.cfg, k_stair, self.n, train.counters.episodes)
     data = self.worlds.fresh_data(stair)

@@ -1,42 +1,214 @@
-"""Flipper controllers for C MuJoCo runs: the learned table, or flippers held fixed.
+"""Policies and the controller that runs one in C MuJoCo: what eval, the held-out suite, drive,
+the Gym env and export take.
 
-`TableController` takes its decisions with the learner's own rule (`task.tick`: every
-`decision_distance` m of travel, after `decision_timeout` s, at a tip-over), reads the state
-with the same `StateSpec`, and picks the action with the highest Q (or samples eq. 2 with
-`greedy=False`).
+A policy maps one world's `task.Observation` to a score per action (25,): a Q-table's row
+(`Table`) or a network's logits (`Network`, exported by `agents.ppo`). Every caller picks the
+action from the scores with one rule (`pick_action`): the highest, or a Boltzmann sample at
+the policy's `temperature`. A policy saves itself as a small `.npz` (`save`) that
+`load` reads back, as it reads a training run directory.
+
+`Controller` takes its decisions with the learner's own rule (`task.tick`: every
+`decision_distance` m of travel, after `decision_timeout` s, at a tip-over) and reads the
+observation with the same `StateSpec` the run trained with.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
+from typing import Protocol
 
 import jax.numpy as jnp
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import agents, measure, sim, spec, task
+from mjx_flipper import agents, checkpoint, measure, sim, spec, task
+from mjx_flipper.agents import network
+
+
+class Policy(Protocol):
+  kind: str  # "table" or "network": what a policy file holds.
+  state_spec: spec.StateSpec
+  temperature: float | None  # Of a Boltzmann sample (None: the paper's T).
+
+  def scores(self, obs: task.Observation) -> np.ndarray:
+    """(25,) the action scores for one world's observation (no leading axis)."""
+
+  def arrays(self) -> dict[str, np.ndarray]:
+    """What `save` stores beside the kind, spec and robot."""
 
 
 @dataclasses.dataclass
-class TableController:
-  q: np.ndarray  # (n_states, 25), or a `checkpoint.SparseTable`
+class Table:
+  """A Q-table: (n_states, 25) values, or a `checkpoint.SparseTable` of its visited rows."""
+
+  q: object
   state_spec: spec.StateSpec
+  kind = "table"
+  temperature = None
+
+  def scores(self, obs) -> np.ndarray:
+    s = int(obs.index)
+    if not 0 <= s < self.q.shape[0]:  # -1 would read the last row of a dense table.
+      raise ValueError(f"state {s} is outside the table's {self.q.shape[0]:,} states")
+    return np.asarray(self.q[s])
+
+  def arrays(self) -> dict[str, np.ndarray]:
+    q = checkpoint.SparseTable.of(self.q)
+    states = np.array(sorted(q.rows), np.int64)
+    rows = np.array([q.rows[s] for s in states], np.float32).reshape(-1, spec.N_ACTIONS)
+    return {"states": states, "rows": rows}
+
+
+@dataclasses.dataclass
+class Network:
+  """A multilayer perceptron over the observation's continuous features (`agents.ppo`):
+  `layers` [(W (in, out), b (out,)), ...], tanh between them, the last giving 25 logits of
+  the features normalized by `mean` and `var` (F,). Runs in NumPy: no JAX on a robot."""
+
+  layers: list
+  mean: np.ndarray
+  var: np.ndarray
+  state_spec: spec.StateSpec
+  kind = "network"
+  temperature = 1.0  # A sample of the network's own softmax.
+
+  def scores(self, obs) -> np.ndarray:
+    x = network.normalized(network.features(obs, np), self.mean, self.var, np)
+    return network.forward(self.layers, x, np)
+
+  def arrays(self) -> dict[str, np.ndarray]:
+    out = {"mean": self.mean, "var": self.var}
+    for i, (w, b) in enumerate(self.layers):
+      out[f"w{i}"], out[f"b{i}"] = np.asarray(w, np.float32), np.asarray(b, np.float32)
+    return out
+
+  @classmethod
+  def from_arrays(cls, arrays: dict, state_spec, where="") -> "Network":
+    """The network of `arrays` (`arrays()`'s names); ValueError unless its layers chain from
+    the features to the 25 actions with finite weights."""
+    try:
+      n = sum(1 for k in arrays if k.startswith("w"))
+      layers = [(np.asarray(arrays[f"w{i}"], np.float32), np.asarray(arrays[f"b{i}"], np.float32))
+                for i in range(n)]
+      net = cls(layers, np.asarray(arrays["mean"], np.float32),
+                np.asarray(arrays["var"], np.float32), state_spec)
+    except (KeyError, ValueError, TypeError) as e:
+      raise ValueError(f"{where}not a network policy ({type(e).__name__})") from None
+    width = network.N_FEATURES
+    ok = net.mean.shape == net.var.shape == (width,) and bool(layers)
+    for w, b in layers:
+      ok = ok and w.ndim == 2 and w.shape[0] == width and b.shape == (w.shape[1],)
+      width = w.shape[1] if w.ndim == 2 else -1
+    if not ok or width != spec.N_ACTIONS:
+      raise ValueError(f"{where}its network does not map {network.N_FEATURES} features to "
+                       f"{spec.N_ACTIONS} actions")
+    if not all(np.all(np.isfinite(x)) for x in net.arrays().values()) or np.any(net.var < 0):
+      raise ValueError(f"{where}its network holds NaN, inf or a negative variance; not a "
+                       "usable policy")
+    return net
+
+
+KINDS = {"table": Table, "network": Network}
+
+
+def save(policy: Policy, path: Path, robot: dict, source: str = "") -> None:
+  """Writes `policy` as a new `.npz` at `path` (atomically; FileExistsError if one appears)."""
+  from mjx_flipper import outdir
+  with outdir.atomic(path, exclusive=True) as tmp, open(tmp, "wb") as f:
+    np.savez_compressed(f, kind=policy.kind, spec=json.dumps(policy.state_spec.to_dict()),
+                        robot=json.dumps(robot), source=source, **policy.arrays())
+
+
+def load(path: Path, member: int | None = None, kind: str | None = None) -> Policy:
+  """The policy of a training run directory (its deployed member, or a population's
+  `member`), of one of its checkpoints, or of a policy file, checked against this robot.
+  `kind` ("table", "network"): refuse any other. Errors are `checkpoint.CheckpointError`."""
+  path = Path(path)
+  if path.is_file() and path.suffix.lower() == ".npz":
+    if member is not None:
+      raise checkpoint.CheckpointError(f"{path}: a policy file holds one policy, not a "
+                                       "population")
+    got, st, robot_cfg, payload = checkpoint.read_policy_file(path)
+    if got not in KINDS:
+      raise checkpoint.CheckpointError(f"{path}: a policy of unknown kind {got!r}")
+    checkpoint._check_robot_config(path, robot_cfg)
+    checkpoint.check_rangefinders(path, st)
+    pol = Table(payload, st) if got == "table" else _network(payload, st, path)
+  elif _network_agent(path) is not None:
+    agent = _network_agent(path)
+    if member is not None:
+      raise checkpoint.CheckpointError(f"{path}: a {agent.name} run has one policy, not a "
+                                       "population")
+    run_dir = checkpoint.run_dir_of(path)
+    st = checkpoint.env_config_from(checkpoint.read_config(run_dir)).state
+    train, _, _, _ = checkpoint.restore(run_dir, checkpoint._step_named(path, run_dir))
+    checkpoint.check_robot(path)
+    checkpoint.check_rangefinders(path, st)
+    pol = _network(agent.export(train.agent), st, path, KINDS[agent.policy_kind])
+  else:
+    pol = Table(*checkpoint.load_table(path, member))
+  if kind is not None and pol.kind != kind:
+    raise checkpoint.CheckpointError(
+        f"{path}: holds a {pol.kind} policy; this needs a {kind}"
+        + (" (a run of --algorithm ppo)" if kind == "network" else " (a table agent's run)"))
+  return pol
+
+
+def _network_agent(path: Path):
+  """The agent of the run `path` is in, if it deploys no table; else None."""
+  if not path.exists():
+    return None  # `checkpoint.load_table` says so.
+  agent = checkpoint.agent_from(checkpoint.read_config(checkpoint.run_dir_of(path)))
+  return None if hasattr(agent, "table") else agent
+
+
+def _network(arrays, st, path, cls=None):
+  try:
+    return (cls or Network).from_arrays(arrays, st, f"{path}: ")
+  except ValueError as e:
+    raise checkpoint.CheckpointError(str(e)) from None
+
+
+def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int:
+  """The action from one row of scores (n_actions,): the highest value (ties: the first, as
+  training's greedy mode) or a sample of eq. 2 at `temperature` (default the paper's T) from
+  the NumPy Generator `rng`. The one rule of eval, drive and Gym."""
+  row = np.asarray(row)
+  if greedy:
+    return int(np.argmax(row))
+  t = agents.PRESETS["paper"].temperature if temperature is None else temperature
+  # Eq. 2 in float64 from the row's best: values near float32's limit divided by T would
+  # overflow to inf (and the probabilities to NaN) in the table's own float32.
+  z = (row.astype(np.float64) - np.max(row)) / t
+  p = np.exp(z)
+  return int(rng.choice(len(row), p=p / p.sum()))
+
+
+@dataclasses.dataclass
+class Controller:
+  """A policy driving the robot in C MuJoCo (`sim.CpuSim.run`): flipper targets per decision,
+  the operator's constant speed and yaw rate."""
+
+  policy: Policy
   cfg: task.EnvConfig = task.EnvConfig()
   greedy: bool = True
   seed: int = 0
   speed: float = mjx_flipper.DRIVE_SPEED
   yaw_rate: float = 0.0
-  temperature: float | None = None  # Of eq. 2 where not greedy (None: the paper's T).
+  temperature: float | None = None  # Of the sample where not greedy (None: the policy's).
 
   def __post_init__(self):
     self.rng = np.random.default_rng(self.seed)
-    self.cfg = dataclasses.replace(self.cfg, state=self.state_spec)
+    self.cfg = dataclasses.replace(self.cfg, state=self.policy.state_spec)
     self.task = None
     self.front = self.rear = 0.0
     self.decisions: list[tuple[float, int, int]] = []  # (t, state, action)
 
-  def pick(self, s: int) -> int:
-    return agents.pick_action(self.q[s], self.greedy, self.rng, self.temperature)
+  def pick(self, obs: task.Observation) -> int:
+    t = self.policy.temperature if self.temperature is None else self.temperature
+    return pick_action(self.policy.scores(obs), self.greedy, self.rng, t)
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
     batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
@@ -47,14 +219,19 @@ class TableController:
       # tip-over and the time limit end its episode (the simulation stops at a goal).
       ts, tr = task.jit_tick(self.cfg, self.task, batched, jnp.ones((1,), bool))
       if bool(tr.decide[0]):
-        s = int(tr.s_next[0])
-        a = self.pick(s)
-        self.decisions.append((t, s, a))
+        obs = task.Observation(*(np.asarray(x)[0] for x in tr.obs))
+        a = self.pick(obs)
+        self.decisions.append((t, int(obs.index), a))
         ts = task.jit_decide(ts, tr, batched, jnp.array([a], jnp.int32))
         f, r = spec.action_angles(jnp.asarray(a))
         self.front, self.rear = float(f), float(r)
       self.task = ts
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
+
+
+def table_controller(q, state_spec, cfg: task.EnvConfig = task.EnvConfig(), **kw) -> Controller:
+  """A `Controller` of the table `q` (n_states, 25) indexed by `state_spec`."""
+  return Controller(Table(q, state_spec), cfg, **kw)
 
 
 _NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.

@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_flipper import outdir
+from mjx_flipper import agents, outdir
 from mjx_flipper import spec as spec_lib
 
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
@@ -163,8 +163,8 @@ def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cf
   if held != num_envs:
     raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "
                      f"{tick} holds {held} envs; not this run's checkpoint")
-  want = jax.eval_shape(lambda: agent.init(jax.random.PRNGKey(0), cfg.state.n_states,
-                                           spec_lib.N_ACTIONS))
+  want = jax.eval_shape(lambda: agents.init_state(agent, jax.random.PRNGKey(0),
+                                                 cfg.state.n_states, spec_lib.N_ACTIONS, num_envs))
   for (path, w), h in zip(jax.tree_util.tree_flatten_with_path(want)[0],
                           jax.tree.leaves(train.agent)):
     if tuple(w.shape) != tuple(np.shape(h)):

@@ -261,15 +261,16 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   impl = config.get("physics_impl")
   print(f"backend: {config['backend']} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")
-  print(f"state spec {args.state_spec}: {cfg.state.describe()}")
+  print(f"state spec {args.state_spec}: " + (cfg.state.describe() if hasattr(agent, "table") else
+        f"{cfg.state.n_states:,} states (a network reads the features, not the index)"))
   if config.get("population", 1) > 1:
     temps = config.get("member_temperatures")
     print(f"population of {config['population']}: each on {config['num_envs'] // config['population']}"
           f"+ worlds" + (f" at T {temps[0]} each" if temps and len(set(temps)) == 1
                          else f" at T {', '.join(map(str, temps))}" if temps else "")
           + f"; the best on {config['validation_stairs']} validation stairs per cell deployed")
-  print(f"agent {agent.name}, {config['agent'].get('preset') or 'paper'} preset: "
-        f"{agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
+  preset = f", {config['agent'].get('preset') or 'paper'} preset" if hasattr(agent, "table") else ""
+  print(f"agent {agent.name}{preset}: {agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
                                         "paper's reward)" if cfg.reward.goal_bonus else ""))
   args.run_dir = args.resume or args.out  # For the line a Ctrl-C prints.
   if args.resume:

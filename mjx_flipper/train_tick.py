@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import distributed, measure, randomize, spec, task
+from mjx_flipper import agents, distributed, measure, randomize, spec, task
 
 
 class Counters(NamedTuple):
@@ -40,10 +40,11 @@ class TrainState(NamedTuple):
   counters: Counters
 
 
-def init_train_state(cfg: task.EnvConfig, agent, key) -> TrainState:
+def init_train_state(cfg: task.EnvConfig, agent, key, n_envs: int = 1) -> TrainState:
   zero = lambda: jnp.zeros((), jnp.int32)  # One buffer each: the train state is donated.
   # The agent's own key is folded off, so that the run's stream is `key` itself.
-  return TrainState(agent.init(jax.random.fold_in(key, 1), cfg.state.n_states, spec.N_ACTIONS),
+  return TrainState(agents.init_state(agent, jax.random.fold_in(key, 1), cfg.state.n_states,
+                                           spec.N_ACTIONS, n_envs),
                     key,
                     Counters(*(zero() for _ in Counters._fields)))
 

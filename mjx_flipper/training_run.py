@@ -112,6 +112,12 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
   if stream == heldout.HELDOUT_STREAM:
     raise SystemExit(f"error: --validation-stream {stream} is the held-out test suite's; the "
                      "suite chooses nothing, so pick another")
+  if not hasattr(agent, "table") and init_from:
+    raise SystemExit(f"error: --init-from starts a table from a table (eq. 7); --algorithm "
+                     f"{agent.name} has no table to start")
+  if not hasattr(agent, "table") and ((devices or 1) > 1 or (num_processes or 1) > 1):
+    raise SystemExit(f"error: --algorithm {agent.name} trains on one device (its rollout is "
+                     "per env); drop --devices / --num-processes")
   try:
     agent = agents.with_population(agent, population, member_temperatures)
   except ValueError as e:
@@ -409,7 +415,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
                                        progress.wall_s, o.heldout_share):
       bar.set_description("held-out probe")  # Seconds to a minute with learning off: say so.
       t0 = time.perf_counter()
-      share = probe.success(backend.agent.table(carry.train.agent))
+      share = probe.agent_success(backend.agent, carry.train.agent)
       state["probe_s"] += time.perf_counter() - t0
       bar.set_description(None)
       with heldout_csv.open("a") as f:

@@ -27,7 +27,7 @@ def test_parse_script():
 def test_scripted_operator_drives_over_the_multi_step_stair_with_auto_flippers(rule_run):
   from mjx_flipper import eval as eval_lib
   q, st = eval_lib.load_table(rule_run)
-  ctl = policy.TableController(q, st)
+  ctl = policy.table_controller(q, st)
   stair = drive.terrain("multi-step")
   cs, _ = drive.run_script(stair, drive.parse_script("forward 16s"), ctl)
   m = cs.measurement()

@@ -251,8 +251,8 @@ def test_gymnasium_env_refuses_a_config_that_config_json_could_not_hold(field, v
 
 
 def test_a_sampled_action_of_a_row_near_float32s_limit_is_no_nan():
-  from mjx_flipper import agents
+  from mjx_flipper import policy
   row = np.zeros(25, np.float32)
   row[[3, 7]] = 3e38  # Divided by T 0.2 in float32: inf, and the softmax NaN.
-  picks = {agents.pick_action(row, False, np.random.default_rng(k)) for k in range(20)}
+  picks = {policy.pick_action(row, False, np.random.default_rng(k)) for k in range(20)}
   assert picks == {3, 7}

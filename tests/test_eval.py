@@ -155,7 +155,7 @@ def test_mjx_and_c_mujoco_take_the_same_decisions_on_a_step_that_changes_them():
   stair = stairs.stairs(1, 0.22, 0.5)
   mjx_actions, mjx_success = _mjx_decisions(q, stair)
   cs = sim.CpuSim(stair)
-  ctl = policy.TableController(q, spec.TINY)
+  ctl = policy.table_controller(q, spec.TINY)
   cs.run(ctl, 40.0, stop=cs.reached_goal)
   c_actions = [a for _, _, a in ctl.decisions]
   assert mjx_success and cs.reached_goal(cs.measurement())

@@ -193,7 +193,7 @@ def test_expected_sarsa_bootstraps_on_the_exploring_policys_mean():
     np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 + 0.9 * value - 0.2), rtol=1e-5)
     np.testing.assert_array_equal(new[1], q[1])  # Only the visited pair moves.
   # A terminal transition bootstraps on nothing under either target.
-  for name in agents.names():
+  for name in ("q-learning", "expected-sarsa"):
     agent = agents.make(name)
     state = agent.with_table(agent.init(jax.random.PRNGKey(0), 2, 2), q)
     tr = _transition(s_next, r, jnp.array([True]), mask)

@@ -84,13 +84,13 @@ def test_export_refuses_an_out_that_is_a_link_or_a_file(tmp_path, capsys):
 
 
 def test_a_table_policy_refuses_a_state_outside_its_table(tmp_path):
-  from mjx_flipper.gym import TablePolicy
+  from mjx_flipper.gym import LearnedPolicy
   run = tmp_path / "run"
   _two_checkpoints(run)
   out = tmp_path / "p.npz"
   assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
   for source in (run, out):  # A run directory (dense) and a policy file (sparse) alike.
-    policy = TablePolicy(source)
+    policy = LearnedPolicy(source)
     assert policy({"state": 5}) == spec.action_of(0.0, 0.0)
     for state in (-1, spec.TINY.n_states, 10**9):
       with pytest.raises(ValueError, match="outside the table"):

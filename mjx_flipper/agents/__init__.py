@@ -4,18 +4,25 @@ An agent is a frozen (hashable) object, a static argument of the jitted training
 pure functions over its own state, a pytree the trainer carries and checkpoints without
 looking inside:
 
-  state = agent.init(key, n_states, n_actions)
+  state = agent.init(key, n_states, n_actions)  # (..., n_envs) where `per_env_state`
   actions = agent.act(state, obs, key, episodes, greedy, shard)      # (n,) int32
   state = agent.learn(state, s, a, transition, episodes, shard)      # one tick's batch
+
+and what it deploys, one of two: a table agent has
   table = agent.table(state)      # the exported policy: (n_states, n_actions) action values
   state = agent.with_table(state, table)                             # a transfer start
+and any other agent (`ppo.PPO`)
+  arrays = agent.export(state)     # its policy's arrays, of `mjx_flipper.policy.KINDS`[
+                                   # agent.policy_kind] (e.g. a network and its normalizer)
+  state = agent.with_envs(state, n_envs)       # its networks for another batch (a probe)
 
 `obs` is the task's `Observation` (continuous features and the state index, leading axis n);
 `transition` the task's `Transition` (its `obs`, reward, terminal, learn mask); `s`, `a` the
 state index and action at each env's last decision. `episodes` (int32) drives schedules.
-Evaluation, drive and the Gym env run what `table` exports through `agents.policy`.
+Evaluation, drive and the Gym env run what it exports through `mjx_flipper.policy`.
 
-A new agent is a module here with a class like `tabular.QLearning` and one `register` line.
+A new agent is a module here with a class like `tabular.QLearning` (or `ppo.PPO`) and one
+`register` line.
 """
 
 from __future__ import annotations
@@ -23,10 +30,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-import jax.numpy as jnp
-import numpy as np
 
-from mjx_flipper.agents import population, tabular
+from mjx_flipper.agents import population, ppo, tabular
 
 # name -> (agent class, its config dataclass). The config is what config.json records.
 REGISTRY: dict[str, tuple[Callable, type]] = {}
@@ -38,6 +43,7 @@ def register(name: str, agent_cls, config_cls) -> None:
 
 register(tabular.QLearning.name, tabular.QLearning, tabular.QConfig)
 register(tabular.ExpectedSarsa.name, tabular.ExpectedSarsa, tabular.QConfig)
+register(ppo.PPO.name, ppo.PPO, ppo.PPOConfig)
 
 DEFAULT = tabular.QLearning.name
 # Named settings of the table agents' config (`train --agent`) and its choices.
@@ -71,6 +77,14 @@ def with_population(agent, size: int, temperatures=None):
                                tuple(float(t) for t in temperatures) if temperatures else None)
 
 
+def init_state(agent, key, n_states: int, n_actions: int, n_envs: int):
+  """`agent.init`, given the number of envs where the agent keeps per-env state (PPO's
+  rollout: `per_env_state = True`)."""
+  if getattr(agent, "per_env_state", False):
+    return agent.init(key, n_states, n_actions, n_envs)
+  return agent.init(key, n_states, n_actions)
+
+
 def config_class(name: str) -> type:
   return REGISTRY[name][1]
 
@@ -78,18 +92,3 @@ def config_class(name: str) -> type:
 def as_dict(agent) -> dict:
   """config.json's `agent` section: the agent's name and its config."""
   return {"name": agent.name, "config": dataclasses.asdict(agent.config)}
-
-
-def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int:
-  """The exported policy's action from one row of its table (n_actions,): the highest value
-  (ties: the first, as training's greedy mode) or a sample of eq. 2 at `temperature` (default
-  the paper's T) from the NumPy Generator `rng`. The one policy rule of eval, drive and Gym."""
-  row = np.asarray(row)
-  if greedy:
-    return int(np.argmax(row))
-  t = tabular.QConfig().temperature if temperature is None else temperature
-  # Eq. 2 in float64 from the row's best: values near float32's limit divided by T would
-  # overflow to inf (and the probabilities to NaN) in the table's own float32.
-  z = (row.astype(np.float64) - np.max(row)) / t
-  p = np.exp(z)
-  return int(rng.choice(len(row), p=p / p.sum()))
