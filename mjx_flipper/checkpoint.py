@@ -106,11 +106,14 @@ def _register_checks() -> None:
   flags = argparse.ArgumentParser(add_help=False)
   cli.add_variant_flags(flags)
   table_config = agents.config_class(agents.DEFAULT).__name__  # What the agent flags set.
-  owner = {"agent": table_config, "reward": "RewardConfig"}
+  ppo_config = agents.config_class("ppo")
+  ppo_fields = {f.name for f in dataclasses.fields(ppo_config)}
   for action in flags._actions:
     if action.dest in cli.VARIANT_FLAGS and action.dest != "anneal_episodes":  # 0 = constant.
       section, field = cli.VARIANT_FLAGS[action.dest]
-      schema.register(owner[section], field, schema.one_of(action.choices) if action.choices
+      owner = ("RewardConfig" if section == "reward" else
+               ppo_config.__name__ if field in ppo_fields and field != "gamma" else table_config)
+      schema.register(owner, field, schema.one_of(action.choices) if action.choices
                       else schema.by_flag_type(action.type))
 
   def at_least_zero(v):
@@ -137,6 +140,21 @@ def _register_checks() -> None:
 
   schema.register(table_config, "anneal_episodes", at_least_zero)
   schema.register(table_config, "gamma", unit_interval_open)
+
+  def at_least(lo, hi=10**6):
+    def check(v):
+      if not lo <= v <= hi:
+        raise ValueError(f"must be in [{lo}, {hi}], got {v}")
+    return check
+
+  p = ppo_config.__name__
+  for field in ("gamma", "gae_lambda", "clip"):
+    schema.register(p, field, unit_interval_open)
+  for field in ("value_cost", "max_grad_norm"):
+    schema.register(p, field, at_least(0.0, 1e3))
+  for field, hi in (("epochs", 100), ("minibatches", 4096), ("hidden_size", 4096),
+                    ("hidden_layers", 16)):
+    schema.register(p, field, at_least(1, hi))
   schema.register("EnvConfig", "schedule", schema.one_of(randomize.SCHEDULES))
   # Registered families are known when a config is read, not when the checks were made.
   schema.register("EnvConfig", "terrain", lambda v: schema.one_of(randomize.terrains())(v))

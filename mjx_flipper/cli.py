@@ -168,6 +168,11 @@ def temperature(text: str) -> float:
   return _number(text, 0.0, 1e6, "temperature", open_lo=True)
 
 
+def learning_rate(text: str) -> float:
+  """argparse type: an optimizer's step size in (0, 1]."""
+  return _number(text, 0.0, 1.0, "learning rate", open_lo=True)
+
+
 def temperatures(text: str) -> list[float]:
   """argparse type: comma-separated Boltzmann temperatures, e.g. "0.2,0.5,1,2"."""
   return [temperature(t) for t in text.split(",")]
@@ -204,6 +209,12 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   g.add_argument("--duplicates", choices=agents.DUPLICATES, default=None,
                  help="envs sharing (s, a) in a tick: averaged (default) or as that many "
                  "updates in a row")
+  g.add_argument("--learning-rate", type=learning_rate, default=None,
+                 help="PPO: Adam's step size (default 3e-4)")
+  g.add_argument("--horizon", type=at_most(4096, "decisions per env kept between updates"),
+                 default=None, help="PPO: decisions per env between updates (default 16)")
+  g.add_argument("--entropy-cost", type=share, default=None,
+                 help="PPO: weight of the policy's entropy in its loss (default 0.01)")
   g.add_argument("--goal-bonus", type=finite, default=None,
                  help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
 
@@ -214,6 +225,8 @@ VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperat
                  "temperature_end": ("agent", "temperature_end"),
                  "anneal_episodes": ("agent", "anneal_episodes"),
                  "epsilon": ("agent", "epsilon"), "duplicates": ("agent", "duplicates"),
+                 "learning_rate": ("agent", "learning_rate"), "horizon": ("agent", "horizon"),
+                 "entropy_cost": ("agent", "entropy_cost"),
                  "goal_bonus": ("reward", "goal_bonus")}
 
 
