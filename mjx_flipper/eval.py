@@ -167,7 +167,7 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
   `table`: the learned `policy.Policy` (or a (Q-table, state spec) pair) that "auto" runs.
   `stair` (a `terrains.stairs.Stair`) replaces the named environment's stair when given.
   """
-  from mjx_flipper import policy, sim, task
+  from mjx_flipper import policy, rollout, sim, task
   cfg = task.EnvConfig()
   rng = np.random.default_rng(seed)
   dx, yaw = (rng.uniform(-0.05, 0.05), rng.uniform(-2.0, 2.0)) if seed else (0.0, 0.0)
@@ -178,8 +178,6 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
   else:
     learned = policy.Table(*table) if isinstance(table, tuple) else table
     ctl = policy.Controller(learned, cfg, greedy=not boltzmann, seed=seed)
-  lim = cfg.reward
-  tipped = lambda m: sim.tipped(m, lim)
   recorder = None
   if video_dir is not None:
     from mjx_flipper import video
@@ -187,16 +185,10 @@ def run_cell(env, direction, policy_name, seed, table=None, boltzmann=False,
                                                                       seed),
                               fps=round(1 / cfg.control_dt))
   with recorder or contextlib.nullcontext():
-    tr = cs.run(ctl, cfg.episode_time, cfg.control_dt,
-                stop=lambda m: cs.reached_goal(m) or tipped(m),
-                observer=recorder.add if recorder else None)
-  last = cs.measurement()
-  omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
-  return dict(env=env, direction=direction, policy=policy_name, seed=seed,
-              success=bool(cs.reached_goal(last) and not tipped(last)), tipped=bool(tipped(last)),
-              time=float(tr.t[-1]), decisions=len(getattr(ctl, "decisions", [])),
-              E=metrics.expectation(omega), V=metrics.variance(omega),
-              t=tr.t[1:].tolist(), omega=omega.tolist())
+    ep = rollout.episode(cs, ctl, cfg, observer=recorder.add if recorder else None)
+  return dict(env=env, direction=direction, policy=policy_name, seed=seed, success=ep.success,
+              tipped=ep.tipped, time=ep.time, decisions=len(getattr(ctl, "decisions", [])),
+              E=ep.E, V=ep.V, t=ep.t.tolist(), omega=ep.omega.tolist())
 
 
 def _fmt(v, failed):

@@ -28,7 +28,9 @@ def export(run: Path, out: Path, member: int | None = None) -> str:
   policy.save(pol, out, config["env"]["world"]["robot"], str(Path(run).resolve()))
   if pol.kind == "table":
     return f"{len(pol.q.rows)} visited states"
-  return f"a {len(pol.layers) - 1}x{pol.layers[0][0].shape[1]} network"
+  if pol.kind == "network":
+    return f"a {len(pol.layers) - 1}x{pol.layers[0][0].shape[1]} network"
+  return f"a {pol.kind} policy"
 
 
 def main(argv=None) -> int:

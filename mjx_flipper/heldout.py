@@ -129,15 +129,9 @@ def ride(stair, controller) -> tuple[bool, float, float]:
   """(passed, E, V): whether `controller` drives the robot from the start to the goal of
   `stair` (C MuJoCo, the training episode's time limit) without tipping over, and the E and V
   of its pseudo angular velocity (eqs. 8-10, deg/s and (deg/s)^2)."""
-  from mjx_flipper import metrics, sim, task
-  cfg = task.EnvConfig()
-  cs = sim.CpuSim(stair)
-  over = lambda m: cs.reached_goal(m) or sim.tipped(m, cfg.reward)
-  tr = cs.run(controller, cfg.episode_time, cfg.control_dt, stop=over)
-  m = cs.measurement()
-  omega = metrics.pseudo_angular_velocity(tr.roll, tr.pitch, cfg.control_dt)
-  return (bool(cs.reached_goal(m) and not sim.tipped(m, cfg.reward)),
-          metrics.expectation(omega), metrics.variance(omega))
+  from mjx_flipper import rollout, sim
+  ep = rollout.episode(sim.CpuSim(stair), controller)
+  return ep.success, ep.E, ep.V
 
 
 def passes(stair, controller) -> bool:

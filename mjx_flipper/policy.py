@@ -5,7 +5,9 @@ A policy maps one world's `task.Observation` to a score per action (25,): a Q-ta
 (`Table`) or a network's logits (`Network`, exported by `agents.ppo`). Every caller picks the
 action from the scores with one rule (`pick_action`): the highest, or a Boltzmann sample at
 the policy's `temperature`. A policy saves itself as a small `.npz` (`save`) that
-`load` reads back, as it reads a training run directory.
+`load` reads back, as it reads a training run directory. An agent that deploys no table names
+its policy's kind (`policy_kind`, a key of `KINDS`) and exports its arrays; a plug-in adds its
+own kind to `KINDS` (a class with `from_arrays`, as `Network`).
 
 `Controller` takes its decisions with the learner's own rule (`task.tick`: every
 `decision_distance` m of travel, after `decision_timeout` s, at a tip-over) and reads the
@@ -38,6 +40,10 @@ class Policy(Protocol):
   def arrays(self) -> dict[str, np.ndarray]:
     """What `save` stores beside the kind, spec and robot."""
 
+  @classmethod
+  def from_arrays(cls, arrays: dict, state_spec, where: str = "") -> "Policy":
+    """The policy of `arrays()`; ValueError (prefixed `where`) if they do not make one."""
+
 
 @dataclasses.dataclass
 class Table:
@@ -59,6 +65,15 @@ class Table:
     states = np.array(sorted(q.rows), np.int64)
     rows = np.array([q.rows[s] for s in states], np.float32).reshape(-1, spec.N_ACTIONS)
     return {"states": states, "rows": rows}
+
+  @classmethod
+  def from_arrays(cls, arrays: dict, state_spec, where: str = "") -> "Table":
+    from mjx_flipper import checkpoint
+    try:
+      return cls(checkpoint.SparseTable(arrays["states"], arrays["rows"], state_spec.n_states),
+                 state_spec)
+    except KeyError:
+      raise ValueError(f"{where}not a table policy (no states or rows)") from None
 
 
 @dataclasses.dataclass
@@ -110,7 +125,7 @@ class Network:
     return net
 
 
-KINDS = {"table": Table, "network": Network}
+KINDS = {"table": Table, "network": Network}  # kind -> its class (plug-ins add theirs)
 
 
 def save(policy: Policy, path: Path, robot: dict, source: str = "") -> None:
@@ -135,7 +150,7 @@ def load(path: Path, member: int | None = None, kind: str | None = None) -> Poli
       raise checkpoint.CheckpointError(f"{path}: a policy of unknown kind {got!r}")
     checkpoint._check_robot_config(path, robot_cfg)
     checkpoint.check_rangefinders(path, st)
-    pol = Table(payload, st) if got == "table" else _network(payload, st, path)
+    pol = Table(payload, st) if got == "table" else _from_arrays(payload, st, path, KINDS[got])
   elif _network_agent(path) is not None:
     agent = _network_agent(path)
     if member is not None:
@@ -146,7 +161,7 @@ def load(path: Path, member: int | None = None, kind: str | None = None) -> Poli
     train, _, _, _ = checkpoint.restore(run_dir, checkpoint._step_named(path, run_dir))
     checkpoint.check_robot(path)
     checkpoint.check_rangefinders(path, st)
-    pol = _network(agent.export(train.agent), st, path, KINDS[agent.policy_kind])
+    pol = _from_arrays(agent.export(train.agent), st, path, KINDS[agent.policy_kind])
   else:
     pol = Table(*checkpoint.load_table(path, member))
   if kind is not None and pol.kind != kind:
@@ -164,9 +179,9 @@ def _network_agent(path: Path):
   return None if hasattr(agent, "table") else agent
 
 
-def _network(arrays, st, path, cls=None):
+def _from_arrays(arrays, st, path, cls):
   try:
-    return (cls or Network).from_arrays(arrays, st, f"{path}: ")
+    return cls.from_arrays(arrays, st, f"{path}: ")
   except ValueError as e:
     raise checkpoint.CheckpointError(str(e)) from None
 

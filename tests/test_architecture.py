@@ -110,3 +110,30 @@ def test_the_task_imports_no_agent_and_only_agents_name_the_table_agent():
     text = path.read_text()
     found = re.findall(r"\btabular\.\w+|import tabular|QConfig|\.agent\.q\b", text)
     assert not found, (path.name, found)
+
+
+def test_no_tracked_file_names_a_development_session_or_an_issue_number():
+  """The product speaks of the product: no "session" or "issue 12" in code, docs or results
+  (an upstream bug is cited as owner/repo#N)."""
+  import re
+  import subprocess
+  try:
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+  except (OSError, subprocess.CalledProcessError):  # Not a clone: every text file here.
+    files = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*") if p.is_file()
+             and ".git" not in p.parts]
+  words = re.compile(r"\bsessions?\b|\bissues? ?#?\d+", re.IGNORECASE)
+  found = []
+  for name in files:
+    path = ROOT / name
+    if path.suffix not in (".py", ".md", ".sh", ".toml", ".txt", ".csv", ".json", ".tsv") \
+        or path == Path(__file__) or not path.is_file():
+      continue
+    text = path.read_text(errors="replace")
+    found += [f"{name}: {m.group(0)}" for m in words.finditer(text)]
+  assert not found, found[:5]
+
+
+def test_the_readme_stays_short():
+  assert len((ROOT / "README.md").read_text().splitlines()) < 250

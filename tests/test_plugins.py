@@ -221,3 +221,99 @@ def test_a_mix_of_huge_weights_draws_every_family():
     assert 0.4 < kerbs.mean() < 0.6
   finally:
     families.MIXES.pop("huge")
+
+
+# A plug-in agent whose policy is no table: it learns which action pays best and deploys that
+# one action, a policy kind of its own (`policy.KINDS`), saved and loaded through the protocol.
+OWN_POLICY_PLUGIN = textwrap.dedent('''
+    import dataclasses
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mjx_flipper import agents, policy
+
+    @dataclasses.dataclass
+    class OnePose:
+      action: int
+      state_spec: object
+      kind = "one-pose"
+      temperature = 1.0
+
+      def scores(self, obs):
+        return np.eye(25, dtype=np.float32)[self.action]
+
+      def arrays(self):
+        return {"action": np.array(self.action)}
+
+      @classmethod
+      def from_arrays(cls, arrays, state_spec, where=""):
+        if "action" not in arrays or not 0 <= int(arrays["action"]) < 25:
+          raise ValueError(f"{where}not a one-pose policy")
+        return cls(int(arrays["action"]), state_spec)
+
+    @dataclasses.dataclass(frozen=True)
+    class BestPoseConfig:
+      rate: float = 0.5
+
+      def describe(self):
+        return f"the best-paying pose, rate {self.rate}"
+
+    @dataclasses.dataclass(frozen=True)
+    class BestPose:
+      config: BestPoseConfig = BestPoseConfig()
+      name = "best-pose"
+      policy_kind = "one-pose"
+
+      def init(self, key, n_states, n_actions):
+        return {"value": jnp.zeros(n_actions)}
+
+      def act(self, state, obs, key, episodes, greedy=False, shard=None):
+        n = obs.index.shape[0]
+        noise = 0.0 if greedy else jax.random.gumbel(key, (n, 25))
+        return jnp.argmax(state["value"] + noise, -1).astype(jnp.int32)
+
+      def learn(self, state, s, a, tr, episodes, shard=None):
+        step = jnp.zeros(25).at[a].add(jnp.where(tr.learn, tr.reward - state["value"][a], 0.0))
+        return {"value": state["value"] + self.config.rate * step / max(a.shape[0], 1)}
+
+      def export(self, state):
+        return {"action": np.array(int(jnp.argmax(state["value"])))}
+
+      def with_envs(self, state, n_envs):
+        return state
+
+    policy.KINDS["one-pose"] = OnePose
+    agents.register("best-pose", BestPose, BestPoseConfig)
+''')
+
+
+def test_a_plugin_agent_with_its_own_policy_kind_trains_evaluates_exports_drives_and_runs_in_gym(
+    tmp_path, run_main, monkeypatch):
+  import gymnasium
+
+  from mjx_flipper import agents, drive, export, policy, train
+  from mjx_flipper import eval as eval_lib
+  (tmp_path / "own_policy_plugin.py").write_text(OWN_POLICY_PLUGIN)
+  monkeypatch.syspath_prepend(str(tmp_path))
+  import own_policy_plugin  # noqa: F401  Registers the agent and its policy kind.
+  try:
+    run, npz = tmp_path / "run", tmp_path / "pose.npz"
+    rc, out, err = run_main(train.main, "--backend", "cpu", "--algorithm", "best-pose",
+                            "--state-spec", "tiny", "--num-envs", "2", "--episodes", "2",
+                            "--heldout-every", "0", "--no-progress", "--out", run)
+    assert rc == 0, err
+    assert run_main(export.main, "--checkpoint", run, "--out", npz)[0] == 0
+    pol = policy.load(npz)
+    assert pol.kind == "one-pose" and pol.action == policy.load(run).action
+    r = eval_lib.run_cell("single-step", "climb", "auto", 0, pol)
+    assert r["decisions"] >= 1
+    ctl = policy.Controller(pol)
+    drive.run_script(drive.terrain("single-step"), drive.parse_script("forward 2s"), ctl)
+    assert ctl.decisions and {a for _, _, a in ctl.decisions} == {pol.action}
+    env = gymnasium.make("FlipperStairs-v0", policy=str(npz), terrain="single-step")
+    obs, _ = env.reset(seed=0)
+    assert env.unwrapped.policy(obs) == pol.action
+    env.close()
+  finally:
+    agents.REGISTRY.pop("best-pose", None)
+    policy.KINDS.pop("one-pose", None)

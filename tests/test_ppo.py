@@ -115,7 +115,8 @@ def ppo_run(tmp_path_factory):
   with contextlib.redirect_stdout(io.StringIO()):
     assert train.main(["--backend", "cpu", "--state-spec", "tiny", "--schedule", "mixed",
                        "--num-envs", "4", "--no-progress", "--algorithm", "ppo", "--steps",
-                       "240", "--seed", "3", "--out", str(run)]) == 0
+                       "240", "--seed", "3", "--heldout-every", "4", "--heldout-stairs", "1",
+                       "--heldout-share", "1", "--out", str(run)]) == 0
     assert export.main(["--checkpoint", str(run), "--out", str(npz)]) == 0
   return run, npz
 
@@ -165,6 +166,8 @@ def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_ma
 def test_eval_drive_and_the_gym_env_run_a_ppo_policy_file(ppo_run, tmp_path, run_main):
   run, npz = ppo_run
   assert npz.stat().st_size < 1_000_000
+  probes = (run / "heldout.csv").read_text().splitlines()[1:]  # The network's learning curve.
+  assert probes and all(0.0 <= float(r.split(",")[1]) <= 1.0 for r in probes)
   pol = policy.load(npz)
   assert pol.kind == "network" and pol.state_spec == spec.TINY
   from_run = policy.load(run)
