@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # PPO on the deploy command's worlds, on one GPU: `train --algorithm ppo` over seeds, each
 # run's policy exported with its learning curve; score them after with experiments/score_tables.py.
-#   [EXTRA_FLAGS="--horizon 4"] bash experiments/ppo_study.sh OUT NUM_ENVS EPISODES SEED...
-# Needs mujoco, mujoco-mjx and warp-lang importable (the GPU machine: ../shared/gpu/README.md).
+#   [BACKEND=cpu] [EXTRA_FLAGS="--horizon 4"] bash experiments/ppo_study.sh OUT NUM_ENVS EPISODES SEED...
+# Needs mujoco, mujoco-mjx and warp-lang importable (the GPU machine: ../shared/gpu/README.md);
+# BACKEND=cpu trains on the C backend instead (MuJoCo C on every core).
 set -uo pipefail
 out=$1 envs=$2 episodes=$3; shift 3
 source benchmarks/gpu_lib.sh
@@ -12,7 +13,9 @@ echo "seed,num_envs,episodes,wall_s,env_steps_s,decisions_s" > "$out/runs.csv"
 for seed in "$@"; do
   run=$(mktemp -d /tmp/ppo_run.XXXXXX)
   t0=$(date +%s.%N)
-  log=$(python3 -m mjx_flipper.train --backend mjx --physics-impl warp --terrain mix \
+  backend="--backend mjx --physics-impl warp"
+  [ "${BACKEND:-mjx}" = cpu ] && backend="--backend cpu"
+  log=$(python3 -m mjx_flipper.train $backend --terrain mix \
     --state-spec tuned --schedule mixed --algorithm ppo --num-envs "$envs" --episodes "$episodes" \
     --seed "$seed" --heldout-every 0 --no-progress ${EXTRA_FLAGS:-} --out "$run" 2>&1 | quiet)
   wall=$(python3 -c "import time; print(f'{time.time() - $t0:.1f}')")

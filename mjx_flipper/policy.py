@@ -21,11 +21,12 @@ import json
 from pathlib import Path
 from typing import Protocol
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import agents, checkpoint, measure, sim, spec, task
+from mjx_flipper import agents, checkpoint, measure, outdir, sim, spec, task
 from mjx_flipper.agents import network
 
 
@@ -68,7 +69,6 @@ class Table:
 
   @classmethod
   def from_arrays(cls, arrays: dict, state_spec, where: str = "") -> "Table":
-    from mjx_flipper import checkpoint
     try:
       return cls(checkpoint.SparseTable(arrays["states"], arrays["rows"], state_spec.n_states),
                  state_spec)
@@ -130,7 +130,6 @@ KINDS = {"table": Table, "network": Network}  # kind -> its class (plug-ins add 
 
 def save(policy: Policy, path: Path, robot: dict, source: str = "") -> None:
   """Writes `policy` as a new `.npz` at `path` (atomically; FileExistsError if one appears)."""
-  from mjx_flipper import outdir
   with outdir.atomic(path, exclusive=True) as tmp, open(tmp, "wb") as f:
     np.savez_compressed(f, kind=policy.kind, spec=json.dumps(policy.state_spec.to_dict()),
                         robot=json.dumps(robot), source=source, **policy.arrays())
@@ -226,20 +225,22 @@ class Controller:
     return pick_action(self.policy.scores(obs), self.greedy, self.rng, t)
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
-    batched = measure.Measurement(*(jnp.asarray(np.asarray(x, np.float32))[None] for x in meas))
+    # NumPy in and out of the jitted rule: an eager JAX op or a device array indexed in
+    # Python costs a dispatch each, several a tick.
+    batched = measure.Measurement(*(np.asarray(x, np.float32)[None] for x in meas))
     if self.task is None:  # At the reset: no decision yet, flippers to 0/0 for one tick.
-      self.task = task.init_env_state(_NO_GOAL, batched.pos)
+      self.task = jax.device_get(task.init_env_state(_NO_GOAL, jnp.asarray(batched.pos)))
     else:
       # The task's own decision rule (`task.tick`); this controller has no stair, so only
       # tip-over and the time limit end its episode (the simulation stops at a goal).
-      ts, tr = task.jit_tick(self.cfg, self.task, batched, jnp.ones((1,), bool))
-      if bool(tr.decide[0]):
-        obs = task.Observation(*(np.asarray(x)[0] for x in tr.obs))
+      ts, tr = jax.device_get(task.jit_tick(self.cfg, self.task, batched, _ONE_TRUE))
+      if tr.decide[0]:
+        obs = task.Observation(*(x[0] for x in tr.obs))
         a = self.pick(obs)
         self.decisions.append((t, int(obs.index), a))
-        ts = task.jit_decide(ts, tr, batched, jnp.array([a], jnp.int32))
-        f, r = spec.action_angles(jnp.asarray(a))
-        self.front, self.rear = float(f), float(r)
+        ts = jax.device_get(task.jit_decide(ts, tr, batched, np.array([a], np.int32)))
+        n = len(spec.FLIPPER_ANGLES)
+        self.front, self.rear = spec.FLIPPER_ANGLES[a // n], spec.FLIPPER_ANGLES[a % n]
       self.task = ts
     return sim.Command(self.front, self.rear, self.speed, self.yaw_rate)
 
@@ -249,5 +250,6 @@ def table_controller(q, state_spec, cfg: task.EnvConfig = task.EnvConfig(), **kw
   return Controller(Table(q, state_spec), cfg, **kw)
 
 
+_ONE_TRUE = np.ones((1,), bool)
 _NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
                        jnp.array([task.CLIMB]), jnp.array([0]), jnp.array([0]))

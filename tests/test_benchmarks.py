@@ -164,3 +164,23 @@ def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
   assert free.shape == capped.shape == (4, 2)
   assert free.min() >= 1 and 2 < free.max() <= 10, free  # Some step needs more than 2.
   assert capped.min() >= 1 and capped.max() <= 2, capped
+
+
+@pytest.mark.slow
+def test_policy_speed_reports_simulated_over_wall_time_of_a_policy_file(tmp_path):
+  import numpy as np
+
+  from mjx_flipper import checkpoint, export, spec, task
+  run, npz = tmp_path / "run", tmp_path / "p.npz"
+  q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  q[:, spec.action_of(20.0, 0.0)] = 1.0
+  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
+  assert export.main(["--checkpoint", str(run), "--out", str(npz)]) == 0
+  res = _bench("policy_speed.py", str(npz), "--episodes", "1", "--env", "single-step",
+               "--results", str(tmp_path / "R.md"))
+  assert res.returncode == 0, res.stderr[-2000:]
+  assert "episode 0:" in res.stdout
+  table = (tmp_path / "R.md").read_text()
+  assert "Deployed policy in C MuJoCo, one core" in table and "| table | single-step | 1 |" in table
+  bad = _bench("policy_speed.py", str(tmp_path / "missing.npz"))
+  assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

@@ -1,6 +1,8 @@
 """PPO beside the table: its advantages by hand, that it learns, that its export acts as it
 does, exact resume, what it refuses, and eval / drive / Gym running its policy file."""
 
+import json
+
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -194,3 +196,35 @@ def test_eval_drive_and_the_gym_env_run_a_ppo_policy_file(ppo_run, tmp_path, run
     if term or trunc:
       break
   env.close()
+
+
+def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
+  agent = ppo.PPO()
+  st = agent.init(jax.random.PRNGKey(0), 1, N_ACT, n_envs=1)
+  robot = json_robot()
+  good = policy.Network.from_arrays(agent.export(st), spec.TINY)
+  policy.save(good, tmp_path / "good.npz", robot)
+  assert policy.load(tmp_path / "good.npz").kind == "network"
+  nan = good.arrays()
+  nan["w0"] = nan["w0"].copy()
+  nan["w0"][0, 0] = np.nan
+  short = {k: v for k, v in good.arrays().items() if k != "w2"}  # Stops at 64 outputs.
+  for name, arrays, words in [("nan", nan, "NaN"), ("short", short, "does not map 19 features"),
+                              ("none", {"mean": good.mean}, "not a network policy")]:
+    path = tmp_path / f"{name}.npz"
+    with open(path, "wb") as f:
+      np.savez(f, kind="network", spec=json.dumps(spec.TINY.to_dict()), robot=json.dumps(robot),
+               **arrays)
+    with pytest.raises(checkpoint.CheckpointError, match=words):
+      policy.load(path)
+    rc, _, err = run_main(eval_lib.main, "--checkpoint", path, "--envs", "single-step",
+                          "--out", tmp_path / f"e_{name}")
+    assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / f"e_{name}").exists()
+
+
+def json_robot():
+  import dataclasses
+
+  from mjx_flipper import world
+  return json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))
