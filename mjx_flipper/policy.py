@@ -21,7 +21,6 @@ import json
 from pathlib import Path
 from typing import Protocol
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -225,20 +224,22 @@ class Controller:
     return pick_action(self.policy.scores(obs), self.greedy, self.rng, t)
 
   def __call__(self, t: float, meas: measure.Measurement) -> sim.Command:
-    # NumPy in and out of the jitted rule: an eager JAX op or a device array indexed in
-    # Python costs a dispatch each, several a tick.
+    # NumPy readings in, the task's state left where the jitted rule keeps it, and only the
+    # decision flag (and at a decision the observation) read back: an eager JAX op, an index
+    # into a device array or a state converted each tick costs a dispatch each (134x real
+    # time on one core this way, 79x reading the state back, 15x with eager ops).
     batched = measure.Measurement(*(np.asarray(x, np.float32)[None] for x in meas))
     if self.task is None:  # At the reset: no decision yet, flippers to 0/0 for one tick.
-      self.task = jax.device_get(task.init_env_state(_NO_GOAL, jnp.asarray(batched.pos)))
+      self.task = task.init_env_state(_NO_GOAL, jnp.asarray(batched.pos))
     else:
       # The task's own decision rule (`task.tick`); this controller has no stair, so only
       # tip-over and the time limit end its episode (the simulation stops at a goal).
-      ts, tr = jax.device_get(task.jit_tick(self.cfg, self.task, batched, _ONE_TRUE))
-      if tr.decide[0]:
-        obs = task.Observation(*(x[0] for x in tr.obs))
+      ts, tr = task.jit_tick(self.cfg, self.task, batched, _ONE_TRUE)
+      if np.asarray(tr.decide)[0]:
+        obs = task.Observation(*(np.asarray(x)[0] for x in tr.obs))
         a = self.pick(obs)
         self.decisions.append((t, int(obs.index), a))
-        ts = jax.device_get(task.jit_decide(ts, tr, batched, np.array([a], np.int32)))
+        ts = task.jit_decide(ts, tr, batched, np.array([a], np.int32))
         n = len(spec.FLIPPER_ANGLES)
         self.front, self.rear = spec.FLIPPER_ANGLES[a // n], spec.FLIPPER_ANGLES[a % n]
       self.task = ts
