@@ -79,7 +79,8 @@ def _bandit(updates=12, n=16):
 
 def test_ppo_learns_the_paying_action_of_a_bandit():
   agent, obs, history = _bandit()
-  p7 = lambda st: float(jnp.mean(jax.nn.softmax(agent._logits(st, st.actor, ppo.features(obs)))[:, 7]))
+  probs = lambda st: jax.nn.softmax(agent._logits(st, st.actor, ppo.features(obs)))
+  p7 = lambda st: float(jnp.mean(probs(st)[:, 7]))
   assert int(history[-1].updates) == 12
   assert p7(history[0]) < 0.06  # Near uniform at the start (1/25).
   assert p7(history[-1]) > 0.5
@@ -109,7 +110,8 @@ def _train(run_main, *args):
 
 @pytest.fixture(scope="module")
 def ppo_run(tmp_path_factory):
-  """A PPO run of 240 ticks (24 s of driving, an update or two) on 4 C MuJoCo worlds, and its exported policy file."""
+  """A PPO run of 240 ticks (24 s of driving, an update or two) on 4 C MuJoCo worlds, and its
+  exported policy file."""
   import contextlib
   import io
   root = tmp_path_factory.mktemp("ppo")

@@ -180,7 +180,8 @@ class PPO:
     c, b = self.config, state.buffer
     h = c.horizon
     valid = jnp.arange(h)[None] < b.count[:, None]
-    value = lambda x: forward(state.critic, normalized(x, state.norm_mean, self._var(state)))[..., 0]
+    var = self._var(state)
+    value = lambda x: forward(state.critic, normalized(x, state.norm_mean, var))[..., 0]
     v, v_next = value(b.obs), value(b.next_obs)
     delta = b.reward + c.gamma * (1.0 - b.terminal) * v_next - v
 
