@@ -149,8 +149,7 @@ def load(path: Path, member: int | None = None, kind: str | None = None) -> Poli
     checkpoint._check_robot_config(path, robot_cfg)
     checkpoint.check_rangefinders(path, st)
     pol = Table(payload, st) if got == "table" else _from_arrays(payload, st, path, KINDS[got])
-  elif _network_agent(path) is not None:
-    agent = _network_agent(path)
+  elif (agent := _network_agent(path)) is not None:
     if member is not None:
       raise checkpoint.CheckpointError(f"{path}: a {agent.name} run has one policy, not a "
                                        "population")

@@ -113,8 +113,8 @@ def test_the_task_imports_no_agent_and_only_agents_name_the_table_agent():
 
 
 def test_no_tracked_file_names_a_development_session_or_an_issue_number():
-  """The product speaks of the product: no "session" or "issue 12" in code, docs or results
-  (an upstream bug is cited as owner/repo#N)."""
+  """The product speaks of the product: no development history (the work's sittings, its
+  tracker's numbers) in code, docs or results; an upstream bug is cited as owner/repo#N."""
   import re
   import subprocess
   try:
