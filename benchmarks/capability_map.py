@@ -19,7 +19,10 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import common  # noqa: F401  Puts the project on sys.path.
-from mjx_flipper import capability, cli, outdir  # noqa: E402
+
+from mjx_flipper.evaluation import capability  # noqa: E402
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags
 
 SYMBOL = {"success": "S", "stall": "-", "tip": "T"}
 OFFSETS = ((0.0, 0.0), (0.05, 0.0), (-0.05, 0.0), (0.0, 3.0), (0.0, -3.0))
@@ -72,12 +75,12 @@ def heat_map(rows: list[dict], rises, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-  p = cli.Parser(prog="capability_map.py", description=__doc__.splitlines()[0])
-  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out/capability"))
+  p = flags.Parser(prog="capability_map.py", description=__doc__.splitlines()[0])
+  p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out/capability"))
   p.add_argument("--results", type=Path, default=None, help="append the map to this .md")
   p.add_argument("--offsets", action="store_true", help="also start +-5 cm and yawed +-3 deg")
-  p.add_argument("--processes", type=cli.positive_int, default=None)
-  p.add_argument("--friction", type=cli.temperature, default=None, metavar="MU",
+  p.add_argument("--processes", type=flags.positive_int, default=None)
+  p.add_argument("--friction", type=flags.temperature, default=None, metavar="MU",
                  help="belt-terrain friction for a sensitivity map (default the robot's)")
   p.add_argument("--poses", nargs="+", default=None, metavar="FRONT/REAR",
                  help="a subset (e.g. 0/0 40/-40 front-up/rear-push/flatten); default all")

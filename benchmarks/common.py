@@ -11,7 +11,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mjx_flipper.cli import num_envs, positive_int, seed  # noqa: E402,F401  The scripts' count types.
+from mjx_flipper.training.flags import num_envs, positive_int, seed  # noqa: E402,F401  The scripts' count types.
 
 
 def versions() -> dict:
@@ -71,11 +71,12 @@ def append_results(path: Path, title: str, rows: list[dict], device: str | None 
 def append_results_text(path: Path, text: str) -> None:
   """`text` appended to `path` whole or not at all (`outdir.append_whole`); a write the machine
   refuses exits 2 with one line (the measurement is already in the script's --out CSV)."""
-  from mjx_flipper import cli, outdir
+  from mjx_flipper.io import outdir
+  from mjx_flipper.training import flags
   try:
     outdir.append_whole(path, text)
   except OSError as e:
-    line = cli.write_failure(e, path)
+    line = flags.write_failure(e, path)
     if line is None:
       raise
     print(f"{line}; {path} is as it was: free space, then run it again", file=sys.stderr)

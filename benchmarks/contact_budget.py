@@ -20,11 +20,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
-from mjx_flipper import cli, outdir  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_flipper import heldout, mjx_worlds, robot, robot_v4, sim, task, world  # noqa: E402
+from mjx_flipper.core import robot, robot_v4, task, world
+from mjx_flipper.evaluation import heldout  # noqa: E402
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import mjx_worlds, sim
+from mjx_flipper.training import flags  # noqa: E402
 from terrains import families  # noqa: E402
 
 POSES = ("40/40", "0/0", "-40/-40", "40/-40", "-40/40", "45/45")
@@ -52,7 +55,7 @@ def one(job) -> dict:
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--per-cell", type=common.positive_int, default=2,
                  help="held-out terrains per (family, direction) cell")
   p.add_argument("--families", nargs="+", choices=families.names(),

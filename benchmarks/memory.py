@@ -12,9 +12,10 @@ import sys
 from pathlib import Path
 
 import common
-from mjx_flipper import cli, outdir  # noqa: E402
 
-from mjx_flipper import spec
+from mjx_flipper.core import spec
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 
 # XLA CPU keeps no device memory statistics: there the process's peak RSS stands in (it also
 # holds Python, MuJoCo and the compiler, so it is an upper bound of the arrays' share).
@@ -22,7 +23,7 @@ PROBE = """
 import json, resource, sys
 sys.path.insert(0, {bench!r})
 import throughput, jax
-from mjx_flipper import spec
+from mjx_flipper.core import spec
 r = throughput.full_tick("mjx", {n}, 2, {spec!r})
 stats = jax.devices()[0].memory_stats() or {{}}
 if "peak_bytes_in_use" in stats:
@@ -36,10 +37,10 @@ print("RESULT", json.dumps(dict(num_envs={n}, state_spec={spec!r},
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[4096, 16384])
   p.add_argument("--specs", nargs="+", default=["tiny", "paper"], choices=tuple(spec.PRESETS))
-  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
+  p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.

@@ -22,7 +22,11 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mjx_flipper import capability, cli, outdir, robot, robot_v4, sim, world  # noqa: E402
+from mjx_flipper.core import robot, robot_v4, world
+from mjx_flipper.evaluation import capability  # noqa: E402
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import sim
+from mjx_flipper.training import flags
 from terrains import stairs as stairs_lib  # noqa: E402
 
 ROBOTS = {"v3": robot.RobotConfig, "v4": robot_v4.RobotConfigV4}
@@ -189,7 +193,7 @@ BUILDING = tuple((r, t) for r in (0.14, 0.16, 0.18, 0.20) for t in (0.24, 0.28, 
 def stair_ride(cfg, stair, pose: str, x_offset: float = 0.0, yaw_deg: float = 0.0,
                seconds: float = 40.0) -> str:
   """"success", "stall" or "tip" of holding `pose` (or the sequence) over a stair."""
-  from mjx_flipper import reward
+  from mjx_flipper.core import reward
   cs = sim.CpuSim(stair, world.WorldConfig(robot=cfg, n_boxes=stair.n_boxes),
                   x_offset=x_offset, yaw=np.deg2rad(yaw_deg))
   limits = reward.RewardConfig()
@@ -221,12 +225,12 @@ def building_map(robot_name: str, poses, variants, processes: int = 2):
 
 
 def main(argv=None) -> int:
-  p = cli.Parser(prog="physics_v4.py", description=__doc__.splitlines()[0])
+  p = flags.Parser(prog="physics_v4.py", description=__doc__.splitlines()[0])
   p.add_argument("--robot", choices=sorted(ROBOTS), default="v4", help="physics v3 or v4")
-  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out/physics_v4"))
+  p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out/physics_v4"))
   p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
                  help="variants of the fine map (default all)")
-  p.add_argument("--processes", type=cli.positive_int, default=2)
+  p.add_argument("--processes", type=flags.positive_int, default=2)
   a = p.parse_args(argv)
   outdir.claim_or_exit(a.out, "benchmarks/physics_v4")
   cfg = ROBOTS[a.robot]()

@@ -14,7 +14,11 @@ from pathlib import Path
 os.environ.setdefault("JAX_PLATFORMS", "cpu")  # One core's C MuJoCo and NumPy: no accelerator.
 
 import common
-from mjx_flipper import checkpoint, cli, outdir, policy, rollout, sim
+
+from mjx_flipper.evaluation import policy, rollout
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import sim
+from mjx_flipper.training import checkpoint, flags
 from terrains import catalog
 
 
@@ -32,7 +36,7 @@ class _Timed:
 
 
 def main() -> None:
-  p = cli.Parser(description=__doc__.splitlines()[0])
+  p = flags.Parser(description=__doc__.splitlines()[0])
   p.add_argument("policy", type=Path, help="a training run dir or an exported policy .npz")
   p.add_argument("--episodes", type=common.positive_int, default=5)
   p.add_argument("--env", default="multi-step", choices=("single-step", "multi-step"))
@@ -40,7 +44,7 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)
   try:
-    pol = policy.load(a.policy)
+    pol = checkpoint.load_policy(a.policy)
   except checkpoint.CheckpointError as e:
     p.error(str(e))
   # A first episode, not counted, compiles the decision rule (`task.jit_tick`) once.

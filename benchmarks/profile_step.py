@@ -31,14 +31,17 @@ import time
 from pathlib import Path
 
 import common
-from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjx_flipper import mjx_worlds, prebuild, randomize, spec, task
+from mjx_flipper import prebuild
+from mjx_flipper.core import randomize, spec, task
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import mjx_worlds
+from mjx_flipper.training import flags  # noqa: E402
 
 OFF = mujoco.mjtDisableBit
 
@@ -50,11 +53,11 @@ def variants(model: mujoco.MjModel) -> dict[str, tuple[mujoco.MjModel, bool]]:
     for k, v in kw.items():
       setattr(m.opt, k, v)
     return m
-  flags = model.opt.disableflags
+  disabled = model.opt.disableflags
   return {
       "trained (sensors on last substep)": (model, False),
       "sensors every substep": (model, True),
-      "no sensors": (opt(disableflags=flags | OFF.mjDSBL_SENSOR), False),
+      "no sensors": (opt(disableflags=disabled | OFF.mjDSBL_SENSOR), False),
       # 6 and 5 keep the converged outcomes of solver_outcomes.py's 40 pairs, 4 does not.
       "solver iterations 6/6": (opt(iterations=6, ls_iterations=6), False),
       "solver iterations 5/5": (opt(iterations=5, ls_iterations=5), False),
@@ -70,9 +73,9 @@ def variants(model: mujoco.MjModel) -> dict[str, tuple[mujoco.MjModel, bool]]:
       "solver iterations 2/2": (opt(iterations=2, ls_iterations=2), False),
       "solver iterations 1/1": (opt(iterations=1, ls_iterations=1), False),
       "no constraint solve (collision kept)": (
-          opt(disableflags=flags | OFF.mjDSBL_CONSTRAINT), False),
+          opt(disableflags=disabled | OFF.mjDSBL_CONSTRAINT), False),
       "no contact (no collision, no solve)": (
-          opt(disableflags=flags | OFF.mjDSBL_CONTACT | OFF.mjDSBL_CONSTRAINT), False),
+          opt(disableflags=disabled | OFF.mjDSBL_CONTACT | OFF.mjDSBL_CONSTRAINT), False),
   }
 
 
@@ -126,7 +129,7 @@ BUFFERS = {"warp buffers 24 contacts / 96 rows per world": (24, 96),
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--num-envs", type=common.num_envs, default=4096)
   p.add_argument("--ticks", type=common.positive_int, default=20)
   p.add_argument("--physics-impl", choices=mjx_worlds.IMPLS, default="jax",

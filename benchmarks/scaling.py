@@ -12,15 +12,19 @@ import time
 from pathlib import Path
 
 import common
-from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import numpy as np
 
-from mjx_flipper import mjx_backend, spec, task
+from mjx_flipper.core import spec, task
+from mjx_flipper.io import outdir
+from mjx_flipper.training import (
+  flags,  # noqa: E402
+  mjx_backend,
+)
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--per-device", type=common.positive_int, default=8192)
   p.add_argument("--devices", type=common.positive_int, nargs="+", default=[1, len(jax.devices())])
   p.add_argument("--ticks", type=common.positive_int, default=20)

@@ -21,11 +21,13 @@ import dataclasses
 from pathlib import Path
 
 import common
-from mjx_flipper import cli, outdir  # noqa: E402
 import mujoco
 import numpy as np
 
-from mjx_flipper import reward, robot, sim, world
+from mjx_flipper.core import reward, robot, world
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import sim
+from mjx_flipper.training import flags  # noqa: E402
 from terrains import stairs
 
 POSES = ((45, 45), (40, 0), (20, -20), (0, 0))
@@ -67,7 +69,7 @@ def outcome(stair: stairs.Stair, pose: tuple[int, int], rc: robot.RobotConfig,
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--caps", type=common.positive_int, nargs="+", default=[10, 6, 5, 4])
   p.add_argument("--solver", choices=sorted(SOLVERS), default="newton",
                  help="the solver the caps are run with (the reference is Newton, converged)")

@@ -16,12 +16,17 @@ import time
 from pathlib import Path
 
 import common  # Also puts the project on sys.path.
-from mjx_flipper import cli, outdir  # noqa: E402
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import backends, mjx_worlds, robot, robot_v4, spec, task, world
 from mjx_flipper.agents import tabular
+from mjx_flipper.core import robot, robot_v4, spec, task, world
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import mjx_worlds
+from mjx_flipper.training import (
+  backends,
+  flags,  # noqa: E402
+)
 
 
 def _time(fn, *args):
@@ -118,21 +123,21 @@ def _device_stats() -> dict:
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   p.add_argument("--num-envs", type=common.num_envs, nargs="+", default=[64])
   p.add_argument("--ticks", type=common.positive_int, default=50,
                  help="control ticks (20 steps each) timed")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--threads", type=common.positive_int, default=None)
-  p.add_argument("--physics-impl", nargs="+", choices=cli.PHYSICS_IMPLS, default=["auto"],
+  p.add_argument("--physics-impl", nargs="+", choices=flags.PHYSICS_IMPLS, default=["auto"],
                  help="mjx backend: the MJX implementations to time, side by side")
   p.add_argument("--graph-mode", nargs="+", choices=mjx_worlds.GRAPH_MODES, default=[None],
                  help="warp: MJX-Warp's graph modes to time, side by side (default MJX's)")
   p.add_argument("--split", action="store_true", help="also time physics and Q-update alone")
   p.add_argument("--robot", nargs="+", choices=sorted(ROBOTS), default=["v4"],
                  help="physics versions to time, one after another (default the robot, v4)")
-  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
+  p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.

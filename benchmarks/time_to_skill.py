@@ -4,7 +4,7 @@
 
 Trains (mixed climb/descend, random stairs); every --eval-every s it freezes the table and
 runs it greedily, in the same batched backend with learning off, on the held-out suite's
-stairs (`mjx_flipper.heldout`: a stream training never draws), one episode each. Reports
+stairs (`mjx_flipper.evaluation.heldout`: a stream training never draws), one episode each. Reports
 success overall and on the climbable subset (the stairs a fixed pose or the scripted
 controller passes in C MuJoCo, computed once before training), and the first time each
 reaches 90 % and 95 %, with and without compile time. Evaluation time is not training time.
@@ -16,10 +16,12 @@ import time
 from pathlib import Path
 
 import common
-from mjx_flipper import outdir  # noqa: E402
 import jax
 
-from mjx_flipper import backends, cli, heldout, spec, task
+from mjx_flipper.core import spec, task
+from mjx_flipper.evaluation import heldout
+from mjx_flipper.io import outdir  # noqa: E402
+from mjx_flipper.training import backends, flags, heldout_probe
 
 
 def steady_s_per_1000(rows: list[dict]) -> float | str:
@@ -50,7 +52,7 @@ def _climbable(rows, cache: Path):
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--backend", choices=("mjx", "cpu"), default="mjx")
   p.add_argument("--num-envs", type=common.num_envs, default=4096)
   p.add_argument("--heldout-stairs", type=common.positive_int, default=64,
@@ -58,20 +60,20 @@ def main() -> None:
   p.add_argument("--eval-every", type=common.positive_float, default=30.0, help="s of training between evals")
   p.add_argument("--budget-s", type=common.positive_float, default=240.0, help="training wall-clock budget")
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
-  p.add_argument("--physics-impl", default=None, choices=cli.PHYSICS_IMPLS[1:])
-  p.add_argument("--out", type=cli.out_path, default=Path("benchmarks/out"))
+  p.add_argument("--physics-impl", default=None, choices=flags.PHYSICS_IMPLS[1:])
+  p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   p.add_argument("--climbable-cache", type=Path, default=None, metavar="FILE.npy",
                  help="keep the climbable subset here for the next run on the same suite "
                       "and robot (one per call of a GPU script)")
-  cli.add_variant_flags(p)
+  flags.add_variant_flags(p)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
   outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
-  cfg, agent = cli.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
+  cfg, agent = flags.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
                                                     schedule="mixed"))
-  probe = heldout.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl, agent=agent)
+  probe = heldout_probe.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl, agent=agent)
   t0 = time.perf_counter()
   climbable = (_climbable(probe.rows, a.climbable_cache) if a.climbable_cache
                else heldout.climbable(probe.rows))

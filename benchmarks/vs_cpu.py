@@ -9,19 +9,20 @@ import os
 from pathlib import Path
 
 import common
-from mjx_flipper import cli, outdir  # noqa: E402
 import throughput
 
-from mjx_flipper import spec
+from mjx_flipper.core import spec
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--mjx-envs", type=common.positive_int, default=4096)
   p.add_argument("--cpu-envs", type=common.positive_int, default=256)
   p.add_argument("--ticks", type=common.positive_int, default=50)
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
-  p.add_argument("--physics-impl", choices=cli.PHYSICS_IMPLS, default="auto")
+  p.add_argument("--physics-impl", choices=flags.PHYSICS_IMPLS, default="auto")
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)

@@ -11,9 +11,8 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from mjx_flipper.cli import positive_int  # noqa: E402,F401  The scripts' count type.
-from mjx_flipper.cli import num_envs as env_count  # noqa: E402,F401  Worlds at once.
-
+from mjx_flipper.training.flags import num_envs as env_count  # noqa: E402,F401  Worlds at once.
+from mjx_flipper.training.flags import positive_int  # noqa: E402,F401  The scripts' count type.
 
 # config.json fields that do not change what a run trains: its id and how it is logged.
 _NOT_THE_RUN = ("run_id", "threads", "heldout_every", "heldout_stairs", "heldout_share")
@@ -36,7 +35,7 @@ def train_run(out: Path, seed: int, episodes: int, num_envs: int, heldout_every:
   """Trains into `out` (`training_run.start`; `config`: `training_run.new_config`'s keywords,
   train's flags), or reuses the finished run there, or resumes an interrupted one (never
   deletes it: a dir that is not one of its runs is refused)."""
-  from mjx_flipper import checkpoint, training_run
+  from mjx_flipper.training import checkpoint, training_run
   options = training_run.Options(episodes=episodes, heldout_every=heldout_every,
                                  heldout_stairs=heldout_stairs, progress=False)
   wanted = training_run.new_config(num_envs=num_envs, seed=seed, options=options, **config)
@@ -77,6 +76,6 @@ def mean_ci95(values) -> tuple[float, float]:
 
 def md_table(rows: list[dict]) -> str:
   """`heldout.md_table`, ending in a newline."""
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   return heldout.md_table(rows) + "\n"
 

@@ -16,13 +16,15 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import _shared
-from mjx_flipper import cli, outdir  # noqa: E402
 import numpy as np
+
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 
 
 def _run_stair(stair, policy_name, table) -> dict:
-  from mjx_flipper import eval as eval_lib
-  r = eval_lib.run_cell("grid", stair.direction, policy_name, 0, table, stair=stair)
+  from mjx_flipper.evaluation import paper
+  r = paper.run_cell("grid", stair.direction, policy_name, 0, table, stair=stair)
   return dict(success=int(r["success"]), mean_omega=round(r["E"], 3))
 
 
@@ -70,23 +72,23 @@ def heatmaps(rows, rises, treads, out: Path) -> None:
 
 
 def main(argv=None) -> int:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--checkpoint", type=Path, default=None,
                  help="table to map (default: train a short one into --out)")
-  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/generalization_map"))
+  p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper.evaluation import paper
   table = None
   if a.checkpoint is not None:  # A bad table is refused before --out is made.
     try:
-      table = eval_lib.load_table(a.checkpoint)
-    except eval_lib.EvalError as e:
+      table = checkpoint.load_table(a.checkpoint)
+    except checkpoint.CheckpointError as e:
       print(f"error: {e}", file=sys.stderr)
       return 2
   outdir.claim_or_exit(a.out, "experiments/generalization_map")
   if table is None:
-    table = eval_lib.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
+    table = checkpoint.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
                                                   8 if a.quick else 64, schedule="mixed"))
   rises = list(np.round(np.linspace(0.0, 0.35, 3 if a.quick else 8), 3))
   treads = list(np.round(np.linspace(0.12, 0.35, 3 if a.quick else 8), 3))

@@ -7,7 +7,7 @@ on a terrain family (default the deployable `mix`), rank them on the held-out su
 Each variant trains from the same seed for the same number of episodes (the physics per
 episode is the same for every spec; the table update is under 1 % of a tick), logging
 held-out greedy success to its heldout.csv; then every table runs the held-out suite
-(`mjx_flipper.heldout`: every terrain family, both directions, from a stream training never
+(`mjx_flipper.evaluation.heldout`: every terrain family, both directions, from a stream training never
 draws) and the variants are ranked by greedy success over the whole suite, beside fixed 45,
 the untrained table, the best single fixed pose and the oracle. The fixed and scripted
 policies of the suite run once (`heldout_baselines.csv`) and serve every variant. Writes to
@@ -24,7 +24,9 @@ import time
 from pathlib import Path
 
 import _shared
-from mjx_flipper import cli, outdir  # noqa: E402
+
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 from terrains import families  # noqa: E402
 
 # name -> the run's settings (`training_run.new_config`'s keywords: train's flags) for a run
@@ -71,16 +73,16 @@ def suite_families(terrain: str) -> tuple[str, ...]:
 
   So a table trained on a mix with `steep` (or a plug-in's family) is also scored there.
   """
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   extra = [f for f in families.members(terrain) if f not in heldout.SUITE_FAMILIES]
   return (*heldout.SUITE_FAMILIES, *extra)
 
 
 def main() -> None:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="cpu", choices=("mjx", "cpu"))
-  p.add_argument("--physics-impl", default="auto", choices=cli.PHYSICS_IMPLS)
+  p.add_argument("--physics-impl", default="auto", choices=flags.PHYSICS_IMPLS)
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--terrain", default="mix", choices=families.names(),
@@ -92,14 +94,15 @@ def main() -> None:
                  help="the suite's families (default: the six suite families and the "
                       "terrain's own)")
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
-  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/learning_study"))
+  p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
   outdir.claim_or_exit(a.out, "experiments/learning_study")  # Before any work; never a user's dir.
   q = a.quick
   envs = a.num_envs or (16 if q else 4096)
   episodes = a.episodes or (400 if q else 20000)
   n_heldout = a.heldout_stairs or (10 if q else 40)
-  from mjx_flipper import checkpoint, heldout
+  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.training import checkpoint
   suite_rows = heldout.stairs(n_heldout, seed=0,
                               names=a.heldout_families or suite_families(a.terrain))
   base_file = a.out / "heldout_baselines.csv"

@@ -17,8 +17,10 @@ import csv
 from pathlib import Path
 
 import _shared
-from mjx_flipper import cli, outdir  # noqa: E402
 import numpy as np
+
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 
 ENVS = ("single-step", "multi-step", "lidar")
 DIRECTIONS = ("climb", "descend")
@@ -59,26 +61,27 @@ def fig8(run_dirs, path: Path, block: int = 100) -> None:
 
 
 def main(argv=None) -> int:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--seeds", type=_shared.positive_int, default=None)
   p.add_argument("--episodes", type=_shared.positive_int, default=None)
   p.add_argument("--num-envs", type=_shared.env_count, default=None)
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
-  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/reproduce_paper"))
+  p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)
   outdir.claim_or_exit(a.out, "experiments/reproduce_paper")  # Before any work; never a user's dir.
   seeds = a.seeds or (2 if a.quick else 5)
   episodes = a.episodes or (60 if a.quick else 1000)
   num_envs = a.num_envs or (8 if a.quick else 64)
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper.evaluation import paper
+  from mjx_flipper.training import checkpoint
   run_dirs, runs = [], []
   for s in range(seeds):
     d = _shared.train_run(a.out / f"seed{s}", s, episodes, num_envs,
                           schedule="paper", backend=a.backend)
     run_dirs.append(d)
-    table = eval_lib.load_table(d)
-    for r in eval_lib.evaluate(ENVS, DIRECTIONS, ("fixed", "auto"), 1, table):
+    table = checkpoint.load_table(d)
+    for r in paper.evaluate(ENVS, DIRECTIONS, ("fixed", "auto"), 1, table):
       r["train_seed"] = s
       runs.append(r)
   fig8(run_dirs, a.out / "fig8_learning_curves.png")
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
       w = csv.DictWriter(f, fieldnames=list(rows[0]))
       w.writeheader()
       w.writerows(rows)
-  eval_lib.plot([r for r in runs if r["train_seed"] == 0], a.out)
+  paper.plot([r for r in runs if r["train_seed"] == 0], a.out)
   agree = sum((r["fixed"].startswith(str(seeds)) == (r["paper fixed"] == "success")) and
               (r["auto"].startswith(str(seeds)) == (r["paper auto"] == "success")) for r in t2)
   report = [

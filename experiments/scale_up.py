@@ -15,7 +15,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import _shared
-from mjx_flipper import cli, outdir  # noqa: E402
+
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags  # noqa: E402
 
 
 def summarize(label, runs):
@@ -27,15 +29,16 @@ def summarize(label, runs):
 
 
 def main(argv=None) -> int:
-  p = cli.Parser()
+  p = flags.Parser()
   p.add_argument("--quick", action="store_true")
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
-  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/scale_up"))
+  p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/scale_up"))
   p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
   outdir.claim_or_exit(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper.evaluation import paper
+  from mjx_flipper.training import checkpoint
   q = a.quick
   base = dict(backend=a.backend, schedule="mixed")
   paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, **base)
@@ -47,12 +50,12 @@ def main(argv=None) -> int:
   transfer = _shared.train_run(a.out / "lidar_transfer", 1, target_eps, 8 if q else 256,
                                init_from=scaled, transfer_rate=0.5, **lidar)
   envs, dirs = ("single-step", "multi-step", "lidar"), ("climb", "descend")
-  rows = [summarize(f"{name} ({d.name})", eval_lib.evaluate(envs, dirs, ("auto",), 1,
-                                                            eval_lib.load_table(d)))
+  rows = [summarize(f"{name} ({d.name})", paper.evaluate(envs, dirs, ("auto",), 1,
+                                                            checkpoint.load_table(d)))
           for name, d in (("paper-size", paper), ("scaled", scaled))]
-  rows.append(summarize("fixed 45 deg", eval_lib.evaluate(envs, dirs, ("fixed",), 1)))
-  trows = [summarize(name, eval_lib.evaluate(("lidar",), dirs, ("auto",), 2,
-                                             eval_lib.load_table(d)))
+  rows.append(summarize("fixed 45 deg", paper.evaluate(envs, dirs, ("fixed",), 1)))
+  trows = [summarize(name, paper.evaluate(("lidar",), dirs, ("auto",), 2,
+                                             checkpoint.load_table(d)))
            for name, d in (("source only (random stairs)", scaled),
                            ("target only (LiDAR, scratch)", scratch),
                            ("transfer tau 0.5", transfer))]

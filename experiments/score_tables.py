@@ -20,10 +20,11 @@ import multiprocessing
 from pathlib import Path
 
 import _shared  # noqa: F401  (puts the repo on sys.path)
-
 import numpy as np
 
-from mjx_flipper import checkpoint, cli, eval as eval_lib, heldout, outdir, policy
+from mjx_flipper.evaluation import heldout, paper, policy
+from mjx_flipper.io import outdir
+from mjx_flipper.training import checkpoint, flags
 from terrains import families
 
 # Beside a table's stored runs: the digest of the table they are of (a name is not enough: a
@@ -69,25 +70,25 @@ def _digest(pol) -> str:
 
 def _lidar(args) -> bool:
   table, seed = args
-  return eval_lib.run_cell("lidar", "climb", "auto", seed, table)["success"]
+  return paper.run_cell("lidar", "climb", "auto", seed, table)["success"]
 
 
 def main() -> None:
-  p = cli.Parser(description=__doc__.split("\n\n")[0])
+  p = flags.Parser(description=__doc__.split("\n\n")[0])
   p.add_argument("tables", nargs="+", type=Path, help="training output dirs or policy .npz")
-  p.add_argument("--heldout-stairs", type=cli.suite_stairs, default=10,
+  p.add_argument("--heldout-stairs", type=flags.suite_stairs, default=10,
                  help="suite stairs per (family, direction) cell (default 10: 90 stairs)")
   p.add_argument("--heldout-families", nargs="+", choices=tuple(families.FAMILIES),
                  default=None, help="the suite's families (default: the six of the suite)")
   p.add_argument("--second", default="steep", choices=tuple(families.FAMILIES),
                  help="the second held-out set's family (default steep)")
-  p.add_argument("--second-stairs", type=cli.at_most(cli.SUITE_ROWS_KEPT_APART, "the suite's rows kept apart", 0),
+  p.add_argument("--second-stairs", type=flags.at_most(heldout.TEST_ROWS_KEPT_APART, "the suite's rows kept apart", 0),
                  default=10,
                  help="its stairs per (family, direction) cell (default 10; 0: none)")
-  p.add_argument("--lidar-starts", type=cli.at_most(cli.MAX_REPEATS, "climbs, each a rollout", 0),
+  p.add_argument("--lidar-starts", type=flags.at_most(flags.MAX_REPEATS, "climbs, each a rollout", 0),
                  default=3,
                  help="LiDAR climbs per table (0: none)")
-  p.add_argument("--out", type=cli.out_path, default=Path("experiments/out/score_tables"))
+  p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/score_tables"))
   a = p.parse_args()
   names = [t.stem if t.suffix == ".npz" else t.name for t in a.tables]
   if len(set(names)) != len(names):
@@ -95,9 +96,9 @@ def main() -> None:
   loaded = []
   for t in a.tables:  # Every table checked before any work or any write.
     try:
-      pol = policy.load(t)
+      pol = checkpoint.load_policy(t)
       if pol.kind == "table":  # Not 1 GiB a `paper` table.
-        pol = policy.Table(checkpoint.SparseTable.of(pol.q), pol.state_spec)
+        pol = policy.Table(policy.SparseTable.of(pol.q), pol.state_spec)
       loaded.append(pol)
     except checkpoint.CheckpointError as e:
       p.error(str(e))

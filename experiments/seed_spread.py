@@ -20,7 +20,9 @@ from pathlib import Path
 
 import _shared  # noqa: F401  (puts the repo on sys.path)
 
-from mjx_flipper import cli, heldout, outdir
+from mjx_flipper.evaluation import heldout
+from mjx_flipper.io import outdir
+from mjx_flipper.training import flags
 
 
 def _group(text: str) -> tuple[str, str]:
@@ -77,11 +79,11 @@ def spread(groups: dict[str, dict[str, dict]]) -> str:
 
 
 def main(argv=None) -> int:
-  p = cli.Parser(description=__doc__.splitlines()[0])
+  p = flags.Parser(description=__doc__.splitlines()[0])
   p.add_argument("scores", type=Path, help="an experiments/score_tables.py --out dir")
   p.add_argument("--group", type=_group, action="append", required=True,
                  metavar="LABEL=TABLE_PREFIX", help="tables whose names start with the prefix")
-  p.add_argument("--out", type=cli.out_path, required=True, help="the Markdown file to write")
+  p.add_argument("--out", type=flags.out_path, required=True, help="the Markdown file to write")
   a = p.parse_args(argv)
   if a.out.exists() or a.out.is_symlink():
     raise SystemExit(f"error: --out {a.out} exists; choose a new file")

@@ -11,7 +11,7 @@ if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
 
 # mujoco reads MUJOCO_GL once, at its import: choose the headless GL backend before any module
 # of ours imports it (EGL on a GPU, else OSMesa; a user's own MUJOCO_GL is kept).
-from mjx_flipper import gl as _gl  # noqa: E402
+from mjx_flipper.io import gl as _gl  # noqa: E402
 
 _gl.choose()
 
@@ -23,7 +23,7 @@ FIXED_BASELINE_DEG = 45.0  # The paper's baseline holds both flipper pairs here.
 
 
 def register_gym_env() -> None:
-  """Registers `FlipperStairs-v0` with Gymnasium (`mjx_flipper.gym`), once; done at import, so
+  """Registers `FlipperStairs-v0` with Gymnasium (`mjx_flipper.envs.gym`), once; done at import, so
   `import mjx_flipper` is enough for `gymnasium.make`. The env's module (MuJoCo, JAX) loads
   only when an env is made."""
   try:
@@ -31,7 +31,7 @@ def register_gym_env() -> None:
   except ImportError:  # Gymnasium is a dependency; a trimmed install still imports.
     return
   if "FlipperStairs-v0" not in gymnasium.registry:
-    gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.gym:FlipperStairsEnv",
+    gymnasium.register(id="FlipperStairs-v0", entry_point="mjx_flipper.envs.gym:FlipperStairsEnv",
                        max_episode_steps=None)
 
 

@@ -19,7 +19,9 @@ from typing import NamedTuple
 import numpy as np
 
 from mjx_flipper import DRIVE_SPEED as SPEED
-from mjx_flipper import FIXED_BASELINE_DEG, outdir
+from mjx_flipper import FIXED_BASELINE_DEG
+from mjx_flipper.evaluation import paper
+from mjx_flipper.io import outdir
 from terrains import catalog
 
 TURN = 0.6  # rad/s of a turn command (in place).
@@ -63,13 +65,12 @@ def parse_script(text: str) -> list[Segment]:
 
 
 def terrain(name: str, seed: int = 0):
-  from mjx_flipper import eval as evaluation
   if name in catalog.names():  # Climbed, or descended where that is all a family does (drops).
-    return evaluation.stair_for(name, catalog.directions(name)[0], seed)
+    return paper.stair_for(name, catalog.directions(name)[0], seed)
   path = Path(name)
   if not path.exists():
     raise ScriptError(f"--terrain {name!r}: not one of {', '.join(catalog.names())} and no such file")
-  return evaluation.lidar_stair("climb", path)  # A user's point cloud.
+  return paper.lidar_stair("climb", path)  # A user's point cloud.
 
 
 class Operator:
@@ -81,7 +82,7 @@ class Operator:
     self.speed, self.yaw_rate = SPEED, 0.0
 
   def __call__(self, t, meas):
-    from mjx_flipper import sim
+    from mjx_flipper.physics import sim
     if self.auto:
       self.controller.speed, self.controller.yaw_rate = self.speed, self.yaw_rate
       return self.controller(t, meas)
@@ -90,12 +91,12 @@ class Operator:
 
 def run_script(stair, segments, controller, record: Path | None = None, fps: int = 20):
   """Runs the script headless; returns (sim, frames written)."""
-  from mjx_flipper import sim
+  from mjx_flipper.physics import sim
   cs = sim.CpuSim(stair)
   op = Operator(controller)
   recorder = None
   if record is not None:
-    from mjx_flipper import video
+    from mjx_flipper.io import video
     recorder = video.Recorder(cs.model, record, fps)
   control_dt = 0.1
   dt = cs.model.opt.timestep
@@ -130,7 +131,7 @@ def interactive(stair, controller) -> None:  # pragma: no cover - needs a displa
   import mujoco
   import mujoco.viewer
 
-  from mjx_flipper import sim
+  from mjx_flipper.physics import sim
   cs = sim.CpuSim(stair)
   op = Operator(controller)
   op.speed = 0.0
@@ -164,10 +165,10 @@ def _has_display() -> bool:
 
 
 def main(argv=None) -> int:
-  from mjx_flipper import video
-  from mjx_flipper import eval as eval_lib
-  from mjx_flipper import policy
-  from mjx_flipper.cli import Parser, positive_int
+  from mjx_flipper.evaluation import policy
+  from mjx_flipper.io import video
+  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training.flags import Parser, positive_int
   p = Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
   p.add_argument("--terrain", default="multi-step",
@@ -211,12 +212,13 @@ def main(argv=None) -> int:
     stair = terrain(a.terrain)
     controller = None
     if not a.fixed:
-      controller = policy.Controller(eval_lib.load_policy(a.checkpoint or eval_lib.newest_run()))
+      controller = policy.Controller(checkpoint.load_policy(a.checkpoint or checkpoint.newest_run()))
     if segments is None:
       interactive(stair, controller)
       return 0
     cs, frames = run_script(stair, segments, controller, a.record, a.fps)
-  except (ScriptError, eval_lib.EvalError, video.VideoError, OSError) as e:
+  except (ScriptError, paper.EvalError, checkpoint.CheckpointError, video.VideoError,
+          OSError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   m = cs.measurement()

@@ -14,17 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_flipper import checkpoint, cli, policy
+from mjx_flipper.evaluation import policy
+from mjx_flipper.training import checkpoint, flags
 
 
 def export(run: Path, out: Path, member: int | None = None) -> str:
   """Writes the policy of `run` (its deployed table or network, or its population's
   `member`) to `out` (atomically; a second export to the same name gets FileExistsError, not
   a mix); returns what it holds ("31 visited states", "a 2x64 network")."""
-  pol = policy.load(run, member)
+  pol = checkpoint.load_policy(run, member)
   config = checkpoint.read_config(checkpoint.run_dir_of(run))
   if pol.kind == "table":  # The visited rows only, of a table of up to 1 GiB.
-    pol = policy.Table(checkpoint.SparseTable.of(np.asarray(pol.q)), pol.state_spec)
+    pol = policy.Table(policy.SparseTable.of(np.asarray(pol.q)), pol.state_spec)
   policy.save(pol, out, config["env"]["world"]["robot"], str(Path(run).resolve()))
   if pol.kind == "table":
     return f"{len(pol.q.rows)} visited states"
@@ -34,10 +35,10 @@ def export(run: Path, out: Path, member: int | None = None) -> str:
 
 
 def main(argv=None) -> int:
-  p = cli.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
+  p = flags.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")
-  p.add_argument("--out", type=cli.out_path, required=True, metavar="POLICY.npz")
-  p.add_argument("--member", type=cli.count, default=None, metavar="K",
+  p.add_argument("--out", type=flags.out_path, required=True, metavar="POLICY.npz")
+  p.add_argument("--member", type=flags.count, default=None, metavar="K",
                  help="a population's member K (default: the member the run deployed)")
   a = p.parse_args(argv)
   if a.out.suffix.lower() != ".npz":

@@ -9,7 +9,7 @@ the same Warp, model and flags, and one that does not match is never loaded (War
 own). So this runs one control tick of the training program (the flags given, as `train`
 reads them) on Warp's CPU device and, at each kernel launch, compiles that kernel's module as
 it is at that moment for each asked architecture, as CUBIN and as PTX (Warp picks one by the
-GPU's driver), into the per-user cache (`mjx_flipper.cache`) that a GPU run reads.
+GPU's driver), into the per-user cache (`mjx_flipper.io.cache`) that a GPU run reads.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import time
 import types
 from collections.abc import Callable
 
-from mjx_flipper import cli
+from mjx_flipper.training import flags
 
 # Flags this command sets itself: the program must be MJX-Warp's, one tick, into its own dir.
 _OWN = ("--backend", "--physics-impl", "--steps", "--episodes", "--out", "--resume",
@@ -129,7 +129,7 @@ def parse_archs(text: str) -> tuple[int, ...]:
 
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
-  p = cli.Parser(prog="python -m mjx_flipper.prebuild", description=__doc__.splitlines()[0],
+  p = flags.Parser(prog="python -m mjx_flipper.prebuild", description=__doc__.splitlines()[0],
                  epilog="Any other flag is train's (python -m mjx_flipper.train --help): give "
                  "those of the run to come, e.g. --terrain mix --state-spec tuned.")
   p.add_argument("--arch", type=parse_archs, required=True,
@@ -157,7 +157,8 @@ def prebuild_program(archs: tuple[int, ...], program: Callable[[], int | None],
   the program in messages. Returns the program's exit code (0 once built)."""
   import jax
 
-  from mjx_flipper import cache, mjx_worlds
+  from mjx_flipper.io import cache
+  from mjx_flipper.physics import mjx_worlds
   # Warp follows JAX's device: its CPU, never a GPU. JAX has been imported by now and read
   # JAX_PLATFORMS then, so setting that variable here would change nothing (a user's
   # JAX_PLATFORMS=cuda stood); its config, read when the first backend starts, does.

@@ -11,20 +11,21 @@ import argparse
 import sys
 from pathlib import Path
 
-from mjx_flipper import cli
-from mjx_flipper import spec as spec_lib
-from mjx_flipper.backends import pick_backend, pick_impl
+from mjx_flipper.core import spec as spec_lib
+from mjx_flipper.training import flags
+from mjx_flipper.training.backends import pick_backend, pick_impl
+
 
 def parser() -> argparse.ArgumentParser:
-  from mjx_flipper import randomize
-  p = cli.Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
-  p.add_argument("--num-envs", type=cli.num_envs, default=64, help="worlds stepped in parallel")
-  p.add_argument("--episodes", type=cli.positive_int, default=1000,
+  from mjx_flipper.core import randomize
+  p = flags.Parser(prog="python -m mjx_flipper.train", description=__doc__.splitlines()[0])
+  p.add_argument("--num-envs", type=flags.num_envs, default=64, help="worlds stepped in parallel")
+  p.add_argument("--episodes", type=flags.positive_int, default=1000,
                  help="stop once at least this many episodes completed (paper: 1000); envs "
                  "that finish in the same tick all count, so a run may end a few past it")
-  p.add_argument("--steps", type=cli.positive_int, default=None,
+  p.add_argument("--steps", type=flags.positive_int, default=None,
                  help="stop after this many control ticks (0.1 s each) instead")
-  p.add_argument("--seed", type=cli.seed, default=0)
+  p.add_argument("--seed", type=flags.seed, default=0)
   p.add_argument("--schedule", choices=randomize.SCHEDULES, default="paper",
                  help="paper: Table I climb/descend blocks of 100 episodes; mixed: per episode")
   p.add_argument("--terrain", choices=randomize.terrains(), default="random",
@@ -37,50 +38,50 @@ def parser() -> argparse.ArgumentParser:
                  "the learning study's best (now step)")
   p.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto",
                  help="auto: mjx when JAX sees a GPU/TPU, else cpu (MuJoCo C on all cores)")
-  p.add_argument("--physics-impl", choices=cli.PHYSICS_IMPLS, default="auto",
+  p.add_argument("--physics-impl", choices=flags.PHYSICS_IMPLS, default="auto",
                  help="mjx backend: MJX-Warp or MJX-JAX (auto: warp on a GPU, jax on a CPU)")
-  p.add_argument("--threads", type=cli.positive_int, default=None, help="cpu backend threads")
-  p.add_argument("--devices", type=cli.positive_int, default=None,
+  p.add_argument("--threads", type=flags.positive_int, default=None, help="cpu backend threads")
+  p.add_argument("--devices", type=flags.positive_int, default=None,
                  help="mjx backend: shard the envs over this many devices (default: all)")
-  p.add_argument("--coordinator", type=cli.host_port, default=None, metavar="HOST:PORT",
+  p.add_argument("--coordinator", type=flags.host_port, default=None, metavar="HOST:PORT",
                  help="multi-host: jax.distributed coordinator address")
-  p.add_argument("--num-processes", type=cli.positive_int, default=None)
+  p.add_argument("--num-processes", type=flags.positive_int, default=None)
   p.add_argument("--process-id", type=int, default=None)
-  p.add_argument("--out", type=cli.out_path, default=None, help="output dir (default runs/<timestamp>)")
+  p.add_argument("--out", type=flags.out_path, default=None, help="output dir (default runs/<timestamp>)")
   p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                  help="continue the run in DIR exactly where its last checkpoint left off")
-  p.add_argument("--checkpoint-every", type=cli.positive_int, default=200, metavar="EPISODES",
+  p.add_argument("--checkpoint-every", type=flags.positive_int, default=200, metavar="EPISODES",
                  help="checkpoint each time this many more episodes completed (and at the end)")
   p.add_argument("--init-from", type=Path, default=None, metavar="CKPT",
                  help="transfer RL (eq. 7): start from Q_t + tau * Q_s of this run's table")
-  p.add_argument("--transfer-rate", type=cli.rate, default=0.5, metavar="TAU")
-  p.add_argument("--heldout-every", type=cli.count, default=200, metavar="EPISODES",
+  p.add_argument("--transfer-rate", type=flags.rate, default=0.5, metavar="TAU")
+  p.add_argument("--heldout-every", type=flags.count, default=200, metavar="EPISODES",
                  help="log greedy success on stairs training never draws (the validation "
                  "stream, not the test suite) to heldout.csv each this many episodes (0: never)")
-  p.add_argument("--heldout-stairs", type=cli.stairs_per_cell, default=8,
+  p.add_argument("--heldout-stairs", type=flags.stairs_per_cell, default=8,
                  help="stairs per (family, direction) cell for that log")
-  p.add_argument("--heldout-share", type=cli.share, default=0.25, metavar="F",
+  p.add_argument("--heldout-share", type=flags.share, default=0.25, metavar="F",
                  help="most of the wall clock those probes may take: a due probe waits until "
                  "the probes so far are within it (default 0.25; 1: every --heldout-every)")
-  p.add_argument("--population", type=cli.positive_int, default=1, metavar="K",
+  p.add_argument("--population", type=flags.positive_int, default=1, metavar="K",
                  help="train K tables side by side, each on 1/K of the worlds, and deploy "
                  "the one best on the validation stream (default 1: one table)")
-  p.add_argument("--member-temperatures", type=cli.temperatures, default=None, metavar="T,T,..",
+  p.add_argument("--member-temperatures", type=flags.temperatures, default=None, metavar="T,T,..",
                  help="--population: each member's Boltzmann T (eq. 2), K values (default: "
                  "every member at --temperature)")
-  p.add_argument("--validation-stairs", type=cli.stairs_per_cell, default=8,
+  p.add_argument("--validation-stairs", type=flags.stairs_per_cell, default=8,
                  help="--population: validation stairs per (family, direction) cell")
-  p.add_argument("--validate-every", type=cli.count, default=2000, metavar="EPISODES",
+  p.add_argument("--validate-every", type=flags.count, default=2000, metavar="EPISODES",
                  help="--population: score the members each this many episodes to "
                  "validation.csv (0: at the end only; they are always scored at the end)")
   p.add_argument("--pbt", action="store_true",
                  help="--population: population-based training: at each validation but the "
                  "last, the worst quarter restart from the best member's table at its T times "
                  "0.8 or 1.25")
-  p.add_argument("--validation-stream", type=cli.seed, default=None, metavar="SEED",
+  p.add_argument("--validation-stream", type=flags.seed, default=None, metavar="SEED",
                  help="--population: the validation stairs' seed stream (default "
                  "heldout.VALIDATION_STREAM; never the held-out test suite's)")
-  cli.add_variant_flags(p)
+  flags.add_variant_flags(p)
   p.add_argument("--no-progress", action="store_true", help="no progress bar")
   return p
 
@@ -125,7 +126,7 @@ def main(argv=None) -> int:
       return 2
   try:
     return _train(args, explicit)
-  except cli.WriteError as e:
+  except flags.WriteError as e:
     print(e, file=sys.stderr)
     return 2
   except SystemExit as e:
@@ -150,7 +151,7 @@ _REQUIRED_RUN_FIELDS = ("num_envs", "backend")
 def _check_saved_run(saved: dict, path: Path) -> None:
   """Refuses a config.json whose run fields the flags would refuse (the flags' own types and
   choices: one schema), naming the field."""
-  from mjx_flipper import schema
+  from mjx_flipper.io import schema
   for field in _REQUIRED_RUN_FIELDS:
     if saved.get(field) is None:
       raise SystemExit(f"error: {path}: bad field {field}: missing")
@@ -186,8 +187,8 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
-    elif flag in cli.VARIANT_FLAGS:
-      section, field = cli.VARIANT_FLAGS[flag]
+    elif flag in flags.VARIANT_FLAGS:
+      section, field = flags.VARIANT_FLAGS[flag]
       was = (saved["agent"]["config"] if section == "agent" else saved["env"][section]).get(field)
       same = given == was
     elif flag in ("agent", "algorithm"):
@@ -210,7 +211,8 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
 def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
 
-  from mjx_flipper import cache, checkpoint, training_run
+  from mjx_flipper.io import cache
+  from mjx_flipper.training import checkpoint, training_run
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
@@ -256,7 +258,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         validation_stairs=args.validation_stairs, validate_every=args.validate_every,
         validation_stream=args.validation_stream,
         member_temperatures=args.member_temperatures, pbt=args.pbt, options=options,
-        **{f: getattr(args, f) for f in cli.VARIANT_FLAGS})
+        **{f: getattr(args, f) for f in flags.VARIANT_FLAGS})
   cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
   impl = config.get("physics_impl")
   print(f"backend: {config['backend']} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
@@ -286,7 +288,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
 
 
 def _options(args):
-  from mjx_flipper import training_run
+  from mjx_flipper.training import training_run
   return training_run.Options(
       episodes=args.episodes, steps=args.steps, checkpoint_every=args.checkpoint_every,
       heldout_every=args.heldout_every, heldout_stairs=args.heldout_stairs,

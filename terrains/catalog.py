@@ -15,7 +15,7 @@ import numpy as np
 from terrains import families, stairs
 
 # `lidar` and `reconstruct` are imported where used: they import mujoco, which must not be
-# loaded before mjx_flipper picks the OpenGL backend (mjx_flipper.gl, at its import).
+# loaded before mjx_flipper picks the OpenGL backend (mjx_flipper.io.gl, at its import).
 
 PRESETS = ("single-step", "multi-step", "lidar")
 

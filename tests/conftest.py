@@ -24,7 +24,7 @@ os.environ["MPLCONFIGDIR"] = os.path.join(_HOME, ".config", "matplotlib")
 os.environ.setdefault("MJX_FLIPPER_CACHE", str(ROOT / ".cache"))
 
 import mjx_flipper  # noqa: E402,F401  Sets the XLA CPU flag and the GL backend before JAX/mujoco.
-from mjx_flipper import cache  # noqa: E402
+from mjx_flipper.io import cache  # noqa: E402
 
 cache.enable_jax_cache()
 
@@ -50,7 +50,7 @@ def run_main(capsys):
 def _suite_row(family, direction, rise, passing, greedy, **extra):
   """A held-out suite row (`heldout.evaluate`'s) where the poses in `passing` pass (E 10),
   greedy as given (E 5), and `extra` sets any other column."""
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   r = dict(family=family, direction=direction, n_steps=1, rise=rise, tread=0.3)
   for p in heldout.POSES:
     r[p], r[f"{p}:E"], r[f"{p}:V"] = p in passing, 10.0, 1.0

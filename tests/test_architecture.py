@@ -1,4 +1,5 @@
-"""One home per stage: no import loops, terrains stand alone, nothing imports the train CLI."""
+"""One home per stage: the stage folders import only the stages before them, no import loops,
+terrains stand alone, nothing imports the train CLI."""
 
 import ast
 from pathlib import Path
@@ -27,6 +28,31 @@ def _imports() -> dict[str, set[str]]:
   return graph
 
 
+# The pipeline, in order: a stage's modules import only their own stage's and earlier ones'.
+# The commands (`python -m mjx_flipper.train`, `.eval`, `.drive`, `.export`, `.prebuild`) sit
+# at the top of the package, after every stage.
+STAGES = ("io", "core", "physics", "agents", "evaluation", "training", "envs")
+
+
+def _stage(module: str) -> int:
+  parts = module.split(".")
+  return STAGES.index(parts[1]) if len(parts) > 1 and parts[1] in STAGES else len(STAGES)
+
+
+def test_every_library_module_sits_in_a_stage_folder():
+  top = sorted(p.stem for p in (ROOT / "mjx_flipper").glob("*.py") if p.stem != "__init__")
+  assert top == ["drive", "eval", "export", "prebuild", "train"]
+  folders = sorted(p.name for p in (ROOT / "mjx_flipper").iterdir()
+                   if p.is_dir() and (p / "__init__.py").exists())
+  assert folders == sorted(STAGES)
+
+
+def test_no_stage_imports_a_later_one():
+  later = {m: sorted(d for d in deps if d.startswith("mjx_flipper.") and _stage(d) > _stage(m))
+           for m, deps in _imports().items() if m.startswith("mjx_flipper.")}
+  assert {m: d for m, d in later.items() if d} == {}
+
+
 def test_terrains_import_nothing_from_mjx_flipper():
   bad = {m: d for m, d in _imports().items() if m.startswith("terrains.")
          and any(x.startswith("mjx_flipper") for x in d)}
@@ -35,11 +61,12 @@ def test_terrains_import_nothing_from_mjx_flipper():
 
 def test_the_task_knows_no_backend_and_the_agent_no_task():
   graph = _imports()
-  backends = {"mjx_flipper.train_tick", "mjx_flipper.mjx_backend", "mjx_flipper.cpu_backend",
-              "mjx_flipper.envs", "mjx_flipper.gym"}
-  assert graph["mjx_flipper.task"] & backends == set()
-  assert graph["mjx_flipper.randomize"] & backends == set()
-  assert graph["mjx_flipper.agents.tabular"] & (backends | {"mjx_flipper.task"}) == set()
+  backends = {"mjx_flipper.training.train_tick", "mjx_flipper.training.mjx_backend",
+              "mjx_flipper.training.cpu_backend", "mjx_flipper.envs.functional",
+              "mjx_flipper.envs.gym"}
+  assert graph["mjx_flipper.core.task"] & backends == set()
+  assert graph["mjx_flipper.core.randomize"] & backends == set()
+  assert graph["mjx_flipper.agents.tabular"] & (backends | {"mjx_flipper.core.task"}) == set()
 
 
 def test_only_the_cli_itself_imports_train():
@@ -78,12 +105,12 @@ def test_no_import_loops():
 
 def test_no_module_shadows_a_builtin():
   import builtins
-  names = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py")}
+  names = {p.stem for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
   # `mjx_flipper.eval` is the evaluation library and its CLI (`python -m mjx_flipper.eval`):
   # it is only ever imported under another name, so no module loses the builtin `eval`.
   assert names & set(dir(builtins)) <= {"eval"}
   import re
-  for path in [*ROOT.glob("*/*.py"), *ROOT.glob("*/*/*.py")]:
+  for path in [*ROOT.glob("*/*.py"), *ROOT.glob("*/*/*.py"), *ROOT.glob("*/*/*/*.py")]:
     text = path.read_text()
     assert not re.search(r"import eval\s*$|import eval\s*,|import eval\s*#", text, re.M), path
 
@@ -92,7 +119,8 @@ def test_envs_and_benchmarks_use_no_private_backend_name():
   """The functional env and the benchmarks drive the MJX backend through its public methods
   (`geom_pos`, `fresh_data`, `ctrl`, `physics`), not its internals."""
   import re
-  for path in [ROOT / "mjx_flipper" / "envs.py", *(ROOT / "benchmarks").glob("*.py")]:
+  for path in [ROOT / "mjx_flipper" / "envs" / "functional.py",
+               *(ROOT / "benchmarks").glob("*.py")]:
     text = path.read_text()
     assert not re.findall(r"(?:physics|backend)\._[a-z]\w*\(", text), path.name
 
@@ -103,7 +131,7 @@ def test_the_task_imports_no_agent_and_only_agents_name_the_table_agent():
   through the protocol)."""
   import re
   graph = _imports()
-  assert not {d for d in graph["mjx_flipper.task"] if d.startswith("mjx_flipper.agents")}
+  assert not {d for d in graph["mjx_flipper.core.task"] if d.startswith("mjx_flipper.agents")}
   for path in (ROOT / "mjx_flipper").rglob("*.py"):
     if "agents" in path.relative_to(ROOT).parts:
       continue

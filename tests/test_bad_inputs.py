@@ -144,14 +144,14 @@ def test_train_refuses_an_out_dir_with_anything_in_it(notes, run_dir):
 
 
 def test_two_runs_in_the_same_second_get_their_own_dirs(tmp_path, monkeypatch):
-  from mjx_flipper import runs
+  from mjx_flipper.training import runs
   monkeypatch.chdir(tmp_path)
   a, b = runs.new_run_dir(None), runs.new_run_dir(None)
   assert a[0] != b[0] and a[0].is_dir() and b[0].is_dir()
 
 
 def test_a_run_dir_in_use_is_refused(run_dir):
-  from mjx_flipper import outdir
+  from mjx_flipper.io import outdir
   lock = outdir.lock(run_dir, "train")  # Another process holding it, as flock sees it.
   try:
     before = _snapshot(run_dir)
@@ -430,7 +430,7 @@ def test_solver_outcomes_refuses_a_bad_solver_setting_in_one_line(tmp_path, args
 
 
 def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):
-  from mjx_flipper import outdir
+  from mjx_flipper.io import outdir
   out = tmp_path / "study"
   outdir.claim_or_exit(out, "experiments/learning_study")
   (out / "study.md").write_text("a result")
@@ -502,7 +502,7 @@ def test_refused_experiments_leave_no_out_dir(tmp_path, script, args, words):
 # the cap just before the Nth checkpoint save, else at the start.
 _DISK_FULL = """
 import resource, runpy, sys
-from mjx_flipper import checkpoint
+from mjx_flipper.training import checkpoint
 def fill_the_disk():
   resource.setrlimit(resource.RLIMIT_FSIZE, (0, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
 if sys.argv[1] == "--cap-at-save":
@@ -586,7 +586,7 @@ def test_benchmarks_ending_at_once_keep_every_results_table(tmp_path):
   results = tmp_path / "RESULTS.md"
   results.write_text("# Results\n")
   results.chmod(0o640)
-  child = ("import sys; from pathlib import Path; from mjx_flipper import outdir\n"
+  child = ("import sys; from pathlib import Path; from mjx_flipper.io import outdir\n"
            "for i in range(30):\n"
            f"  outdir.append_whole(Path({str(results)!r}), f'| {{sys.argv[1]}} | {{i}} |\\n')")
   procs = [subprocess.Popen([sys.executable, "-c", child, str(k)], cwd=ROOT,

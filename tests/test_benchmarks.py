@@ -66,7 +66,8 @@ def test_solver_outcomes_steps_with_the_solver_it_is_asked_for(monkeypatch):
   import numpy as np
   import solver_outcomes
 
-  from mjx_flipper import robot, sim
+  from mjx_flipper.core import robot
+  from mjx_flipper.physics import sim
   used = []
 
   def run(self, controller, duration, **kw):
@@ -112,7 +113,7 @@ def test_the_climbable_subset_is_computed_once_per_suite_and_cached(tmp_path, mo
 
 
 def test_contact_budget_counts_a_worlds_contacts_under_the_warp_caps(tmp_path):
-  from mjx_flipper import mjx_worlds
+  from mjx_flipper.physics import mjx_worlds
   results = tmp_path / "R.md"
   res = _bench("contact_budget.py", "--per-cell", "1", "--families", "random", "--poses",
                "0/0", "--results", str(results))
@@ -152,7 +153,8 @@ def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
   import jax.numpy as jnp
   import profile_step
 
-  from mjx_flipper import mjx_worlds, randomize, task
+  from mjx_flipper.core import randomize, task
+  from mjx_flipper.physics import mjx_worlds
   worlds = mjx_worlds.Worlds(task.EnvConfig(), 2, impl="warp")
   stair = randomize.stairs_of([stairs.stairs(1, 0.15, 0.3)] * 2)
   geom_pos, ctrl = worlds.geom_pos(stair), worlds.flipper_ctrl(jnp.full(2, 40.0), jnp.zeros(2))
@@ -170,7 +172,9 @@ def test_solver_iterations_count_each_worlds_solve_up_to_its_cap():
 def test_policy_speed_reports_simulated_over_wall_time_of_a_policy_file(tmp_path):
   import numpy as np
 
-  from mjx_flipper import checkpoint, export, spec, task
+  from mjx_flipper import export
+  from mjx_flipper.core import spec, task
+  from mjx_flipper.training import checkpoint
   run, npz = tmp_path / "run", tmp_path / "p.npz"
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(20.0, 0.0)] = 1.0

@@ -6,7 +6,10 @@ import sys
 import pytest
 from test_eval import rule_table  # noqa: E402  (tests/ is on sys.path via rootdir)
 
-from mjx_flipper import checkpoint, drive, policy, spec, task
+from mjx_flipper import drive
+from mjx_flipper.core import spec, task
+from mjx_flipper.evaluation import policy
+from mjx_flipper.training import checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -25,8 +28,8 @@ def test_parse_script():
 
 
 def test_scripted_operator_drives_over_the_multi_step_stair_with_auto_flippers(rule_run):
-  from mjx_flipper import eval as eval_lib
-  q, st = eval_lib.load_table(rule_run)
+  from mjx_flipper.training import checkpoint
+  q, st = checkpoint.load_table(rule_run)
   ctl = policy.table_controller(q, st)
   stair = drive.terrain("multi-step")
   cs, _ = drive.run_script(stair, drive.parse_script("forward 16s"), ctl)
@@ -42,7 +45,7 @@ def _drive(*args):
 
 
 def _gl_available() -> bool:
-  probe = ("from mjx_flipper import video; video.ensure_backend(); import mujoco; "
+  probe = ("from mjx_flipper.io import video; video.ensure_backend(); import mujoco; "
            "m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.Renderer(m, 8, 8)")
   return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
@@ -50,7 +53,7 @@ def _gl_available() -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not _gl_available(), reason="no OpenGL backend (install libosmesa6)")
 def test_recorded_video_has_the_expected_frame_count(rule_run, tmp_path):
-  from mjx_flipper import video
+  from mjx_flipper.io import video
   out = tmp_path / "run.mp4"
   res = _drive("--checkpoint", str(rule_run), "--terrain", "single-step", "--script",
                "forward 1s; left 0.5s", "--record", str(out), "--fps", "10")
@@ -85,8 +88,8 @@ def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path, run_main):
 
 @pytest.mark.parametrize("fps", [1, 8, 20, 200])
 def test_a_script_runs_for_its_own_durations_at_any_frame_rate(fps):
-  from mjx_flipper import eval as evaluation
-  stair = evaluation.stair_for("multi-step", "climb", 0)
+  from mjx_flipper.evaluation import paper
+  stair = paper.stair_for("multi-step", "climb", 0)
   cs, frames = drive.run_script(stair, drive.parse_script("forward 1.5s; left 0.5s"), None,
                                 None, fps)
   assert cs.data.time == pytest.approx(2.0, abs=1e-9)
@@ -128,7 +131,7 @@ def recorder_without_gl(monkeypatch):
   import imageio.v2
   import mujoco
 
-  from mjx_flipper import video
+  from mjx_flipper.io import video
   monkeypatch.setattr(video, "ensure_backend", lambda: None)
   monkeypatch.setattr(mujoco, "Renderer", _FakeRenderer)
   monkeypatch.setattr(imageio.v2, "get_writer", _FakeWriter)

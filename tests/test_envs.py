@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import measure, spec, task
+from mjx_flipper.core import measure, spec, task
 
 TINY = task.EnvConfig(state=spec.TINY, schedule="mixed")
 
@@ -49,7 +49,7 @@ def test_task_tick_rewards_and_ends_as_computed_by_hand():
 def test_a_goal_bonus_is_added_to_the_transition_that_reaches_the_goal_only():
   import dataclasses
 
-  from mjx_flipper import reward
+  from mjx_flipper.core import reward
   env, meas = _hand_built()
   goal_x = float(task.goal_x(env.stair)[0])  # 4 treads of 0.2 m + the margin.
   meas = meas._replace(pos=jnp.array([[goal_x + 0.01, 0.0, 0.5], [0.31, 0.0, 0.15]]),
@@ -99,8 +99,8 @@ def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
 @pytest.fixture(scope="module")
 def functional_run():
   """A user's own tabular learner, written only against the public env API, in one jit."""
-  from mjx_flipper import envs
-  env = envs.make_env(TINY)
+  from mjx_flipper.envs.functional import functional
+  env = functional.make_env(TINY)
   n, steps, alpha, gamma = 4, 6, 0.5, 0.9
 
   @jax.jit
@@ -159,13 +159,13 @@ def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
   """`make_env(impl="warp")`: vmapped by its user over the worlds that share Warp's contact
   pool, each decision runs the ticks the JAX impl's while loop runs and the robots end
   where they do there (within 2 cm), a stall to the 3 s timeout included."""
-  from mjx_flipper import envs
+  from mjx_flipper.envs.functional import functional
   cfg = task.EnvConfig(state=spec.TINY, schedule="climb")
   # Both pairs raised (40/40: climbs 0.07 m steps): one robot stalls at its first step.
   n, raised = 2, spec.action_of(40.0, 40.0)
   traces = {}
   for impl in ("jax", "warp"):
-    env = envs.make_env(cfg, impl=impl, num_worlds=n)
+    env = functional.make_env(cfg, impl=impl, num_worlds=n)
 
     @jax.jit
     def run(key):
@@ -185,14 +185,14 @@ def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
   assert ticks_j.max() == 31 and ticks_j.min() < 31  # A stall held to the bound, and not.
   assert np.all(pos_j[-1, :, 0] > pos_j[0, :, 0] - 0.01)
   with pytest.raises(ValueError, match="num_worlds"):
-    envs.make_env(cfg, impl="warp")
+    functional.make_env(cfg, impl="warp")
 
 
 def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
   import gymnasium
   from gymnasium.utils.env_checker import check_env
 
-  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
+  import mjx_flipper.envs.gym  # noqa: F401  Registers FlipperStairs-v0.
   env = gymnasium.make("FlipperStairs-v0", cfg=TINY)
   check_env(env.unwrapped, skip_render_check=True)
   a, _ = env.reset(seed=3)
@@ -206,7 +206,7 @@ def test_gymnasium_env_passes_the_checker_and_resets_reproducibly():
 
 
 def test_gymnasium_env_climbs_a_low_step_and_ends_with_success():
-  from mjx_flipper.gym import FlipperStairsEnv
+  from mjx_flipper.envs.gym import FlipperStairsEnv
   env = FlipperStairsEnv(TINY, terrain="multi-step")
   seed = next(k for k in range(20)  # The env draws the direction: take a climb.
               if env.reset(seed=k) and env._sim.stair.direction == "climb")
@@ -224,7 +224,7 @@ def test_gymnasium_env_climbs_a_low_step_and_ends_with_success():
 @pytest.mark.parametrize("action, error", [(2.7, TypeError), ("3", TypeError), (True, TypeError),
                                            (25, ValueError), (-1, ValueError)])
 def test_gymnasium_env_refuses_actions_that_are_not_one_of_the_25(action, error):
-  from mjx_flipper.gym import FlipperStairsEnv
+  from mjx_flipper.envs.gym import FlipperStairsEnv
   env = FlipperStairsEnv(TINY)
   env.reset(seed=0)
   with pytest.raises(error):
@@ -235,7 +235,7 @@ def test_gymnasium_env_refuses_actions_that_are_not_one_of_the_25(action, error)
 def test_gymnasium_env_refuses_an_unknown_terrain_at_make():
   import gymnasium
 
-  import mjx_flipper.gym  # noqa: F401
+  import mjx_flipper.envs.gym  # noqa: F401
   with pytest.raises(ValueError, match="random"):
     gymnasium.make("FlipperStairs-v0", terrain="mars")
 
@@ -245,13 +245,13 @@ def test_gymnasium_env_refuses_an_unknown_terrain_at_make():
 def test_gymnasium_env_refuses_a_config_that_config_json_could_not_hold(field, value, words):
   import dataclasses
 
-  from mjx_flipper.gym import FlipperStairsEnv
+  from mjx_flipper.envs.gym import FlipperStairsEnv
   with pytest.raises(ValueError, match=words):
     FlipperStairsEnv(dataclasses.replace(TINY, **{field: value}))
 
 
 def test_a_sampled_action_of_a_row_near_float32s_limit_is_no_nan():
-  from mjx_flipper import policy
+  from mjx_flipper.evaluation import policy
   row = np.zeros(25, np.float32)
   row[[3, 7]] = 3e38  # Divided by T 0.2 in float32: inf, and the softmax NaN.
   picks = {policy.pick_action(row, False, np.random.default_rng(k)) for k in range(20)}

@@ -12,7 +12,10 @@ import numpy as np
 import pytest
 
 from mjx_flipper import eval as eval_lib
-from mjx_flipper import metrics, mjx_backend, policy, randomize, sim, spec, task, train_tick
+from mjx_flipper.core import randomize, spec, task
+from mjx_flipper.evaluation import metrics, paper, policy
+from mjx_flipper.physics import sim
+from mjx_flipper.training import mjx_backend, train_tick
 from terrains import stairs
 
 
@@ -40,8 +43,8 @@ def rule_table(st=spec.TINY):
 
 def test_hand_made_table_climbs_the_single_step_where_fixed_fails():
   table = (rule_table(), spec.TINY)
-  auto = eval_lib.run_cell("single-step", "climb", "auto", 0, table)
-  fixed = eval_lib.run_cell("single-step", "climb", "fixed", 0)
+  auto = paper.run_cell("single-step", "climb", "auto", 0, table)
+  fixed = paper.run_cell("single-step", "climb", "fixed", 0)
   assert auto["success"] and not auto["tipped"] and auto["decisions"] >= 3
   assert not fixed["success"]
   assert auto["E"] > 0 and auto["V"] >= 0
@@ -108,7 +111,7 @@ def test_corrupt_checkpoint_is_refused(tmp_path, run_main):
 
 
 def test_two_evals_into_one_out_dir_are_refused(tmp_path, run_main):
-  from mjx_flipper import outdir
+  from mjx_flipper.io import outdir
   out = tmp_path / "e"
   out.mkdir()
   fd = outdir.lock(out, "eval")  # Another eval process holds it.
@@ -198,12 +201,12 @@ def test_a_full_disk_during_overwrite_keeps_the_earlier_result_set_whole(tmp_pat
   assert rc == 0, err
   digest = lambda: {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.iterdir()}
   before = digest()
-  assert set(eval_lib.TABLE_FILES) <= set(before)
+  assert set(paper.TABLE_FILES) <= set(before)
 
   def full(*_):  # The disk fills after the tables are written, at the figures.
     raise OSError(errno.ENOSPC, "No space left on device")
 
-  monkeypatch.setattr(eval_lib, "plot", full)
+  monkeypatch.setattr(paper, "plot", full)
   rc, _, err = run_main(eval_lib.main, *args, "--overwrite")
   assert rc == 2 and "space" in err, err
   assert digest() == before  # Not 4 files of the new run and 4 of the old.

@@ -44,7 +44,7 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper import checkpoint, training_run
+  from mjx_flipper.training import checkpoint, training_run
   seen = set()
   for name, variant in learning_study.VARIANTS.items():
     config = training_run.new_config(backend="cpu", **variant(400))
@@ -62,7 +62,7 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   from terrains import families
   try:
     import steep_stairs  # noqa: F401  (registers mix-steep)
@@ -76,7 +76,9 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
 
 
 def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(tmp_path):
-  from mjx_flipper import checkpoint, heldout, spec, task
+  from mjx_flipper.core import spec, task
+  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.training import checkpoint
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(40.0, 0.0)] = 1.0  # Holds 40/0 (after a first tick at 0/0).
   checkpoint.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
@@ -98,8 +100,8 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
     second = heldout.read_runs(out / name / "heldout_drops" / "heldout_runs.csv")
     assert rows[name]["second_greedy"] == str(sum(r["greedy"] for r in second))
   # The LiDAR column is the climb (the stair 40/0 climbs), as eval runs it.
-  from mjx_flipper import eval as evaluation
-  climbs = evaluation.run_cell("lidar", "climb", "auto", 0, (q, spec.TINY))["success"]
+  from mjx_flipper.evaluation import paper
+  climbs = paper.run_cell("lidar", "climb", "auto", 0, (q, spec.TINY))["success"]
   assert rows["pose40"]["lidar_climbs"] == f"{int(climbs)}/1"
   for r in heldout.read_runs(out / "pose40" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["40/0"]  # The table is the fixed pose, so it scores as one.
@@ -170,7 +172,7 @@ def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp
   sys.path.insert(0, str(ROOT / "experiments"))
   import seed_spread
 
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   # Two 20-stair families: 40/0 passes every steps stair; 0/0 every random one. Table a
   # passes all but one random stair (within one in 20), table b loses two steps stairs.
   scores = tmp_path / "scores"

@@ -6,8 +6,9 @@ import sys
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, spec, task
-from mjx_flipper import eval as evaluation
+from mjx_flipper.core import spec, task
+from mjx_flipper.evaluation import paper
+from mjx_flipper.training import checkpoint
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
@@ -30,8 +31,8 @@ def test_export_keeps_the_visited_rows_and_evaluates_the_same(tmp_path):
   assert st == spec.TINY and table.shape == q.shape
   for s in (0, 5, 77, 1200, 1295):
     np.testing.assert_array_equal(table[s], q[s])
-  a = evaluation.run_cell("single-step", "climb", "auto", 0, (q, spec.TINY))
-  b = evaluation.run_cell("single-step", "climb", "auto", 0, evaluation.load_table(out))
+  a = paper.run_cell("single-step", "climb", "auto", 0, (q, spec.TINY))
+  b = paper.run_cell("single-step", "climb", "auto", 0, checkpoint.load_table(out))
   assert a["success"] == b["success"] and a["decisions"] == b["decisions"]
   # A second export to the same file is refused, and the file is kept.
   before = out.read_bytes()

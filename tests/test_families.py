@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_flipper import randomize, task, world
+from mjx_flipper.core import randomize, task, world
 from terrains import catalog, families, shapes, stairs
 
 N = 2000
@@ -65,7 +65,7 @@ def test_a_registered_mix_draws_its_families_by_weight_in_jax_and_numpy():
   """`register_mix`: a mix of `steps` (one step up) 3 and `drops` (one step down) 1 draws
   three climbs to a descent in both samplers, sizes its world for its members and is probed
   on them while it trains."""
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   name = "test-mix-steps-drops"
   families.register_mix(name, {"steps": 3, "drops": 1})
   try:
@@ -112,7 +112,7 @@ def test_jax_box_poses_are_the_numpy_terrains_of_every_kind(name):
   """The MJX worlds' boxes (positions, orientations and sizes) are the C worlds' (`shapes`,
   one formula), and each sits where its kind says: the ridge tops, the ramp's slope, the gap,
   the blocks on the floor."""
-  from mjx_flipper import cpu_backend
+  from mjx_flipper.training import cpu_backend
   cfg = task.EnvConfig(terrain=name, schedule="mixed",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
   drawn = randomize.sample_stairs(cfg, jax.random.PRNGKey(5), 64, 0)
@@ -146,7 +146,7 @@ def test_c_worlds_compile_each_block_with_its_size():
   import mujoco
   from mujoco import mjx
 
-  from mjx_flipper import mjx_worlds
+  from mjx_flipper.physics import mjx_worlds
   s = families.sample("blocks", np.random.default_rng(0))  # Blocks across its centre line.
   cfg = world.WorldConfig(n_boxes=s.n_boxes)
   m = world.compile_with_stair(cfg, s)
@@ -187,8 +187,8 @@ def test_numpy_draws_and_catalog_names():
   assert catalog.stair("mix", "climb", seed=4).direction == "climb"
   a, b = catalog.stair("building", "climb", seed=1), catalog.stair("building", "climb", seed=1)
   np.testing.assert_array_equal(a.box_centers(), b.box_centers())
-  from mjx_flipper import eval as evaluation
-  assert evaluation.cells(["steps", "kerbs"], ("climb", "descend")) == [
+  from mjx_flipper.evaluation import paper
+  assert paper.cells(["steps", "kerbs"], ("climb", "descend")) == [
       ("steps", "climb"), ("kerbs", "climb"), ("kerbs", "descend")]
 
 
@@ -201,7 +201,9 @@ def test_which_pose_climbs_a_step_depends_on_its_height_and_ledges_are_past_the_
   sequence (0.30-0.31 m): the ledges are past this robot."""
   import itertools
 
-  from mjx_flipper import capability, heldout, sim, spec
+  from mjx_flipper.core import spec
+  from mjx_flipper.evaluation import capability, heldout
+  from mjx_flipper.physics import sim
   step = stairs.stairs(1, 0.28, families.SINGLE_STEP_TREAD)
   cs = sim.CpuSim(step)
   z0 = cs.measurement().pos[2]
@@ -218,8 +220,8 @@ def test_which_pose_climbs_a_step_depends_on_its_height_and_ledges_are_past_the_
 
 
 def test_gymnasium_env_draws_from_a_family():
-  from mjx_flipper import spec
-  from mjx_flipper.gym import FlipperStairsEnv
+  from mjx_flipper.core import spec
+  from mjx_flipper.envs.gym import FlipperStairsEnv
   env = FlipperStairsEnv(task.EnvConfig(state=spec.TINY), terrain="steps")
   for k in range(3):
     env.reset(seed=k)
@@ -242,7 +244,7 @@ def test_drive_opens_every_terrain_family():
 
 def _ride(stair, front, rear, seconds=30.0):
   """(reached the goal, base positions (n, 3)) of the robot holding (front, rear) on `stair`."""
-  from mjx_flipper import sim
+  from mjx_flipper.physics import sim
   cs = sim.CpuSim(stair, world.WorldConfig(n_boxes=stair.n_boxes))
   tr = cs.run(sim.fixed(front, rear), seconds, 0.1, stop=cs.reached_goal)
   return cs.reached_goal(cs.measurement()), tr.pos
@@ -270,7 +272,8 @@ def test_a_robot_climbs_a_ramp_and_bridges_a_gap_only_where_its_flippers_let_it(
 
 @pytest.mark.parametrize("name", ["gaps", "ramps", "rubble", "blocks"])
 def test_every_new_family_trains_on_the_cpu_backend(name):
-  from mjx_flipper import cpu_backend, spec, trainer
+  from mjx_flipper.core import spec
+  from mjx_flipper.training import cpu_backend, trainer
   cfg = task.EnvConfig(state=spec.TINY, terrain=name, schedule="mixed",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for(name)))
   backend = cpu_backend.CpuBackend(cfg, 2, threads=2)
@@ -285,8 +288,9 @@ def test_every_new_family_trains_on_the_cpu_backend(name):
 def test_the_drive_viewer_and_the_gym_env_open_the_new_families():
   import gymnasium
 
-  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
-  from mjx_flipper import drive, sim
+  import mjx_flipper.envs.gym  # noqa: F401  Registers FlipperStairs-v0.
+  from mjx_flipper import drive
+  from mjx_flipper.physics import sim
   ramp = drive.terrain("ramps")
   assert ramp.kind == "ramp"
   cs, _ = drive.run_script(ramp, drive.parse_script("forward 14s"), sim.fixed(45.0, 45.0))

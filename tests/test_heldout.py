@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from mjx_flipper import heldout, spec
+from mjx_flipper.core import spec
+from mjx_flipper.evaluation import heldout
 from terrains import families
 
 
@@ -28,7 +29,7 @@ def test_heldout_stairs_are_reproducible_by_cell_and_not_trainings():
   # training stairs of seed 0 are not among the suite's.
   import jax
 
-  from mjx_flipper import randomize, task, world
+  from mjx_flipper.core import randomize, task, world
   cfg = task.EnvConfig(terrain="mix", world=world.WorldConfig(n_boxes=10))
   train = randomize.sample_stairs(cfg, jax.random.PRNGKey(0), 40, 0)
   assert not set(np.round(np.asarray(train.rise), 4)) & {r.rise for r in a}
@@ -92,7 +93,8 @@ def test_baselines_are_reused_only_for_the_same_suite(tmp_path):
 
 @pytest.mark.slow
 def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
-  from mjx_flipper import checkpoint, task
+  from mjx_flipper.core import task
+  from mjx_flipper.training import checkpoint
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(20.0, 0.0)] = 1.0  # A table that always asks for 20/0.
   run = tmp_path / "run"
@@ -125,7 +127,7 @@ def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
 
 
 def test_a_due_probe_waits_while_the_probes_have_taken_more_than_their_share():
-  from mjx_flipper.training_run import probe_due
+  from mjx_flipper.training.training_run import probe_due
   assert not probe_due(199, 200, 0.0, 10.0, 0.25)  # Not yet 200 episodes.
   assert probe_due(200, 200, 0.0, 10.0, 0.25)  # The first: no probe time yet.
   assert probe_due(400, 400, 6.0, 24.0, 0.25)  # 6 s of 24: exactly a quarter.
@@ -155,7 +157,7 @@ def test_train_logs_a_heldout_learning_curve(tmp_path):
   _, lines = _train_with_probes(tmp_path / "thin", "--heldout-share", "0.001")
   assert len(lines) == 2 and int(lines[1].split(",")[0]) >= 20
   # The probes run with learning off: fewer of them train the same table.
-  from mjx_flipper import checkpoint
+  from mjx_flipper.training import checkpoint
   np.testing.assert_array_equal(checkpoint.load_q_table(tmp_path / "run")[0],
                                 checkpoint.load_q_table(tmp_path / "thin")[0])
 

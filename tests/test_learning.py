@@ -7,8 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import agents, reward, spec, task, train_tick
+from mjx_flipper import agents
 from mjx_flipper.agents import tabular
+from mjx_flipper.core import reward, spec, task
+from mjx_flipper.training import train_tick
 
 
 def test_q_update_matches_hand_computation_with_duplicates():

@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import sim, world
+from mjx_flipper.core import world
+from mjx_flipper.physics import sim
 from terrains import cloud_io, reconstruct, scan, stairs
 
 

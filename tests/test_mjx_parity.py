@@ -4,7 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import measure, mjx_backend, mjx_worlds, randomize, reward, sim, task, world
+from mjx_flipper.core import measure, randomize, reward, task, world
+from mjx_flipper.physics import mjx_worlds, sim
+from mjx_flipper.training import mjx_backend
 from terrains import stairs
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
@@ -154,7 +156,7 @@ def test_the_mjx_trainer_learns_on_ramps_with_turned_boxes():
   it steps (geom_quat per world), robots that climb it, a table that learns."""
   import jax
 
-  from mjx_flipper import spec
+  from mjx_flipper.core import spec
   from terrains import shapes
   cfg = task.EnvConfig(state=spec.TINY, terrain="ramps", schedule="climb",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for("ramps")))
@@ -178,7 +180,7 @@ def test_the_mjx_trainer_steps_blocks_of_their_own_size():
   world's sizes (and bounds), the robots drive into them, and the table learns."""
   import jax
 
-  from mjx_flipper import spec
+  from mjx_flipper.core import spec
   from terrains import shapes
   cfg = task.EnvConfig(state=spec.TINY, terrain="blocks", schedule="climb",
                        world=world.WorldConfig(n_boxes=randomize.n_boxes_for("blocks")))
@@ -206,7 +208,7 @@ def test_warp_contact_buffers_hold_the_busiest_world_measured():
   benchmarks/contact_budget.py, a 0.49 m ramp climbed with flat flippers, with headroom."""
   import mujoco
 
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   rows = [heldout.Row("ramps", "climb", 1, 0.4863, 0.7199), heldout.Row("gaps", "climb", 1,
                                                                        0.2509, 0.1006)]
   for row in rows:
@@ -264,11 +266,12 @@ def test_preloaded_warp_modules_are_the_ones_the_first_step_then_loads(tmp_path)
   import os
   import subprocess
   import sys
-  preload = ("from mjx_flipper import cache, mjx_worlds; cache.enable_warp_cache(); "
+  preload = ("from mjx_flipper.io import cache; from mjx_flipper.physics import mjx_worlds; cache.enable_warp_cache(); "
              "mjx_worlds.preload_warp_kernels('cpu')")
   step = """
 import jax, jax.numpy as jnp, warp
-from mjx_flipper import mjx_worlds, randomize, spec, task
+from mjx_flipper.physics import mjx_worlds
+from mjx_flipper.core import randomize, spec, task
 cfg = task.EnvConfig(state=spec.TINY)
 worlds = mjx_worlds.Worlds(cfg, 2, impl="warp")
 warp.config.log_level = warp.LOG_INFO

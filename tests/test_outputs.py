@@ -8,7 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, export, outdir, spec, task, train_tick
+from mjx_flipper import export
+from mjx_flipper.core import spec, task
+from mjx_flipper.io import outdir
+from mjx_flipper.training import checkpoint, train_tick
 
 
 def _digest(path):
@@ -84,7 +87,7 @@ def test_export_refuses_an_out_that_is_a_link_or_a_file(tmp_path, capsys):
 
 
 def test_a_table_policy_refuses_a_state_outside_its_table(tmp_path):
-  from mjx_flipper.gym import LearnedPolicy
+  from mjx_flipper.envs.gym import LearnedPolicy
   run = tmp_path / "run"
   _two_checkpoints(run)
   out = tmp_path / "p.npz"
@@ -125,7 +128,7 @@ def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
   import subprocess
   import sys
   out = tmp_path / "o"
-  hold = ("import sys, time; from mjx_flipper import outdir; "
+  hold = ("import sys, time; from mjx_flipper.io import outdir; "
           "outdir.claim_or_exit(__import__('pathlib').Path(sys.argv[1]), 'experiments/x'); "
           "print('held', flush=True); time.sleep(30)")
   first = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
@@ -141,7 +144,7 @@ def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
 
 
 def test_a_file_written_whole_has_the_mode_open_would_give(tmp_path):
-  from mjx_flipper import outdir
+  from mjx_flipper.io import outdir
   umask = os.umask(0o022)
   try:
     outdir.write_atomic(tmp_path / "r.md", "x")

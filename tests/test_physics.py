@@ -12,7 +12,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_flipper import capability, reward, robot, robot_v4, sim, world
+from mjx_flipper.core import reward, robot, robot_v4, world
+from mjx_flipper.evaluation import capability
+from mjx_flipper.physics import sim
 from terrains import stairs
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
@@ -247,7 +249,7 @@ def test_mjx_jax_drives_the_spinning_pulleys_as_c_does():
   import jax.numpy as jnp
   from mujoco import mjx
 
-  from mjx_flipper import surfacevel
+  from mjx_flipper.physics import surfacevel
   for pose in ((-40, -40), (45, 45)):
     cs = physics_v4.preset_sim(V4, pose)
     m, d = cs.model, cs.data

@@ -12,7 +12,8 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_flipper import cpu_backend, randomize, spec, task, trainer, world
+from mjx_flipper.core import randomize, spec, task, world
+from mjx_flipper.training import cpu_backend, trainer
 from terrains import families
 
 # A plug-in as a user writes one: a terrain family and an agent that holds one pose and never
@@ -97,7 +98,8 @@ def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
   sys.path.insert(0, str(tmp_path))
   try:
     import toy_plugin  # noqa: F401  Registers, as the CLI's plug-in loader did.
-    from mjx_flipper import checkpoint
+
+    from mjx_flipper.training import checkpoint
     table, st = checkpoint.load_q_table(run)
     assert st == spec.TINY and np.all(np.argmax(table, axis=1) == 7)
     train, env_state, _, _ = checkpoint.restore(run)
@@ -138,9 +140,10 @@ def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
 
 
 def test_the_cli_agent_flags_build_the_registered_agent():
-  from mjx_flipper import agents, cli, train
+  from mjx_flipper import agents, train
+  from mjx_flipper.training import flags
   args = train.parser().parse_args(["--algorithm", "expected-sarsa", "--alpha", "0.3"])
-  cfg, agent = cli.variant_config(args, task.EnvConfig())
+  cfg, agent = flags.variant_config(args, task.EnvConfig())
   assert agent.name == "expected-sarsa" and agent.config.alpha == 0.3
   assert dataclasses.fields(cfg) and not hasattr(cfg, "q")  # The task holds no agent config.
   assert agents.make().name == agents.DEFAULT == "q-learning"
@@ -150,7 +153,7 @@ def test_the_held_out_suite_scores_a_registered_family_in_its_spawned_workers():
   """The suite's workers are spawned processes that import only the built-in families; a
   family registered here (by a plug-in or a script) must reach them, or eval's
   `--heldout-families` of a plug-in's family dies on a KeyError."""
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   name = "test-pool-kerbs"  # One 5 cm step: every raised-front pose climbs it.
   families.register(name, families.Family((1, 1), (0.05, 0.05), (0.30, 0.30), ("climb",)))
   try:
@@ -195,7 +198,7 @@ def test_mix_weights_none_too_small_to_draw():
 
 
 def test_a_plugin_familys_held_out_stairs_do_not_depend_on_what_registered_before():
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   fam = families.Family((2, 2), (0.05, 0.10), (0.35, 0.40), ("climb",))
   families.register("order-b", fam)
   try:
@@ -212,7 +215,7 @@ def test_a_plugin_familys_held_out_stairs_do_not_depend_on_what_registered_befor
 def test_a_mix_of_huge_weights_draws_every_family():
   import jax
 
-  from mjx_flipper import randomize, task
+  from mjx_flipper.core import randomize, task
   families.register_mix("huge", {"kerbs": 1e38, "drops": 1e38})
   try:
     cfg = task.EnvConfig(terrain="huge", schedule="mixed")
@@ -230,7 +233,8 @@ OWN_POLICY_PLUGIN = textwrap.dedent('''
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from mjx_flipper import agents, policy
+    from mjx_flipper import agents
+    from mjx_flipper.evaluation import policy
 
     @dataclasses.dataclass
     class OnePose:
@@ -291,8 +295,9 @@ def test_a_plugin_agent_with_its_own_policy_kind_trains_evaluates_exports_drives
     tmp_path, run_main, monkeypatch):
   import gymnasium
 
-  from mjx_flipper import agents, drive, export, policy, train
-  from mjx_flipper import eval as eval_lib
+  from mjx_flipper import agents, drive, export, train
+  from mjx_flipper.evaluation import paper, policy
+  from mjx_flipper.training import checkpoint
   (tmp_path / "own_policy_plugin.py").write_text(OWN_POLICY_PLUGIN)
   monkeypatch.syspath_prepend(str(tmp_path))
   import own_policy_plugin  # noqa: F401  Registers the agent and its policy kind.
@@ -303,9 +308,9 @@ def test_a_plugin_agent_with_its_own_policy_kind_trains_evaluates_exports_drives
                             "--heldout-every", "0", "--no-progress", "--out", run)
     assert rc == 0, err
     assert run_main(export.main, "--checkpoint", run, "--out", npz)[0] == 0
-    pol = policy.load(npz)
-    assert pol.kind == "one-pose" and pol.action == policy.load(run).action
-    r = eval_lib.run_cell("single-step", "climb", "auto", 0, pol)
+    pol = checkpoint.load_policy(npz)
+    assert pol.kind == "one-pose" and pol.action == checkpoint.load_policy(run).action
+    r = paper.run_cell("single-step", "climb", "auto", 0, pol)
     assert r["decisions"] >= 1
     ctl = policy.Controller(pol)
     drive.run_script(drive.terrain("single-step"), drive.parse_script("forward 2s"), ctl)

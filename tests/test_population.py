@@ -11,8 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import agents, checkpoint, heldout, randomize, spec, task, training_run
+from mjx_flipper import agents
 from mjx_flipper.agents import population, tabular
+from mjx_flipper.core import randomize, spec, task
+from mjx_flipper.evaluation import heldout
+from mjx_flipper.training import checkpoint, training_run
 
 
 def test_each_member_learns_only_from_its_own_worlds():

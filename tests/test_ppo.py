@@ -9,9 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import checkpoint, drive, export, policy, spec, task, train
+from mjx_flipper import drive, export, train
 from mjx_flipper import eval as eval_lib
 from mjx_flipper.agents import ppo
+from mjx_flipper.core import spec, task
+from mjx_flipper.evaluation import paper, policy
+from mjx_flipper.training import checkpoint
 
 N_ACT = spec.N_ACTIONS
 
@@ -162,7 +165,7 @@ def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_ma
   with pytest.raises(checkpoint.CheckpointError, match="holds a network policy, not a Q-table"):
     checkpoint.load_table(npz)
   with pytest.raises(checkpoint.CheckpointError, match="needs a network"):
-    policy.load(table_run, kind="network")
+    checkpoint.load_policy(table_run, kind="network")
   assert not (tmp_path / "t").exists() and not (tmp_path / "u").exists()
 
 
@@ -172,12 +175,12 @@ def test_eval_drive_and_the_gym_env_run_a_ppo_policy_file(ppo_run, tmp_path, run
   assert npz.stat().st_size < 1_000_000
   probes = (run / "heldout.csv").read_text().splitlines()[1:]  # The network's learning curve.
   assert probes and all(0.0 <= float(r.split(",")[1]) <= 1.0 for r in probes)
-  pol = policy.load(npz)
+  pol = checkpoint.load_policy(npz)
   assert pol.kind == "network" and pol.state_spec == spec.TINY
-  from_run = policy.load(run)
+  from_run = checkpoint.load_policy(run)
   obs = task.Observation(*(np.asarray(x)[0] for x in _obs(1)))
   np.testing.assert_allclose(pol.scores(obs), from_run.scores(obs), rtol=1e-6)
-  r = eval_lib.run_cell("single-step", "climb", "auto", 0, pol)
+  r = paper.run_cell("single-step", "climb", "auto", 0, pol)
   assert r["decisions"] >= 1 and r["time"] > 0
   x = {}
   for seconds in (0.2, 3.0):
@@ -206,7 +209,7 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
   robot = json_robot()
   good = policy.Network.from_arrays(agent.export(st), spec.TINY)
   policy.save(good, tmp_path / "good.npz", robot)
-  assert policy.load(tmp_path / "good.npz").kind == "network"
+  assert checkpoint.load_policy(tmp_path / "good.npz").kind == "network"
   nan = good.arrays()
   nan["w0"] = nan["w0"].copy()
   nan["w0"][0, 0] = np.nan
@@ -218,7 +221,7 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
       np.savez(f, kind="network", spec=json.dumps(spec.TINY.to_dict()), robot=json.dumps(robot),
                **arrays)
     with pytest.raises(checkpoint.CheckpointError, match=words):
-      policy.load(path)
+      checkpoint.load_policy(path)
     rc, _, err = run_main(eval_lib.main, "--checkpoint", path, "--envs", "single-step",
                           "--out", tmp_path / f"e_{name}")
     assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err
@@ -228,5 +231,5 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
 def json_robot():
   import dataclasses
 
-  from mjx_flipper import world
+  from mjx_flipper.core import world
   return json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))

@@ -38,7 +38,7 @@ def shift(x: wp.array(dtype=float), s: float):
 # PTX sit where Warp's own lookup for that launch on an sm_90 GPU reads them.
 SCRIPT = '''
 import sys
-from mjx_flipper import cache
+from mjx_flipper.io import cache
 cache.enable_warp_cache()
 import warp as wp
 wp.init()
@@ -99,7 +99,7 @@ def test_warp_cache_dir_stays_once_warp_runs(tmp_path):
   """A second `enable_warp_cache` (a second `Worlds` in one process) leaves the directory Warp
   initialised with, version and all: setting it again sent later modules elsewhere."""
   code = textwrap.dedent("""
-      from mjx_flipper import cache
+      from mjx_flipper.io import cache
       first = cache.enable_warp_cache()
       import warp
       warp.init()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mjx_flipper import gl
+from mjx_flipper.io import gl
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,8 +39,8 @@ def test_gym_env_renders_headless_and_passes_the_checker_with_rendering(tmp_path
   code = """
 import gymnasium, numpy as np
 from gymnasium.utils.env_checker import check_env
-import mjx_flipper.gym
-from mjx_flipper import spec, task
+import mjx_flipper.envs.gym
+from mjx_flipper.core import spec, task
 env = gymnasium.make("FlipperStairs-v0", render_mode="rgb_array",
                      cfg=task.EnvConfig(state=spec.TINY))
 env.reset(seed=0)
@@ -58,10 +58,10 @@ print("rendered", frame.shape)
 
 def test_rendering_without_any_backend_is_one_line_naming_what_to_install(tmp_path):
   code = ("import ctypes.util, sys; ctypes.util.find_library = lambda name: None\n"
-          "import gymnasium, mjx_flipper.gym\n"
+          "import gymnasium, mjx_flipper.envs.gym\n"
           "try:\n"
           "  gymnasium.make('FlipperStairs-v0', render_mode='rgb_array')\n"
-          "except mjx_flipper.gl.RenderError as e:\n"
+          "except mjx_flipper.io.gl.RenderError as e:\n"
           "  print('refused:', e); sys.exit(3)\n")
   res = _python(code, tmp_path)
   assert res.returncode == 3, res.stderr[-1500:]

@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_flipper import robot, sim, world
+from mjx_flipper.core import robot, world
+from mjx_flipper.physics import sim
 from terrains import stairs
 
 

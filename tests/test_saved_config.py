@@ -187,9 +187,10 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
   import gymnasium
   import numpy as np
 
-  import mjx_flipper.gym  # noqa: F401  Registers FlipperStairs-v0.
-  from mjx_flipper import checkpoint, drive
-  from mjx_flipper import eval as evaluation
+  import mjx_flipper.envs.gym  # noqa: F401  Registers FlipperStairs-v0.
+  from mjx_flipper import drive
+  from mjx_flipper import eval as eval_cli
+  from mjx_flipper.training import checkpoint
   good, fields = policy
   bad = tmp_path / "bad.npz"
   if change == "truncated":
@@ -203,7 +204,7 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
     else:
       fields.update({k: np.array(v) for k, v in change.items()})
     np.savez(bad, **fields)
-  rc, _, err = run_main(evaluation.main, "--checkpoint", bad, "--envs", "single-step",
+  rc, _, err = run_main(eval_cli.main, "--checkpoint", bad, "--envs", "single-step",
                         "--out", tmp_path / "e")
   assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
   rc, _, err = run_main(drive.main, "--checkpoint", bad, "--script", "forward 1s")
@@ -214,16 +215,16 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
 
 def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
   from mjx_flipper import drive
-  from mjx_flipper import eval as evaluation
+  from mjx_flipper import eval as eval_cli
   f = run_dir / "episodes.csv"
-  for main, args in ((evaluation.main, ("--envs", "single-step", "--out", tmp_path / "e")),
+  for main, args in ((eval_cli.main, ("--envs", "single-step", "--out", tmp_path / "e")),
                      (drive.main, ("--script", "forward 1s")),
                      (train.main, (*TRAIN, "--out", tmp_path / "r"))):
     flag = "--init-from" if main is train.main else "--checkpoint"
     rc, _, err = run_main(main, flag, f, *args)
     assert rc == 2 and f"{f}: a file, not a training run" in err, err
   # Its config.json or one of its checkpoints/<tick> dirs name the run itself.
-  from mjx_flipper import checkpoint
+  from mjx_flipper.training import checkpoint
   tick = next(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
   assert checkpoint.run_dir_of(run_dir / "config.json") == run_dir
   assert checkpoint.run_dir_of(tick) == run_dir
@@ -232,7 +233,7 @@ def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
 def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   """Runs saved before agents were plug-ins kept the table's settings in `env.q` (expected
   SARSA as `target`) and the preset's name in `agent`: they load as today's layout."""
-  from mjx_flipper import checkpoint
+  from mjx_flipper.training import checkpoint
   cfg = json.loads((copy / "config.json").read_text())
   q = cfg.pop("agent")["config"]
   cfg["env"]["q"] = {**q, "target": "expected", "alpha": 0.2}
@@ -253,7 +254,8 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
 
   import numpy as np
 
-  from mjx_flipper import checkpoint, robot, robot_v4, spec, task, world
+  from mjx_flipper.core import robot, robot_v4, spec, task, world
+  from mjx_flipper.training import checkpoint
   v3 = task.EnvConfig(state=spec.TINY, world=world.WorldConfig(robot=robot.RobotConfig()))
   config = json.loads(json.dumps({"env": dataclasses.asdict(v3), "agent": {
       "name": "q-learning", "config": {}}}))
@@ -268,7 +270,7 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
 
 
 def test_every_field_a_new_run_writes_is_one_a_resume_knows():
-  from mjx_flipper import training_run
+  from mjx_flipper.training import training_run
   config = training_run.new_config(backend="cpu", num_envs=2, population=2, pbt=True,
                                    member_temperatures=[0.2, 1.0])
   assert set(config) <= set(training_run.RUN_FIELDS)

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_flipper import cache, checkpoint
+from mjx_flipper.io import cache
+from mjx_flipper.training import checkpoint
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
@@ -25,7 +26,9 @@ CACHE = str(cache.cache_dir() / "jax")
 SHARDED_VS_UNSHARDED = """
 import json, jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", %r)
-from mjx_flipper import agents, mjx_backend, robot, spec, task, world
+from mjx_flipper import agents
+from mjx_flipper.training import mjx_backend
+from mjx_flipper.core import robot, spec, task, world
 
 cfg = task.EnvConfig(state=spec.TINY, schedule="mixed",
                      world=world.WorldConfig(robot=robot.RobotConfig()))

@@ -10,8 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_flipper import agents, checkpoint, cpu_backend, randomize, runs, spec, task, train
+from mjx_flipper import agents, train
 from mjx_flipper.agents import tabular
+from mjx_flipper.core import randomize, spec, task
+from mjx_flipper.training import checkpoint, cpu_backend, runs
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
@@ -151,7 +153,7 @@ def test_resume_refuses_another_configuration(tmp_path):
 
 @pytest.mark.slow
 def test_both_backends_learn_tables_of_the_same_spec():
-  from mjx_flipper import mjx_backend
+  from mjx_flipper.training import mjx_backend
   cfg = task.EnvConfig(**TINY)
   tables = {}
   for name, backend in (("cpu", cpu_backend.CpuBackend(cfg, 4, threads=2)),
@@ -191,7 +193,8 @@ def test_skipping_sensors_on_inner_substeps_reads_what_every_substep_sensing_rea
 @pytest.mark.slow
 def test_mjx_physics_reads_the_same_sensors_as_stepping_with_sensors_on():
 
-  from mjx_flipper import mjx_backend, mjx_worlds
+  from mjx_flipper.physics import mjx_worlds
+  from mjx_flipper.training import mjx_backend
   cfg = task.EnvConfig(**TINY)
   backend = mjx_backend.MjxBackend(cfg, 1)
   worlds = backend.worlds
@@ -236,7 +239,7 @@ def test_runs_trace_the_tick_once_and_compile_once(agent, monkeypatch):
   trace the run then uses: under cProfile on dev, 1.7 s of tracing where two took 3.6 s) and
   compile the run once; an agent whose state changes type in a tick costs a second trace,
   never a second compile."""
-  from mjx_flipper import mjx_backend
+  from mjx_flipper.training import mjx_backend
   traced, tick = [], mjx_backend.MjxBackend._tick
   # On the class, as the method is: each lookup a new bound method, which scan's trace
   # cache does not keep.
@@ -254,7 +257,8 @@ def test_runs_trace_the_tick_once_and_compile_once(agent, monkeypatch):
 
 COUNT_INIT_COMPILES = """
 import logging, jax
-from mjx_flipper import mjx_backend, spec, task
+from mjx_flipper.training import mjx_backend
+from mjx_flipper.core import spec, task
 backend = mjx_backend.MjxBackend(task.EnvConfig(state=spec.TINY), 2, impl="jax")
 messages = []
 handler = logging.Handler()
@@ -301,7 +305,7 @@ def test_a_second_run_reuses_the_per_user_compile_cache(tmp_path):
 
 @pytest.mark.parametrize("under", ["", "sub"])
 def test_a_cache_dir_that_is_a_file_is_one_line(tmp_path, monkeypatch, under):
-  from mjx_flipper import cache
+  from mjx_flipper.io import cache
   (tmp_path / "f").write_text("not a dir")
   monkeypatch.setenv(cache.ENV, str(tmp_path / "f" / under))
   with pytest.raises(SystemExit, match="is a file, not a directory"):

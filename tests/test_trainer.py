@@ -7,7 +7,8 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_flipper import cpu_backend, spec, task, trainer
+from mjx_flipper.core import spec, task
+from mjx_flipper.training import cpu_backend, trainer
 
 
 def _backend(n=4):
@@ -44,7 +45,7 @@ def test_fit_stops_at_a_tick_target_or_when_asked():
 def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
   """`training_run` from Python, as the experiments call it: the run dir train writes, a
   resume that goes on from the checkpoint, and a dir already holding a run refused."""
-  from mjx_flipper import checkpoint, runs, training_run
+  from mjx_flipper.training import checkpoint, runs, training_run
   options = training_run.Options(steps=20, checkpoint_every=1, heldout_every=0, threads=2,
                                  progress=False)
   config = training_run.new_config(backend="cpu", state_spec="tiny", num_envs=2, seed=3,

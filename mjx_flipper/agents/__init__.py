@@ -1,4 +1,4 @@
-"""Agents that act and learn in the task (`mjx_flipper.task`): a small protocol and a registry.
+"""Agents that act and learn in the task (`mjx_flipper.core.task`): a small protocol and a registry.
 
 An agent is a frozen (hashable) object, a static argument of the jitted training tick, with
 pure functions over its own state, a pytree the trainer carries and checkpoints without
@@ -12,14 +12,14 @@ and what it deploys, one of two: a table agent has
   table = agent.table(state)      # the exported policy: (n_states, n_actions) action values
   state = agent.with_table(state, table)                             # a transfer start
 and any other agent (`ppo.PPO`)
-  arrays = agent.export(state)     # its policy's arrays, of `mjx_flipper.policy.KINDS`[
+  arrays = agent.export(state)     # its policy's arrays, of `mjx_flipper.evaluation.policy.KINDS`[
                                    # agent.policy_kind] (e.g. a network and its normalizer)
   state = agent.with_envs(state, n_envs)       # its networks for another batch (a probe)
 
 `obs` is the task's `Observation` (continuous features and the state index, leading axis n);
 `transition` the task's `Transition` (its `obs`, reward, terminal, learn mask); `s`, `a` the
 state index and action at each env's last decision. `episodes` (int32) drives schedules.
-Evaluation, drive and the Gym env run what it exports through `mjx_flipper.policy`.
+Evaluation, drive and the Gym env run what it exports through `mjx_flipper.evaluation.policy`.
 
 A new agent is a module here with a class like `tabular.QLearning` (or `ppo.PPO`) and one
 `register` line.
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-
 
 from mjx_flipper.agents import population, ppo, tabular
 

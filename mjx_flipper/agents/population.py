@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper import distributed
+from mjx_flipper.core import distributed
 
 
 class PopulationState(NamedTuple):

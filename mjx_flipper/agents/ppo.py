@@ -26,8 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_flipper import distributed
 from mjx_flipper.agents.network import N_FEATURES, features, forward, normalized
+from mjx_flipper.core import distributed
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -139,7 +140,7 @@ class PPO:
     draw = jax.vmap(jax.random.categorical)(shard.local(keys, n), logits)
     return draw.astype(jnp.int32)
 
-  policy_kind = "network"  # What `export` is (`mjx_flipper.policy.KINDS`).
+  policy_kind = "network"  # What `export` is (`mjx_flipper.evaluation.policy.KINDS`).
 
   def export(self, state: PPOState) -> dict[str, np.ndarray]:
     """The deployed policy's arrays: the actor's layers (w0, b0, ...) and the normalizer."""

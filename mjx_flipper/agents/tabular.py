@@ -3,7 +3,7 @@ expected SARSA on the same table; both behind the agent protocol (`mjx_flipper.a
 
 Batched over envs: `learn` applies one tick's TD updates as a single scatter, `act` picks
 each deciding env's next action (eq. 7's transfer is `train_tick.transfer`). The state
-index comes from a `spec.StateSpec`; the task that produces transitions is `mjx_flipper.task`.
+index comes from a `spec.StateSpec`; the task that produces transitions is `mjx_flipper.core.task`.
 Defaults are the paper's; the schedule fields (`*_end`, `anneal_episodes`, `epsilon`,
 `duplicates`) are the variants `experiments/learning_study.py` compares.
 """
@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import distributed
+from mjx_flipper.core import distributed
 
 DUPLICATES = ("mean", "sequential")
 

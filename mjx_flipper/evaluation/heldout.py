@@ -34,7 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import cli, outdir, spec
+from mjx_flipper.core import spec
+from mjx_flipper.io import outdir
 from terrains import families as families_lib
 
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
@@ -82,7 +83,9 @@ def stairs(n_per_cell: int, seed: int = 0, names=SUITE_FAMILIES,
   return rows
 
 
-TEST_ROWS_KEPT_APART = cli.SUITE_ROWS_KEPT_APART
+# The test suite's first rows per cell, which the validation stream skips: a larger suite would
+# share stairs with the stream that chose the table.
+TEST_ROWS_KEPT_APART = 200
 
 
 def _cell_rows(family, direction, n, seed, stream, taken=frozenset()) -> list[Row]:
@@ -117,7 +120,7 @@ def stair_of(row: Row):
 def _scripted(direction: str):
   """Front up when level, rear pushes when the nose is up (climb); front reaches down
   (descend). A hand-written controller: part of the oracle, not a baseline."""
-  from mjx_flipper import sim
+  from mjx_flipper.physics import sim
 
   def climb(t, meas):
     return sim.Command(0.0, -40.0) if meas.pitch >= 10.0 else sim.Command(20.0, 0.0)
@@ -129,7 +132,8 @@ def ride(stair, controller) -> tuple[bool, float, float]:
   """(passed, E, V): whether `controller` drives the robot from the start to the goal of
   `stair` (C MuJoCo, the training episode's time limit) without tipping over, and the E and V
   of its pseudo angular velocity (eqs. 8-10, deg/s and (deg/s)^2)."""
-  from mjx_flipper import rollout, sim
+  from mjx_flipper.evaluation import rollout
+  from mjx_flipper.physics import sim
   ep = rollout.episode(sim.CpuSim(stair), controller)
   return ep.success, ep.E, ep.V
 
@@ -140,7 +144,8 @@ def passes(stair, controller) -> bool:
 
 
 def _controller(name: str, direction: str):
-  from mjx_flipper import capability, sim
+  from mjx_flipper.evaluation import capability
+  from mjx_flipper.physics import sim
   if name == "fixed45":
     return sim.fixed()
   if name == "scripted":
@@ -198,12 +203,12 @@ def _baseline_row(row: Row) -> dict:
 def _table_row(args) -> dict:
   """The learned policy on one stair: {policy: passed, "greedy:E": ..., ...}."""
   row, tries = args
-  from mjx_flipper import checkpoint, policy
+  from mjx_flipper.evaluation import policy
   stair = stair_of(row)
   learned = _TABLE["table"]
   st = learned.state_spec
   # The untrained table without its 1 GiB: no stored rows, every row reads zero.
-  untrained = checkpoint.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
+  untrained = policy.SparseTable(np.zeros(0, np.int64), np.zeros((0, spec.N_ACTIONS)),
                                      st.n_states)
   out = {}
   _record(out, "untrained", ride(stair, policy.table_controller(untrained, st)))
@@ -242,11 +247,11 @@ def evaluate(learned, rows: list[Row], tries: int = 3, processes: int | None = N
   """One dict per stair: the row's fields, every policy's pass/fail (and E, V where kept)
   and the oracle. `learned`: a `policy.Policy`, or a (table, state spec) pair. `base`: the
   rows' `baselines`, when already run for this suite."""
-  from mjx_flipper import checkpoint, policy
+  from mjx_flipper.evaluation import policy
   if isinstance(learned, tuple):
     learned = policy.Table(*learned)
   if learned.kind == "table":  # Workers get the visited rows, not 1 GiB.
-    learned = policy.Table(checkpoint.SparseTable.of(learned.q), learned.state_spec)
+    learned = policy.Table(policy.SparseTable.of(learned.q), learned.state_spec)
   if base is None:
     base = baselines(rows, processes)
   if len(base) != len(rows):
@@ -457,65 +462,3 @@ def write(runs: list[dict], out: Path) -> str:
   outdir.write_atomic(out / "heldout.md", text)
   return text
 
-
-class Probe:
-  """Greedy success of a table on a small fixed set of stairs, in the run's own backend with
-  learning off: the learning curve `train` logs to heldout.csv (the held-out stream), or a
-  population's members scored on the validation stream (`stream=VALIDATION_STREAM`, an
-  `agent` of `agents.population`: its members side by side, `members_passed`)."""
-
-  def __init__(self, cfg, backend_name: str, n_per_cell: int, seed: int = 0,
-               threads=None, impl=None, agent=None, stream: int = HELDOUT_STREAM):
-    import dataclasses
-
-    from mjx_flipper import backends, randomize
-    self.rows = stairs(n_per_cell, seed, probe_families(cfg.terrain), stream)
-    self.n = len(self.rows)
-    self.size = getattr(agent, "size", 1)
-    self.cfg = dataclasses.replace(cfg, learn=False, greedy=True, schedule="mixed")
-    # Each member's share of the worlds (`Population.member_of`) runs every row once.
-    self.stairs = randomize.stairs_of([stair_of(r) for r in self.rows] * self.size)
-    self.backend = backends.make_backend(self.cfg, backend_name, self.n * self.size, threads,
-                                         1, impl, agent=agent)
-
-  def success(self, q) -> float:
-    """Share of the stairs whose first episode under greedy `q` succeeded."""
-    return float(np.mean(self.passed(q)))
-
-  def agent_success(self, agent, agent_state) -> float:
-    """`success` of what `agent` (the run's, one member) deploys from `agent_state`."""
-    if hasattr(agent, "table"):
-      return self.success(agent.table(agent_state))
-    return float(np.mean(self.members_passed(agent.with_envs(agent_state, self.n))[0]))
-
-  def passed(self, q) -> np.ndarray:
-    """(n,) bool: whether each stair's first episode under greedy `q` succeeded."""
-    import jax
-    import jax.numpy as jnp
-    agent = self.backend.agent
-    state = agent.init(jax.random.PRNGKey(0), q.shape[0], q.shape[1])
-    return self.members_passed(agent.with_table(state, jnp.asarray(q)))[0]
-
-  def members_passed(self, agent_state) -> np.ndarray:
-    """(size, n) bool: each member's pass of each stair (a copy of `agent_state` runs)."""
-    import jax
-    import jax.numpy as jnp
-
-    carry = self.backend.init(jax.random.PRNGKey(0), self.stairs)
-    # A copy on the probe's devices: the backends donate their carry, which must not take
-    # the training state.
-    put = lambda new, old: (jax.device_put(jnp.array(np.asarray(new)), old.sharding)
-                            if hasattr(old, "sharding") else jnp.array(np.asarray(new)))
-    state = jax.tree.map(put, agent_state, carry.train.agent)
-    carry = carry._replace(train=carry.train._replace(agent=state))
-    first = np.full(self.n * self.size, -1)
-    limit = int(self.cfg.episode_time / self.cfg.control_dt) + 2
-    ticks = 0
-    while (first < 0).any() and ticks < limit:
-      carry, ep = self.backend.run(carry, 50)
-      ticks += 50
-      done, succ = np.asarray(ep.done), np.asarray(ep.success)
-      for t in range(done.shape[0]):
-        new = (first < 0) & done[t]
-        first[new] = succ[t][new]
-    return (first == 1).reshape(self.size, self.n)

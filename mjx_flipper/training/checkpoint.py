@@ -24,7 +24,11 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_flipper import agents, cli, distributed, outdir, schema, spec, task, train_tick
+from mjx_flipper import agents
+from mjx_flipper.core import distributed, spec, task
+from mjx_flipper.evaluation import policy
+from mjx_flipper.io import outdir, schema
+from mjx_flipper.training import flags, train_tick
 
 
 class CheckpointError(ValueError):
@@ -102,15 +106,16 @@ def _register_checks() -> None:
     return
   import argparse
 
-  from mjx_flipper import cli, randomize, robot
-  flags = argparse.ArgumentParser(add_help=False)
-  cli.add_variant_flags(flags)
+  from mjx_flipper.core import randomize, robot
+  from mjx_flipper.training import flags
+  parser = argparse.ArgumentParser(add_help=False)
+  flags.add_variant_flags(parser)
   table_config = agents.config_class(agents.DEFAULT).__name__  # What the agent flags set.
   ppo_config = agents.config_class("ppo")
   ppo_fields = {f.name for f in dataclasses.fields(ppo_config)}
-  for action in flags._actions:
-    if action.dest in cli.VARIANT_FLAGS and action.dest != "anneal_episodes":  # 0 = constant.
-      section, field = cli.VARIANT_FLAGS[action.dest]
+  for action in parser._actions:
+    if action.dest in flags.VARIANT_FLAGS and action.dest != "anneal_episodes":  # 0 = constant.
+      section, field = flags.VARIANT_FLAGS[action.dest]
       owner = ("RewardConfig" if section == "reward" else
                ppo_config.__name__ if field in ppo_fields and field != "gamma" else table_config)
       schema.register(owner, field, schema.one_of(action.choices) if action.choices
@@ -340,7 +345,7 @@ _OS_ERROR_CODE = re.compile(r"os_error_code='?(\d+)")
 
 
 def _write_errno(e: BaseException | None) -> int | None:
-  """The errno of a write the machine refused (`cli.WRITE_ERRNOS`) behind an orbax error,
+  """The errno of a write the machine refused (`flags.WRITE_ERRNOS`) behind an orbax error,
   or None: tensorstore reports it in a ValueError's text ("... [os_error_code='28']")."""
   for _ in range(8):  # A chain's few links (and never round a cycle).
     if e is None:
@@ -348,7 +353,7 @@ def _write_errno(e: BaseException | None) -> int | None:
     code = e.errno if isinstance(e, OSError) else None
     found = _OS_ERROR_CODE.search(str(e))
     code = code or (int(found.group(1)) if found else None)
-    if code in cli.WRITE_ERRNOS:
+    if code in flags.WRITE_ERRNOS:
       return code
     e = e.__cause__ or e.__context__
   return None
@@ -504,51 +509,10 @@ def check_robot(path: Path) -> None:
   _check_robot_config(path, read_config(run_dir)["env"]["world"]["robot"])
 
 
-class SparseTable:
-  """A Q-table of which only some rows are stored (an exported policy); others read zero.
-
-  Indexed like the dense table by one state (`table[s] -> (25,)`), which is all a controller
-  does.
-  """
-
-  def __init__(self, states: np.ndarray, rows: np.ndarray, n_states: int):
-    self.rows = {int(s): r for s, r in zip(states, rows)}
-    self.shape = (n_states, spec.N_ACTIONS)
-
-  def __getitem__(self, s) -> np.ndarray:
-    if not 0 <= int(s) < self.shape[0]:  # As a dense table would, not a silent zero row.
-      raise IndexError(f"state {int(s)} is outside the table's {self.shape[0]:,} states")
-    return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
-
-  def digest(self) -> str:
-    """A hash of what the table does: its shape and its stored rows (SHA-256, hex)."""
-    import hashlib
-    h = hashlib.sha256(repr(self.shape).encode())
-    for s in sorted(self.rows):
-      h.update(np.int64(s).tobytes() + np.asarray(self.rows[s], np.float32).tobytes())
-    return h.hexdigest()
-
-  @classmethod
-  def of(cls, q) -> "SparseTable":
-    """`q` (n_states, 25) with its visited rows kept: what a worker or a list of tables needs
-    of a 1 GiB `paper` table. A SparseTable is returned as it is."""
-    if isinstance(q, cls):
-      return q
-    q = np.asarray(q)
-    return cls(*visited_rows(q), q.shape[0])
-
-
-def visited_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-  """(states (k,) int64, rows (k, 25)): the rows of `q` (n_states, 25) that learning touched;
-  every other row is zero, which is what an unvisited state reads."""
-  states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
-  return states, q[states]
-
-
 def read_policy_file(path: Path):
   """(kind, state spec, robot config, payload) of an exported policy file (`policy.save`):
-  kind "table" with a `SparseTable` of the file's visited rows, or another kind (a network's)
-  with its arrays {name: array}, checked by `policy.load`."""
+  kind "table" with a `policy.SparseTable` of the file's visited rows, or another kind (a
+  network's) with its arrays {name: array}, checked by `load_policy`."""
   import zipfile
   _register_checks()
   try:
@@ -582,11 +546,11 @@ def read_policy_file(path: Path):
   if not np.all(np.isfinite(rows)):
     raise CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
                           "or inf; not a usable table")
-  return kind, st, robot_cfg, SparseTable(states, rows, st.n_states)
+  return kind, st, robot_cfg, policy.SparseTable(states, rows, st.n_states)
 
 
 def _check_robot_config(path, saved: dict) -> None:
-  from mjx_flipper import world
+  from mjx_flipper.core import world
   here = json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))
   diff = sorted(k for k in set(saved) | set(here) if saved.get(k) != here.get(k))
   if diff:
@@ -595,7 +559,7 @@ def _check_robot_config(path, saved: dict) -> None:
 
 
 def check_rangefinders(path, st: spec.StateSpec) -> None:
-  from mjx_flipper import robot
+  from mjx_flipper.core import robot
   if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
     raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
 
@@ -603,7 +567,7 @@ def check_rangefinders(path, st: spec.StateSpec) -> None:
 def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
   """A run's (or an exported policy's) Q-table and state spec, checked against this robot's
   sensors and build: the deployed table, or a population's `member`. A network policy is
-  refused (`policy.load` reads any kind)."""
+  refused (`load_policy` reads any kind)."""
   path = Path(path)
   if path.is_file() and path.suffix.lower() == ".npz":
     if member is not None:
@@ -617,3 +581,52 @@ def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.
     check_robot(path)
   check_rangefinders(path, st)
   return q, st
+
+
+def load_policy(path: Path, member: int | None = None, kind: str | None = None) -> policy.Policy:
+  """The policy of a training run directory (its deployed member, or a population's
+  `member`), of one of its checkpoints, or of a policy file, checked against this robot.
+  `kind` ("table", "network"): refuse any other. Errors are `CheckpointError`."""
+  path = Path(path)
+  if path.is_file() and path.suffix.lower() == ".npz":
+    if member is not None:
+      raise CheckpointError(f"{path}: a policy file holds one policy, not a population")
+    got, st, robot_cfg, payload = read_policy_file(path)
+    if got not in policy.KINDS:
+      raise CheckpointError(f"{path}: a policy of unknown kind {got!r}")
+    _check_robot_config(path, robot_cfg)
+    check_rangefinders(path, st)
+    pol = (policy.Table(payload, st) if got == "table"
+           else _policy_from_arrays(payload, st, path, policy.KINDS[got]))
+  elif (agent := _network_agent(path)) is not None:
+    if member is not None:
+      raise CheckpointError(f"{path}: a {agent.name} run has one policy, not a population")
+    run_dir = run_dir_of(path)
+    st = env_config_from(read_config(run_dir)).state
+    train, _, _, _ = restore(run_dir, _step_named(path, run_dir))
+    check_robot(path)
+    check_rangefinders(path, st)
+    pol = _policy_from_arrays(agent.export(train.agent), st, path,
+                              policy.KINDS[agent.policy_kind])
+  else:
+    pol = policy.Table(*load_table(path, member))
+  if kind is not None and pol.kind != kind:
+    raise CheckpointError(
+        f"{path}: holds a {pol.kind} policy; this needs a {kind}"
+        + (" (a run of --algorithm ppo)" if kind == "network" else " (a table agent's run)"))
+  return pol
+
+
+def _network_agent(path: Path):
+  """The agent of the run `path` is in, if it deploys no table; else None."""
+  if not path.exists():
+    return None  # `load_table` says so.
+  agent = agent_from(read_config(run_dir_of(path)))
+  return None if hasattr(agent, "table") else agent
+
+
+def _policy_from_arrays(arrays, st, path, cls):
+  try:
+    return cls.from_arrays(arrays, st, f"{path}: ")
+  except ValueError as e:
+    raise CheckpointError(str(e)) from None

@@ -16,7 +16,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper import robot
+from mjx_flipper.core import robot
 
 # Flipper angles of the method (deg, + = tip raised); an action is a (front, rear) pair.
 FLIPPER_ANGLES = (40.0, 20.0, 0.0, -20.0, -40.0)

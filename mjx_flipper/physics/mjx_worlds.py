@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mjx_flipper import randomize, surfacevel, task, world
+from mjx_flipper.core import randomize, task, world
+from mjx_flipper.physics import surfacevel
 from terrains import shapes
 from terrains import stairs as stairs_lib
 
@@ -95,7 +96,8 @@ def preload_warp_kernels(device: str = "cuda", modules=STEP_MODULES) -> None:
   `STEP_MODULES`), or None for every module of MuJoCo Warp. Kernels MuJoCo Warp makes per
   model are still built on first use."""
   import warp
-  from mujoco.mjx import third_party, warp as _  # noqa: F401  Imports the modules to load.
+  from mujoco.mjx import third_party  # noqa: F401  Imports the modules to load.
+  from mujoco.mjx import warp as _
   cores = os.cpu_count() or 1
   try:
     if modules is None:
@@ -144,7 +146,7 @@ class Worlds:
     if self.impl == "warp":  # Before Warp initialises: its kernel cache dir.
       import warp
 
-      from mjx_flipper import cache
+      from mjx_flipper.io import cache
       cache.enable_warp_cache()  # Kernels built once per user and GPU, not once per run.
       warp.config.log_level = warp.LOG_WARNING  # Else a line per kernel module loaded.
       if local.platform == "gpu" and os.environ.get(PRELOAD_ENV, PRELOAD_DEFAULT) != "0":

@@ -13,7 +13,11 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from mujoco import mjx
 
-from mjx_flipper import agents, distributed, measure, mjx_worlds, randomize, task, train_tick
+from mjx_flipper import agents
+from mjx_flipper.core import distributed, measure, randomize, task
+from mjx_flipper.physics import mjx_worlds
+from mjx_flipper.training import train_tick
+
 
 class Carry(NamedTuple):
   train: train_tick.TrainState

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import measure, reward, world
+from mjx_flipper.core import measure, reward, world
 from terrains import stairs as stairs_lib
 
 _NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)

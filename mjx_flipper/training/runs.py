@@ -18,8 +18,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_flipper import agents, outdir
-from mjx_flipper import spec as spec_lib
+from mjx_flipper import agents
+from mjx_flipper.core import spec as spec_lib
+from mjx_flipper.io import outdir
 
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
               "tipped", "bad", "sim_time")

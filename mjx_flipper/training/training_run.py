@@ -24,9 +24,12 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from mjx_flipper import agents, checkpoint, cli, outdir, randomize, runs, task, train_tick, trainer, world
-from mjx_flipper import spec as spec_lib
-from mjx_flipper.backends import make_backend, pick_backend, pick_impl
+from mjx_flipper import agents
+from mjx_flipper.core import randomize, task, world
+from mjx_flipper.core import spec as spec_lib
+from mjx_flipper.io import outdir
+from mjx_flipper.training import checkpoint, flags, heldout_probe, runs, train_tick, trainer
+from mjx_flipper.training.backends import make_backend, pick_backend, pick_impl
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,15 +96,15 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
                member_temperatures: list[float] | None = None, pbt: bool = False,
                options: Options = Options(),
                **variants) -> dict:
-  """config.json of a new run: train's flags as keywords (`variants`: `cli.VARIANT_FLAGS`,
+  """config.json of a new run: train's flags as keywords (`variants`: `flags.VARIANT_FLAGS`,
   e.g. epsilon=0.1, goal_bonus=10.0). The backend and impl are resolved here ("auto" -> the
   one this machine runs). `population` K > 1: K tables side by side, each on 1/K of the
   worlds (each at its own T of `member_temperatures`, if given), the member best on the
   validation stream (`validation_stairs` per cell, every `validate_every` episodes and at the
   end) deployed; `pbt`: population-based training at each validation but the last
   (`population.Population.exploit`)."""
-  from mjx_flipper import heldout
-  cfg, agent = cli.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
+  from mjx_flipper.evaluation import heldout
+  cfg, agent = flags.agent_and_reward(env_config(terrain, schedule, state_spec), algorithm,
                                     preset, variants)
   stream = heldout.VALIDATION_STREAM if validation_stream is None else validation_stream
   if population > num_envs:
@@ -285,13 +288,13 @@ def _record(out: Path, *args) -> Summary:
   try:
     return _train_into(out, *args)
   except OSError as e:
-    line = cli.write_failure(e, out)
+    line = flags.write_failure(e, out)
     if line is None:
       raise
     # Checkpoints are atomic and a resume redoes the episodes after the newest one.
     then = (f"; free space, then continue from its last checkpoint: python -m "
             f"mjx_flipper.train --resume {out}" if (out / "config.json").exists() else "")
-    raise cli.WriteError(line + then) from None
+    raise flags.WriteError(line + then) from None
 
 
 def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary: bool,
@@ -341,12 +344,12 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
   bar = tqdm(total=o.steps or o.episodes, disable=not o.progress,
              initial=int(carry.train.counters.ticks) if o.steps else done_eps,
              unit="tick" if o.steps else "ep", dynamic_ncols=True)
-  from mjx_flipper import heldout
+  from mjx_flipper.evaluation import heldout
   probe = None
   member = getattr(backend.agent, "inner", backend.agent)  # What one table runs.
   if o.heldout_every > 0 and primary:
     # On the validation stream too: the test suite stays unseen until `eval` scores it.
-    probe = heldout.Probe(cfg, backend.name, o.heldout_stairs, threads=o.threads,
+    probe = heldout_probe.Probe(cfg, backend.name, o.heldout_stairs, threads=o.threads,
                           impl=getattr(backend, "impl", None), agent=member,
                           stream=config.get("validation_stream") or heldout.VALIDATION_STREAM)
     heldout_csv = out / "heldout.csv"
@@ -354,7 +357,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
       heldout_csv.write_text(runs.HELDOUT_HEADER + "\n")
   validation = None
   if member is not backend.agent:  # A population: every process scores it, so all deploy alike.
-    validation = heldout.Probe(cfg, backend.name, config["validation_stairs"],
+    validation = heldout_probe.Probe(cfg, backend.name, config["validation_stairs"],
                                threads=o.threads, impl=getattr(backend, "impl", None),
                                agent=backend.agent, stream=config["validation_stream"])
     validation_csv = out / "validation.csv"

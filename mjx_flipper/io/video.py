@@ -1,7 +1,7 @@
 """Offscreen MP4 recording of a C MuJoCo run (mujoco.Renderer + imageio's ffmpeg writer).
 
 Headless machines need an OpenGL backend: `MUJOCO_GL=osmesa` (Debian: libosmesa6) or `egl`,
-picked by `mjx_flipper.gl` when the user has set none.
+picked by `mjx_flipper.io.gl` when the user has set none.
 """
 
 from __future__ import annotations
@@ -9,8 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from mjx_flipper import gl, outdir
-
+from mjx_flipper.io import gl, outdir
 
 # No OpenGL backend or no MP4 writer: one line for the user.
 VideoError = gl.RenderError
@@ -25,7 +24,7 @@ os.environ.setdefault("IMAGEIO_FFMPEG_NO_PREVENT_SIGINT", "1")
 
 def ensure_backend() -> None:
   """Raises VideoError (one line, what to install) unless offscreen rendering can work; the
-  backend itself was picked at `import mjx_flipper`, before mujoco (`mjx_flipper.gl`)."""
+  backend itself was picked at `import mjx_flipper`, before mujoco (`mjx_flipper.io.gl`)."""
   gl.require_offscreen()
 
 

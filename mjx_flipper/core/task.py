@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 import mjx_flipper
-from mjx_flipper import measure, reward, spec, world
+from mjx_flipper.core import measure, reward, spec, world
 from terrains import shapes
 
 CLIMB, DESCEND = 0, 1

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_flipper import task
+from mjx_flipper.core import task
 from terrains import families, shapes
 from terrains import stairs as stairs_lib
 

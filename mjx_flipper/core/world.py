@@ -15,7 +15,7 @@ import functools
 import mujoco
 import numpy as np
 
-from mjx_flipper import robot, robot_v4
+from mjx_flipper.core import robot, robot_v4
 from terrains import stairs as stairs_lib
 
 START_GAP = 0.5  # m (+ a track radius) from the chassis front to the first step edge at reset.

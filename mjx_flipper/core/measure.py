@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import world
+from mjx_flipper.core import world
 
 MAX_RANGE = 100.0  # m; readings beyond are misses.
 

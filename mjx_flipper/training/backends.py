@@ -16,7 +16,7 @@ def pick_impl(backend: str, impl: str | None) -> str | None:
   """The MJX implementation a run uses (None for the cpu backend)."""
   if backend != "mjx":
     return None
-  from mjx_flipper import mjx_worlds
+  from mjx_flipper.physics import mjx_worlds
   return mjx_worlds.default_impl() if impl in (None, "auto") else impl
 
 
@@ -25,11 +25,11 @@ def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, i
   """The backend object (`run`, `init`, `restore`, `physics_state`) that trains `agent`
   (default: the paper's); SystemExit on bad sizes."""
   if backend == "mjx":
-    from mjx_flipper import mjx_backend
+    from mjx_flipper.training import mjx_backend
     try:
       return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl),
                                     graph_mode, agent)
     except ValueError as e:
       raise SystemExit(f"error: {e}") from None
-  from mjx_flipper import cpu_backend
+  from mjx_flipper.training import cpu_backend
   return cpu_backend.CpuBackend(cfg, num_envs, threads, agent)

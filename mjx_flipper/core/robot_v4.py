@@ -43,9 +43,18 @@ import mujoco
 import numpy as np
 
 from mjx_flipper import DRIVE_SPEED
-from mjx_flipper.robot import (BASE, FLIPPERS, FRONT_FLIPPERS, IMU_SITE, RANGEFINDERS,
-                               ROBOT_CONAFFINITY, ROBOT_CONTYPE, ROBOT_PRIORITY,
-                               _rangefinder_frame, add_servos_and_sensors)
+from mjx_flipper.core.robot import (
+  BASE,
+  FLIPPERS,
+  FRONT_FLIPPERS,
+  IMU_SITE,
+  RANGEFINDERS,
+  ROBOT_CONAFFINITY,
+  ROBOT_CONTYPE,
+  ROBOT_PRIORITY,
+  _rangefinder_frame,
+  add_servos_and_sensors,
+)
 
 # Geoms whose surface moves: (name, left side?). A belt is its straight runs, which slide along
 # themselves, and its pulleys, which spin: a main track is one capsule (both runs) and its two

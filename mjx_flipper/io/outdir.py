@@ -9,6 +9,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+
 def lock(out: Path, command: str) -> int:
   """Holds a lock on the directory `out` for this process's lifetime (the lock goes with the
   process, however it ends); SystemExit with one line if `out` is not writable or another

@@ -17,7 +17,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_flipper import agents, measure, randomize, sim, task, train_tick, world
+from mjx_flipper import agents
+from mjx_flipper.core import measure, randomize, task, world
+from mjx_flipper.physics import sim
+from mjx_flipper.training import train_tick
 from terrains import shapes
 from terrains import stairs as stairs_lib
 

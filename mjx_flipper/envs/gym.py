@@ -7,7 +7,7 @@
   obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 Actions: `Discrete(25)`, the (front, rear) flipper pairs of `spec.FLIPPER_ANGLES`. One step
-is one decision, as in `mjx_flipper.envs` (same rules: `task.tick` and
+is one decision, as in `mjx_flipper.envs.functional` (same rules: `task.tick` and
 `task.decide`, run on one C MuJoCo world). Observation: a `Dict` of the raw features
 (`ranges` (12,) m with no-hit as `MAX_RANGE`, `roll`/`pitch` (1,) deg, `moved_forward`
 (0/1), `flippers` (4,) deg) and the discrete `state` index of the state spec. `terminated`:
@@ -34,7 +34,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mjx_flipper import gl, measure, plugins, randomize, sim, spec, task, world
+from mjx_flipper.core import measure, randomize, spec, task, world
+from mjx_flipper.io import gl, plugins
+from mjx_flipper.physics import sim
 from terrains import families
 from terrains import stairs as stairs_lib
 
@@ -47,7 +49,8 @@ def terrains() -> tuple[str, ...]:
 def _checked(cfg: task.EnvConfig) -> task.EnvConfig:
   """`cfg` if config.json could hold it (the same schema: types, signs, physical ranges),
   else ValueError naming the field."""
-  from mjx_flipper import checkpoint, schema
+  from mjx_flipper.io import schema
+  from mjx_flipper.training import checkpoint
   try:
     checkpoint.env_config_from({"env": json.loads(json.dumps(dataclasses.asdict(cfg)))})
   except schema.SchemaError as e:
@@ -174,7 +177,7 @@ class FlipperStairsEnv(gymnasium.Env):
 
 
 class LearnedPolicy:
-  """A learned policy (a table or a network, `mjx_flipper.policy`) of this env's
+  """A learned policy (a table or a network, `mjx_flipper.evaluation.policy`) of this env's
   observations: `policy(obs) -> action`.
 
   `path`: a training run directory or an exported `policy.npz` (`mjx_flipper.export`),
@@ -184,13 +187,13 @@ class LearnedPolicy:
   """
 
   def __init__(self, path, greedy: bool = True, seed: int = 0):
-    from mjx_flipper import policy
-    self.policy = policy.load(path)
+    from mjx_flipper.training import checkpoint
+    self.policy = checkpoint.load_policy(path)
     self.state_spec = self.policy.state_spec
     self.greedy, self.rng = greedy, np.random.default_rng(seed)
 
   def __call__(self, obs: dict) -> int:
-    from mjx_flipper import policy
+    from mjx_flipper.evaluation import policy
     if self.policy.kind == "table":  # It reads the state index alone.
       o = task.Observation(None, None, None, None, None, int(obs["state"]))
     else:

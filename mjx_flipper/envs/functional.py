@@ -15,7 +15,7 @@ marks the step that ended the episode, `obs` is then the new episode's first).
 Physics (`mjx_worlds`): MJX's JAX implementation by default, with the surface-velocity shim
 (`surfacevel.py`), on CPU and GPU alike under `jit(vmap(...))`; or MJX-Warp
 (`make_env(cfg, impl="warp", num_worlds=N)`), whose worlds share one contact buffer sized for
-the N worlds you vmap over (vmap over at most N). C MuJoCo users: `mjx_flipper.gym`
+the N worlds you vmap over (vmap over at most N). C MuJoCo users: `mjx_flipper.envs.gym`
 (Gymnasium, same task functions).
 """
 
@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mjx_flipper import measure, mjx_worlds, randomize, spec, task
-
+from mjx_flipper.core import measure, randomize, spec, task
+from mjx_flipper.physics import mjx_worlds
 
 # What the robot senses at a decision: the task's, for one world here (no leading axis).
 Observation = task.Observation

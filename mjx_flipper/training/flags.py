@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 import errno
 
-from mjx_flipper import plugins
+from mjx_flipper.io import plugins
 
 
 class Parser(argparse.ArgumentParser):
@@ -84,11 +84,16 @@ def at_most(most: int, why: str, least: int = 1):
 # hours before its first line, which is a typo, not a study.
 MAX_STAIRS_PER_CELL = 1000
 MAX_REPEATS = 100
-# The held-out test suite's first rows per cell, which the validation stream skips: a larger
-# suite would share stairs with the stream that chose the table.
-SUITE_ROWS_KEPT_APART = 200
-suite_stairs = at_most(SUITE_ROWS_KEPT_APART, "the test suite's rows kept apart from the "
-                       "validation stream")
+
+
+def suite_stairs(text: str) -> int:
+  """argparse type: stairs per cell of the held-out test suite, at most the rows the
+  validation stream keeps apart from it (`heldout.TEST_ROWS_KEPT_APART`)."""
+  from mjx_flipper.evaluation import heldout  # Imports JAX: only when the flag is given.
+  return at_most(heldout.TEST_ROWS_KEPT_APART, "the test suite's rows kept apart from the "
+                 "validation stream")(text)
+
+
 stairs_per_cell = at_most(MAX_STAIRS_PER_CELL, "stairs per cell, each a rollout")
 repeats = at_most(MAX_REPEATS, "runs per cell, each a rollout")
 
@@ -153,7 +158,7 @@ def _number(text: str, lo: float, hi: float, what: str, open_lo: bool = False) -
 
 def flipper_angle(text: str) -> float:
   """argparse type: a flipper angle (deg) inside the robot's joint range."""
-  from mjx_flipper import world
+  from mjx_flipper.core import world
   lo, hi = world.DEFAULT_ROBOT.flipper_range_deg
   return _number(text, lo, hi, "flipper angle (deg)")
 

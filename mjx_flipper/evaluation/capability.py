@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mjx_flipper import reward, robot, sim, spec, world
+from mjx_flipper.core import reward, robot, spec, world
+from mjx_flipper.physics import sim
 from terrains import stairs as stairs_lib
 
 # Every pose of the 5 x 5 action set, and the paper's baseline.

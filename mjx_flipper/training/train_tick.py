@@ -17,7 +17,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_flipper import agents, distributed, measure, randomize, spec, task
+from mjx_flipper import agents
+from mjx_flipper.core import distributed, measure, randomize, spec, task
 
 
 class Counters(NamedTuple):

@@ -5,7 +5,7 @@ A policy maps one world's `task.Observation` to a score per action (25,): a Q-ta
 (`Table`) or a network's logits (`Network`, exported by `agents.ppo`). Every caller picks the
 action from the scores with one rule (`pick_action`): the highest, or a Boltzmann sample at
 the policy's `temperature`. A policy saves itself as a small `.npz` (`save`) that
-`load` reads back, as it reads a training run directory. An agent that deploys no table names
+`training.checkpoint.load_policy` reads back, as it reads a training run directory. An agent that deploys no table names
 its policy's kind (`policy_kind`, a key of `KINDS`) and exports its arrays; a plug-in adds its
 own kind to `KINDS` (a class with `from_arrays`, as `Network`).
 
@@ -25,8 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_flipper
-from mjx_flipper import agents, checkpoint, measure, outdir, sim, spec, task
+from mjx_flipper import agents
 from mjx_flipper.agents import network
+from mjx_flipper.core import measure, spec, task
+from mjx_flipper.io import outdir
+from mjx_flipper.physics import sim
 
 
 class Policy(Protocol):
@@ -47,7 +50,7 @@ class Policy(Protocol):
 
 @dataclasses.dataclass
 class Table:
-  """A Q-table: (n_states, 25) values, or a `checkpoint.SparseTable` of its visited rows."""
+  """A Q-table: (n_states, 25) values, or a `SparseTable` of its visited rows."""
 
   q: object
   state_spec: spec.StateSpec
@@ -61,7 +64,7 @@ class Table:
     return np.asarray(self.q[s])
 
   def arrays(self) -> dict[str, np.ndarray]:
-    q = checkpoint.SparseTable.of(self.q)
+    q = SparseTable.of(self.q)
     states = np.array(sorted(q.rows), np.int64)
     rows = np.array([q.rows[s] for s in states], np.float32).reshape(-1, spec.N_ACTIONS)
     return {"states": states, "rows": rows}
@@ -69,7 +72,7 @@ class Table:
   @classmethod
   def from_arrays(cls, arrays: dict, state_spec, where: str = "") -> "Table":
     try:
-      return cls(checkpoint.SparseTable(arrays["states"], arrays["rows"], state_spec.n_states),
+      return cls(SparseTable(arrays["states"], arrays["rows"], state_spec.n_states),
                  state_spec)
     except KeyError:
       raise ValueError(f"{where}not a table policy (no states or rows)") from None
@@ -134,53 +137,45 @@ def save(policy: Policy, path: Path, robot: dict, source: str = "") -> None:
                         robot=json.dumps(robot), source=source, **policy.arrays())
 
 
-def load(path: Path, member: int | None = None, kind: str | None = None) -> Policy:
-  """The policy of a training run directory (its deployed member, or a population's
-  `member`), of one of its checkpoints, or of a policy file, checked against this robot.
-  `kind` ("table", "network"): refuse any other. Errors are `checkpoint.CheckpointError`."""
-  path = Path(path)
-  if path.is_file() and path.suffix.lower() == ".npz":
-    if member is not None:
-      raise checkpoint.CheckpointError(f"{path}: a policy file holds one policy, not a "
-                                       "population")
-    got, st, robot_cfg, payload = checkpoint.read_policy_file(path)
-    if got not in KINDS:
-      raise checkpoint.CheckpointError(f"{path}: a policy of unknown kind {got!r}")
-    checkpoint._check_robot_config(path, robot_cfg)
-    checkpoint.check_rangefinders(path, st)
-    pol = Table(payload, st) if got == "table" else _from_arrays(payload, st, path, KINDS[got])
-  elif (agent := _network_agent(path)) is not None:
-    if member is not None:
-      raise checkpoint.CheckpointError(f"{path}: a {agent.name} run has one policy, not a "
-                                       "population")
-    run_dir = checkpoint.run_dir_of(path)
-    st = checkpoint.env_config_from(checkpoint.read_config(run_dir)).state
-    train, _, _, _ = checkpoint.restore(run_dir, checkpoint._step_named(path, run_dir))
-    checkpoint.check_robot(path)
-    checkpoint.check_rangefinders(path, st)
-    pol = _from_arrays(agent.export(train.agent), st, path, KINDS[agent.policy_kind])
-  else:
-    pol = Table(*checkpoint.load_table(path, member))
-  if kind is not None and pol.kind != kind:
-    raise checkpoint.CheckpointError(
-        f"{path}: holds a {pol.kind} policy; this needs a {kind}"
-        + (" (a run of --algorithm ppo)" if kind == "network" else " (a table agent's run)"))
-  return pol
+class SparseTable:
+  """A Q-table of which only some rows are stored (an exported policy); others read zero.
+
+  Indexed like the dense table by one state (`table[s] -> (25,)`), which is all a controller
+  does.
+  """
+
+  def __init__(self, states: np.ndarray, rows: np.ndarray, n_states: int):
+    self.rows = {int(s): r for s, r in zip(states, rows)}
+    self.shape = (n_states, spec.N_ACTIONS)
+
+  def __getitem__(self, s) -> np.ndarray:
+    if not 0 <= int(s) < self.shape[0]:  # As a dense table would, not a silent zero row.
+      raise IndexError(f"state {int(s)} is outside the table's {self.shape[0]:,} states")
+    return self.rows.get(int(s), np.zeros(spec.N_ACTIONS, np.float32))
+
+  def digest(self) -> str:
+    """A hash of what the table does: its shape and its stored rows (SHA-256, hex)."""
+    import hashlib
+    h = hashlib.sha256(repr(self.shape).encode())
+    for s in sorted(self.rows):
+      h.update(np.int64(s).tobytes() + np.asarray(self.rows[s], np.float32).tobytes())
+    return h.hexdigest()
+
+  @classmethod
+  def of(cls, q) -> "SparseTable":
+    """`q` (n_states, 25) with its visited rows kept: what a worker or a list of tables needs
+    of a 1 GiB `paper` table. A SparseTable is returned as it is."""
+    if isinstance(q, cls):
+      return q
+    q = np.asarray(q)
+    return cls(*visited_rows(q), q.shape[0])
 
 
-def _network_agent(path: Path):
-  """The agent of the run `path` is in, if it deploys no table; else None."""
-  if not path.exists():
-    return None  # `checkpoint.load_table` says so.
-  agent = checkpoint.agent_from(checkpoint.read_config(checkpoint.run_dir_of(path)))
-  return None if hasattr(agent, "table") else agent
-
-
-def _from_arrays(arrays, st, path, cls):
-  try:
-    return cls.from_arrays(arrays, st, f"{path}: ")
-  except ValueError as e:
-    raise checkpoint.CheckpointError(str(e)) from None
+def visited_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """(states (k,) int64, rows (k, 25)): the rows of `q` (n_states, 25) that learning touched;
+  every other row is zero, which is what an unvisited state reads."""
+  states = np.flatnonzero(np.any(q != 0, axis=1)).astype(np.int64)
+  return states, q[states]
 
 
 def pick_action(row, greedy: bool, rng, temperature: float | None = None) -> int:

@@ -7,7 +7,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import metrics, sim, task
+from mjx_flipper.core import task
+from mjx_flipper.evaluation import metrics
+from mjx_flipper.physics import sim
 
 
 class Episode(NamedTuple):

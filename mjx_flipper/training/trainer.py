@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mjx_flipper import distributed
+from mjx_flipper.core import distributed
 
 CHUNK_TICKS = 50  # Control ticks per host-loop iteration (5 s of simulated time).
 

@@ -1,0 +1,4 @@
+"""A training run: the jitted tick (`train_tick`), the backends that step it (`backends`,
+`cpu_backend`, `mjx_backend`), the host loop (`trainer`, `training_run`), the run directory
+and its logs (`runs`), checkpoints and config.json (`checkpoint`), and the flags the commands
+share (`flags`)."""
