@@ -21,7 +21,7 @@ from pathlib import Path
 import common  # noqa: F401  Puts the project on sys.path.
 
 from mjx_flipper.evaluation import capability  # noqa: E402
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags
 
 SYMBOL = {"success": "S", "stall": "-", "tip": "T"}
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     p.error(f"unknown pose {unknown[0]!r}; use FRONT/REAR of the action set, 45/45 or "
             f"{', '.join(capability.SEQUENCES)}")
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
-  outdir.claim_or_exit(a.out, "benchmarks/capability_map")
+  outdir.claim(a.out, "benchmarks/capability_map")
   rises = capability.RISES
   rows = run_map(poses, rises, OFFSETS if a.offsets else ((0.0, 0.0),), a.processes, a.friction)
   with (a.out / "capability.csv").open("w", newline="") as f:
@@ -114,4 +114,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  sys.exit(main())
+  errors.run(main)

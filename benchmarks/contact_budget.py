@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 from mjx_flipper.core import robot, robot_v4, task, world
 from mjx_flipper.evaluation import heldout  # noqa: E402
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import mjx_worlds, sim
 from mjx_flipper.training import flags  # noqa: E402
 from terrains import families  # noqa: E402
@@ -91,4 +91,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -14,7 +14,7 @@ from pathlib import Path
 import common
 
 from mjx_flipper.core import spec
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 
 # XLA CPU keeps no device memory statistics: there the process's peak RSS stands in (it also
@@ -44,7 +44,7 @@ def main() -> None:
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
-  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "benchmarks")  # Before any work; never a user's dir.
   rows = []
   for st in a.specs:
     for n in a.num_envs:
@@ -64,4 +64,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

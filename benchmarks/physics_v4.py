@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mjx_flipper.core import robot, robot_v4, world
 from mjx_flipper.evaluation import capability  # noqa: E402
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import sim
 from mjx_flipper.training import flags
 from terrains import stairs as stairs_lib  # noqa: E402
@@ -232,7 +232,7 @@ def main(argv=None) -> int:
                  help="variants of the fine map (default all)")
   p.add_argument("--processes", type=flags.positive_int, default=2)
   a = p.parse_args(argv)
-  outdir.claim_or_exit(a.out, "benchmarks/physics_v4")
+  outdir.claim(a.out, "benchmarks/physics_v4")
   cfg = ROBOTS[a.robot]()
   lines = [f"# Physics checks, robot {a.robot}", "", "| pose | flat speed at 0.3 m/s |",
            "|---|---|"]
@@ -282,4 +282,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  sys.exit(main())
+  errors.run(main)

@@ -16,7 +16,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")  # One core's C MuJoCo and NumPy: 
 import common
 
 from mjx_flipper.evaluation import policy, rollout
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import sim
 from mjx_flipper.training import checkpoint, flags
 from terrains import catalog
@@ -68,4 +68,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -39,7 +39,7 @@ from mujoco import mjx
 
 from mjx_flipper import prebuild
 from mjx_flipper.core import randomize, spec, task
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import mjx_worlds
 from mjx_flipper.training import flags  # noqa: E402
 
@@ -229,4 +229,4 @@ def profile(a: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from mjx_flipper.core import spec, task
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import (
   flags,  # noqa: E402
   mjx_backend,
@@ -59,4 +59,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from mjx_flipper.core import reward, robot, world
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import sim
 from mjx_flipper.training import flags  # noqa: E402
 from terrains import stairs
@@ -100,4 +100,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from mjx_flipper.agents import tabular
 from mjx_flipper.core import robot, robot_v4, spec, task, world
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import mjx_worlds
 from mjx_flipper.training import (
   backends,
@@ -141,7 +141,7 @@ def main() -> None:
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
-  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "benchmarks")  # Before any work; never a user's dir.
   rows = []
   impls = a.physics_impl if a.backend == "mjx" else [None]
   runs = [(i, g, n, rb) for rb in a.robot for i in impls
@@ -178,4 +178,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

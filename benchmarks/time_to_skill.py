@@ -20,7 +20,7 @@ import jax
 
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import heldout
-from mjx_flipper.io import outdir  # noqa: E402
+from mjx_flipper.io import errors, outdir  # noqa: E402
 from mjx_flipper.training import backends, flags, heldout_probe
 
 
@@ -70,7 +70,7 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
-  outdir.claim_or_exit(a.out, "benchmarks")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "benchmarks")  # Before any work; never a user's dir.
   cfg, agent = flags.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
                                                     schedule="mixed"))
   probe = heldout_probe.Probe(cfg, a.backend, a.heldout_stairs, impl=a.physics_impl, agent=agent)
@@ -131,4 +131,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -12,7 +12,7 @@ import common
 import throughput
 
 from mjx_flipper.core import spec
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 
 
@@ -39,4 +39,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -18,7 +18,7 @@ from pathlib import Path
 import _shared
 import numpy as np
 
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 
 
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     except checkpoint.CheckpointError as e:
       print(f"error: {e}", file=sys.stderr)
       return 2
-  outdir.claim_or_exit(a.out, "experiments/generalization_map")
+  outdir.claim(a.out, "experiments/generalization_map")
   if table is None:
     table = checkpoint.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
                                                   8 if a.quick else 64, schedule="mixed"))
@@ -114,4 +114,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  raise SystemExit(main())
+  errors.run(main)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import _shared
 
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 from terrains import families  # noqa: E402
 
@@ -96,7 +96,7 @@ def main() -> None:
   p.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/learning_study"))
   a = p.parse_args()
-  outdir.claim_or_exit(a.out, "experiments/learning_study")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "experiments/learning_study")  # Before any work; never a user's dir.
   q = a.quick
   envs = a.num_envs or (16 if q else 4096)
   episodes = a.episodes or (400 if q else 20000)
@@ -201,4 +201,4 @@ def _plot(out: Path, names) -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -19,7 +19,7 @@ from pathlib import Path
 import _shared
 import numpy as np
 
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 
 ENVS = ("single-step", "multi-step", "lidar")
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
   p.add_argument("--backend", default="auto", choices=("auto", "mjx", "cpu"))
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/reproduce_paper"))
   a = p.parse_args(argv)
-  outdir.claim_or_exit(a.out, "experiments/reproduce_paper")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "experiments/reproduce_paper")  # Before any work; never a user's dir.
   seeds = a.seeds or (2 if a.quick else 5)
   episodes = a.episodes or (60 if a.quick else 1000)
   num_envs = a.num_envs or (8 if a.quick else 64)
@@ -133,4 +133,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  raise SystemExit(main())
+  errors.run(main)

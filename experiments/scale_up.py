@@ -16,7 +16,7 @@ from pathlib import Path
 
 import _shared
 
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags  # noqa: E402
 
 
@@ -36,12 +36,12 @@ def main(argv=None) -> int:
   p.add_argument("--scaled-envs", type=_shared.positive_int, default=None, help="default 32, full 4096")
   p.add_argument("--scaled-episodes", type=_shared.positive_int, default=None, help="default 240, full 50000")
   a = p.parse_args(argv)
-  outdir.claim_or_exit(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
+  outdir.claim(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
   from mjx_flipper.evaluation import paper
   from mjx_flipper.training import checkpoint
   q = a.quick
   base = dict(backend=a.backend, schedule="mixed")
-  paper = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, **base)
+  paper_size = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, **base)
   scaled = _shared.train_run(a.out / "scaled", 0, a.scaled_episodes or (240 if q else 50000),
                              a.scaled_envs or (32 if q else 4096), **base)
   target_eps = 20 if q else 2000
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
   envs, dirs = ("single-step", "multi-step", "lidar"), ("climb", "descend")
   rows = [summarize(f"{name} ({d.name})", paper.evaluate(envs, dirs, ("auto",), 1,
                                                             checkpoint.load_table(d)))
-          for name, d in (("paper-size", paper), ("scaled", scaled))]
+          for name, d in (("paper-size", paper_size), ("scaled", scaled))]
   rows.append(summarize("fixed 45 deg", paper.evaluate(envs, dirs, ("fixed",), 1)))
   trows = [summarize(name, paper.evaluate(("lidar",), dirs, ("auto",), 2,
                                              checkpoint.load_table(d)))
@@ -68,4 +68,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  raise SystemExit(main())
+  errors.run(main)

@@ -23,7 +23,7 @@ import _shared  # noqa: F401  (puts the repo on sys.path)
 import numpy as np
 
 from mjx_flipper.evaluation import heldout, paper, policy
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import checkpoint, flags
 from terrains import families
 
@@ -102,7 +102,7 @@ def main() -> None:
       loaded.append(pol)
     except checkpoint.CheckpointError as e:
       p.error(str(e))
-  outdir.claim_or_exit(a.out, "experiments/score_tables")
+  outdir.claim(a.out, "experiments/score_tables")
   suite = heldout.stairs(a.heldout_stairs, seed=0,
                          names=a.heldout_families or heldout.SUITE_FAMILIES)
   second = (heldout.stairs(a.second_stairs, seed=0, names=(a.second,))
@@ -140,4 +140,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  errors.run(main)

@@ -21,7 +21,7 @@ from pathlib import Path
 import _shared  # noqa: F401  (puts the repo on sys.path)
 
 from mjx_flipper.evaluation import heldout
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags
 
 
@@ -95,4 +95,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-  raise SystemExit(main())
+  errors.run(main)

@@ -21,7 +21,7 @@ import numpy as np
 from mjx_flipper import DRIVE_SPEED as SPEED
 from mjx_flipper import FIXED_BASELINE_DEG
 from mjx_flipper.evaluation import paper
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from terrains import catalog
 
 TURN = 0.6  # rad/s of a turn command (in place).
@@ -164,6 +164,7 @@ def _has_display() -> bool:
   return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+@errors.one_line
 def main(argv=None) -> int:
   from mjx_flipper.evaluation import policy
   from mjx_flipper.io import video

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from mjx_flipper.evaluation import paper
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags
 from terrains import catalog
 from terrains.catalog import PAPER as PAPER_ENVS
@@ -38,7 +38,7 @@ def _csv_list(choices):
 
 
 def parser():
-  from mjx_flipper.training.flags import Parser, positive_int
+  from mjx_flipper.training.flags import Parser
   p = Parser(prog="python -m mjx_flipper.eval", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None,
                  help="training output dir (default: the newest under runs/)")
@@ -97,8 +97,8 @@ def _make_out(out: Path) -> int:
     raise paper.EvalError(f"--out {out}: cannot create it ({e.strerror})") from None
   try:  # Two evals into one --out would lose one's results.
     return outdir.lock(out, "eval")
-  except SystemExit as e:
-    raise paper.EvalError(str(e.code).removeprefix("error: ")) from None
+  except errors.InputError as e:
+    raise paper.EvalError(str(e)) from None
 
 
 def newest_run(root: Path = Path("runs")) -> Path:
@@ -127,6 +127,7 @@ def load_policy(path: Path):
     raise paper.EvalError(str(e)) from None
 
 
+@errors.one_line
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
   args.lock = None
@@ -196,3 +197,6 @@ def _eval(args) -> int:
   print(f"wrote {args.out}/table2.*, table3.*, angular_velocity.csv, runs.json, fig21/fig22 PNGs")
   return 0
 
+
+if __name__ == "__main__":
+  sys.exit(main())

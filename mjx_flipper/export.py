@@ -16,6 +16,7 @@ import numpy as np
 
 from mjx_flipper.evaluation import policy
 from mjx_flipper.training import checkpoint, flags
+from mjx_flipper.io import errors
 
 
 def export(run: Path, out: Path, member: int | None = None) -> str:
@@ -34,6 +35,7 @@ def export(run: Path, out: Path, member: int | None = None) -> str:
   return f"a {pol.kind} policy"
 
 
+@errors.one_line
 def main(argv=None) -> int:
   p = flags.Parser(prog="python -m mjx_flipper.export", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, required=True, help="a training output dir")

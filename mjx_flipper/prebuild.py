@@ -26,6 +26,7 @@ import types
 from collections.abc import Callable
 
 from mjx_flipper.training import flags
+from mjx_flipper.io import errors
 
 # Flags this command sets itself: the program must be MJX-Warp's, one tick, into its own dir.
 _OWN = ("--backend", "--physics-impl", "--steps", "--episodes", "--out", "--resume",
@@ -127,6 +128,7 @@ def parse_archs(text: str) -> tuple[int, ...]:
   return archs
 
 
+@errors.one_line
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
   p = flags.Parser(prog="python -m mjx_flipper.prebuild", description=__doc__.splitlines()[0],
@@ -185,7 +187,7 @@ def prebuild_program(archs: tuple[int, ...], program: Callable[[], int | None],
     print(f"warning: {name} not prebuilt ({message}); a GPU builds it on first use",
           file=sys.stderr)
   if not prebuilder.built and not prebuilder.cached:
-    raise SystemExit(f"error: {what} launched no Warp kernel; nothing was prebuilt")
+    raise errors.InputError(f"{what} launched no Warp kernel; nothing was prebuilt")
   print(f"prebuilt {len(prebuilder.built)} Warp kernel modules for "
         f"{', '.join(f'sm_{a}' for a in archs)} in {seconds:.0f} s ({len(prebuilder.cached)} "
         f"were cached already) into {warp.config.kernel_cache_dir}")

@@ -14,6 +14,7 @@ from pathlib import Path
 from mjx_flipper.core import spec as spec_lib
 from mjx_flipper.training import flags
 from mjx_flipper.training.backends import pick_backend, pick_impl
+from mjx_flipper.io import errors
 
 
 def parser() -> argparse.ArgumentParser:
@@ -101,6 +102,7 @@ def _explicit_flags(argv) -> set[str]:
   return set(vars(p.parse_args(argv)))
 
 
+@errors.one_line
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
   if args.resume and args.init_from:
@@ -129,11 +131,6 @@ def main(argv=None) -> int:
   except flags.WriteError as e:
     print(e, file=sys.stderr)
     return 2
-  except SystemExit as e:
-    if isinstance(e.code, str):
-      print(e.code, file=sys.stderr)
-      return 2
-    raise
   except KeyboardInterrupt:
     # Checkpoints are atomic and a resume redoes the episodes after the last one: nothing is
     # lost, so one line with the way back instead of a traceback.
@@ -154,7 +151,7 @@ def _check_saved_run(saved: dict, path: Path) -> None:
   from mjx_flipper.io import schema
   for field in _REQUIRED_RUN_FIELDS:
     if saved.get(field) is None:
-      raise SystemExit(f"error: {path}: bad field {field}: missing")
+      raise errors.InputError(f"{path}: bad field {field}: missing")
   for action in parser()._actions:
     v = saved.get(action.dest)
     # The agent section is checked by `checkpoint.agent_from` (read_config).
@@ -166,13 +163,13 @@ def _check_saved_run(saved: dict, path: Path) -> None:
       elif action.type is not None:  # int("5.5") and int("True") fail as the flag would.
         schema.by_flag_type(action.type)(v)
     except ValueError as e:
-      raise SystemExit(f"error: {path}: bad field {action.dest}: {e}") from None
+      raise errors.InputError(f"{path}: bad field {action.dest}: {e}") from None
 
 
 def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
   """Refuses a flag given with --resume whose value differs from the run's, naming it."""
   if "out" in explicit and args.out.resolve() != args.resume.resolve():
-    raise SystemExit("error: --resume continues a run in its own dir; drop --out")
+    raise errors.InputError("--resume continues a run in its own dir; drop --out")
   for flag in sorted(explicit - set(RESUME_MAY_CHANGE) - {"resume", "out", *_NOT_IN_CONFIG}):
     given = getattr(args, flag)
     if flag == "state_spec":
@@ -182,8 +179,8 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
       was = saved["env"][flag]
       same = given == was
     elif flag == "devices" and saved.get("backend") == "cpu":
-      raise SystemExit(f"error: --resume {args.resume}: --devices shards the mjx backend's "
-                       "worlds; this run uses cpu (MuJoCo C): drop it")
+      raise errors.InputError(f"--resume {args.resume}: --devices shards the mjx backend's "
+                              "worlds; this run uses cpu (MuJoCo C): drop it")
     elif flag == "backend":
       was, given = saved.get("backend"), pick_backend(given)
       same = given == was
@@ -196,16 +193,16 @@ def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
       same = given == was
     elif flag == "physics_impl":
       if saved.get("backend") == "cpu" and given != "auto":
-        raise SystemExit(f"error: --resume {args.resume}: --physics-impl {given} is for the "
-                         "mjx backend; this run uses cpu (MuJoCo C): drop it")
+        raise errors.InputError(f"--resume {args.resume}: --physics-impl {given} is for the "
+                                "mjx backend; this run uses cpu (MuJoCo C): drop it")
       was, given = saved.get("physics_impl"), pick_impl(saved.get("backend"), given)
       same = given == was
     else:
       was = saved.get(flag)
       same = given == was
     if not same:
-      raise SystemExit(f"error: --resume {args.resume}: the run has {flag} {was!r}, not "
-                       f"{given!r}; drop --{flag.replace('_', '-')} or start a new run")
+      raise errors.InputError(f"--resume {args.resume}: the run has {flag} {was!r}, not "
+                              f"{given!r}; drop --{flag.replace('_', '-')} or start a new run")
 
 
 def _train(args, explicit: set[str] = frozenset()) -> int:
@@ -216,9 +213,9 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
-      raise SystemExit("error: multi-host needs --coordinator, --num-processes and --process-id")
+      raise errors.InputError("multi-host needs --coordinator, --num-processes and --process-id")
     if not 0 <= args.process_id < args.num_processes:
-      raise SystemExit(f"error: --process-id must be in [0, {args.num_processes}), "
+      raise errors.InputError(f"--process-id must be in [0, {args.num_processes}), "
                        f"got {args.process_id}")
     # CPU devices talk over gloo (no effect on GPUs, which use NCCL). Set before any JAX call.
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
@@ -243,11 +240,11 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   else:
     backend_name = pick_backend(args.backend)
     if backend_name == "cpu" and "physics_impl" in explicit and args.physics_impl != "auto":
-      raise SystemExit(f"error: --physics-impl {args.physics_impl} is for the mjx backend; this "
-                       "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
+      raise errors.InputError(f"--physics-impl {args.physics_impl} is for the mjx backend; this "
+                              "run uses cpu (MuJoCo C): drop it or pass --backend mjx")
     if backend_name == "cpu" and "devices" in explicit:
-      raise SystemExit("error: --devices shards the mjx backend's worlds; this run uses cpu "
-                       "(MuJoCo C, --threads sets its processes): drop it or pass --backend mjx")
+      raise errors.InputError("--devices shards the mjx backend's worlds; this run uses cpu "
+                              "(MuJoCo C, --threads sets its processes): drop it or pass --backend mjx")
     options = _options(args)
     config = training_run.new_config(
         terrain=args.terrain, schedule=args.schedule, state_spec=args.state_spec,

@@ -430,13 +430,13 @@ def test_solver_outcomes_refuses_a_bad_solver_setting_in_one_line(tmp_path, args
 
 
 def test_an_experiments_own_out_dir_is_its_own_again(tmp_path):
-  from mjx_flipper.io import outdir
+  from mjx_flipper.io import errors, outdir
   out = tmp_path / "study"
-  outdir.claim_or_exit(out, "experiments/learning_study")
+  outdir.claim(out, "experiments/learning_study")
   (out / "study.md").write_text("a result")
-  assert outdir.claim_or_exit(out, "experiments/learning_study") == out  # Ours: extend it.
-  with pytest.raises(SystemExit):
-    outdir.claim_or_exit(out, "experiments/reproduce_paper")  # Another command's.
+  assert outdir.claim(out, "experiments/learning_study") == out  # Ours: extend it.
+  with pytest.raises(errors.InputError, match="experiments/learning_study's output"):
+    outdir.claim(out, "experiments/reproduce_paper")  # Another command's.
   assert (out / "study.md").read_text() == "a result"
 
 

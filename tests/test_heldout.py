@@ -9,6 +9,7 @@ import pytest
 
 from mjx_flipper.core import spec
 from mjx_flipper.evaluation import heldout
+from mjx_flipper.io import errors
 from terrains import families
 
 
@@ -122,7 +123,7 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
 def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
   bad = tmp_path / "heldout_runs.csv"
   bad.write_text("family,direction,n_steps,rise,tread,greedy\nsteps,climb,1,high,0.3,True\n")
-  with pytest.raises(SystemExit, match="cannot read held-out runs"):
+  with pytest.raises(errors.InputError, match="cannot read held-out runs"):
     heldout.read_runs(bad)
 
 

@@ -129,7 +129,7 @@ def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
   import sys
   out = tmp_path / "o"
   hold = ("import sys, time; from mjx_flipper.io import outdir; "
-          "outdir.claim_or_exit(__import__('pathlib').Path(sys.argv[1]), 'experiments/x'); "
+          "outdir.claim(__import__('pathlib').Path(sys.argv[1]), 'experiments/x'); "
           "print('held', flush=True); time.sleep(30)")
   first = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
                            text=True)

@@ -235,6 +235,7 @@ def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   SARSA as `target`) and the preset's name in `agent`: they load as today's layout."""
   from mjx_flipper.training import checkpoint
   cfg = json.loads((copy / "config.json").read_text())
+  assert cfg.pop("version") == checkpoint.CONFIG_VERSION  # Version 1 files have none.
   q = cfg.pop("agent")["config"]
   cfg["env"]["q"] = {**q, "target": "expected", "alpha": 0.2}
   cfg["agent"] = "anneal"
@@ -244,6 +245,20 @@ def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   rc, out, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
   assert rc == 0, err
   assert "expected-sarsa, anneal preset" in out
+
+
+@pytest.mark.parametrize("version", [99, 0, "2", True, 2.0])
+def test_a_config_version_this_code_does_not_read_is_one_line(copy, run_main, version):
+  from mjx_flipper.training import checkpoint
+  cfg = json.loads((copy / "config.json").read_text())
+  cfg["version"] = version
+  written = json.dumps(cfg)
+  (copy / "config.json").write_text(written)
+  with pytest.raises(checkpoint.CheckpointError, match="bad field version"):
+    checkpoint.read_config(copy)
+  rc, _, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
+  assert rc == 2 and "bad field version" in err and len(err.strip().splitlines()) == 1
+  assert (copy / "config.json").read_text() == written  # Refused, not rewritten.
 
 
 def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused(tmp_path):

@@ -305,10 +305,10 @@ def test_a_second_run_reuses_the_per_user_compile_cache(tmp_path):
 
 @pytest.mark.parametrize("under", ["", "sub"])
 def test_a_cache_dir_that_is_a_file_is_one_line(tmp_path, monkeypatch, under):
-  from mjx_flipper.io import cache
+  from mjx_flipper.io import cache, errors
   (tmp_path / "f").write_text("not a dir")
   monkeypatch.setenv(cache.ENV, str(tmp_path / "f" / under))
-  with pytest.raises(SystemExit, match="is a file, not a directory"):
+  with pytest.raises(errors.InputError, match="is a file, not a directory"):
     cache.cache_dir()
   monkeypatch.setenv(cache.ENV, str(tmp_path / "d" / "sub"))
   assert cache.cache_dir() == tmp_path / "d" / "sub"  # A dir yet to be made is fine.

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper.core import spec, task
+from mjx_flipper.io import errors
 from mjx_flipper.training import cpu_backend, trainer
 
 
@@ -63,8 +64,8 @@ def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
   rows = (out / "episodes.csv").read_text().splitlines()
   assert rows[0] == ",".join(runs.CSV_FIELDS) and len(rows) == again.episodes + 1
   before = (out / "config.json").read_text()
-  with pytest.raises(SystemExit, match="already holds a run"):
+  with pytest.raises(errors.InputError, match="already holds a run"):
     training_run.start(out, config, options)
   assert (out / "config.json").read_text() == before
-  with pytest.raises(SystemExit, match="unknown variant 'epsilom'"):
+  with pytest.raises(errors.InputError, match="unknown variant 'epsilom'"):
     training_run.new_config(backend="cpu", epsilom=0.1)

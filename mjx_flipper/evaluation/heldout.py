@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mjx_flipper.core import spec
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from terrains import families as families_lib
 
 HELDOUT_STREAM = 1_902_653  # NumPy seed-sequence entropy no training code uses.
@@ -367,7 +367,7 @@ def _read_csv(path: Path, what: str) -> list[dict]:
     # Files written before terrain kinds hold stairs only: no seed column, seed 0.
     return [{"seed": 0, **{k: typed(k, v) for k, v in r.items()}} for r in rows]
   except (OSError, ValueError, TypeError, csv.Error) as e:
-    raise SystemExit(f"error: cannot read {what} {path}: {e}") from None
+    raise errors.InputError(f"cannot read {what} {path}: {e}") from None
 
 
 def _write_csv(rows: list[dict], path: Path) -> None:

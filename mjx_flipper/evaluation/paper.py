@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from mjx_flipper.evaluation import metrics
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from terrains import catalog
 from terrains.catalog import directions as directions_of
 
 POLICIES = ("fixed", "auto")
 
 
-class EvalError(ValueError):
+class EvalError(errors.InputError):
   """Bad input: one line for the user, exit 2."""
 
 
@@ -185,6 +185,3 @@ def write_results(runs: list[dict], out: Path) -> None:
   outdir.write_atomic(out / "runs.json", json.dumps(summary, indent=2))
   plot(runs, out)
 
-
-if __name__ == "__main__":
-  sys.exit(main())

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from mjx_flipper.io import errors
 
 ENV = "MJX_FLIPPER_CACHE"
 
 
 def cache_dir() -> Path:
-  """The cache directory; SystemExit in one line where it, or what it must be made in, is a
+  """The cache directory; `errors.InputError` where it, or what it must be made in, is a
   file (the compilers would fail on every program and keep going, minutes slower)."""
   if os.environ.get(ENV):
     d = Path(os.environ[ENV]).expanduser()
@@ -24,8 +25,8 @@ def cache_dir() -> Path:
   for p in (d, *d.parents):
     if p.exists():
       if not p.is_dir():
-        raise SystemExit(f"error: the cache dir {d}: {p} is a file, not a directory (set "
-                         f"${ENV} to a directory)")
+        raise errors.InputError(f"the cache dir {d}: {p} is a file, not a directory (set "
+                                f"${ENV} to a directory)")
       break
   return d
 

@@ -8,25 +8,26 @@ import contextlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from mjx_flipper.io import errors
 
 
 def lock(out: Path, command: str) -> int:
   """Holds a lock on the directory `out` for this process's lifetime (the lock goes with the
-  process, however it ends); SystemExit with one line if `out` is not writable or another
+  process, however it ends); `errors.InputError` if `out` is not writable or another
   process holds it."""
   import fcntl
   try:
     fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
   except OSError as e:
-    raise SystemExit(f"error: output dir {out} is not usable ({e.strerror})") from None
+    raise errors.InputError(f"output dir {out} is not usable ({e.strerror})") from None
   if not os.access(out, os.W_OK):
     os.close(fd)
-    raise SystemExit(f"error: output dir {out} is not writable (Permission denied)")
+    raise errors.InputError(f"output dir {out} is not writable (Permission denied)")
   try:
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
   except OSError:
     os.close(fd)
-    raise SystemExit(f"error: another {command} process is using {out}") from None
+    raise errors.InputError(f"another {command} process is using {out}") from None
   return fd
 
 
@@ -141,13 +142,12 @@ MARKER = ".mjx_flipper_out"  # Names the command that made an output dir: it may
 
 
 def _refuse(message: str):
-  import sys
-  print(f"error: {message}", file=sys.stderr)
-  raise SystemExit(2)
+  raise errors.InputError(message)
 
 
-def claim_or_exit(out: Path, command: str) -> Path:
-  """Makes `out` this command's output dir, or exits 2 with one line before any work.
+def claim(out: Path, command: str) -> Path:
+  """Makes `out` this command's output dir, or refuses it (`errors.InputError`) before any
+  work.
 
   A new or empty dir becomes ours (marked with MARKER); one we made before (its MARKER names
   this command) is ours again, so a script can resume or extend its results; anything else,
@@ -171,10 +171,7 @@ def claim_or_exit(out: Path, command: str) -> Path:
   # Held until the process ends: two runs of a command into one --out would lose one's
   # results (train and eval take the same lock).
   if target not in _CLAIMED:  # This process may claim it again (a script calling twice).
-    try:
-      _CLAIMED[target] = lock(target, command.rsplit("/", 1)[-1])
-    except SystemExit as e:
-      _refuse(str(e.code).removeprefix("error: "))
+    _CLAIMED[target] = lock(target, command.rsplit("/", 1)[-1])
   try:
     (target / MARKER).write_text(command + "\n")
   except OSError as e:

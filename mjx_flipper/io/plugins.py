@@ -10,22 +10,23 @@ from __future__ import annotations
 
 import importlib
 import os
+from mjx_flipper.io import errors
 
 ENV = "MJX_FLIPPER_PLUGINS"
 _loaded: set[str] = set()
 
 
 def load() -> None:
-  """Imports each plug-in once; one that fails is a one-line SystemExit naming it."""
+  """Imports each plug-in once; one that fails is an `errors.InputError` naming it."""
   for name in (x.strip() for x in os.environ.get(ENV, "").split(",")):
     if not name or name in _loaded:
       continue
     try:
       importlib.import_module(name)
     except SystemExit as e:  # A plug-in that exits (even with 0) must not end the command.
-      raise SystemExit(f"error: ${ENV}: {name!r} exited while imported (code {e.code!r})") \
+      raise errors.InputError(f"${ENV}: {name!r} exited while imported (code {e.code!r})") \
           from None
     except Exception as e:  # noqa: BLE001  Whatever the module raised, the user's line is one.
-      raise SystemExit(f"error: ${ENV}: cannot import {name!r} ({type(e).__name__}: {e})") \
+      raise errors.InputError(f"${ENV}: cannot import {name!r} ({type(e).__name__}: {e})") \
           from None
     _loaded.add(name)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+from mjx_flipper.io import errors
 
 
 def pick_backend(name: str) -> str:
@@ -23,13 +24,13 @@ def pick_impl(backend: str, impl: str | None) -> str | None:
 def make_backend(cfg, backend: str, num_envs: int, threads=None, devices=None, impl=None,
                  graph_mode: str | None = None, agent=None):
   """The backend object (`run`, `init`, `restore`, `physics_state`) that trains `agent`
-  (default: the paper's); SystemExit on bad sizes."""
+  (default: the paper's); `errors.InputError` on bad sizes."""
   if backend == "mjx":
     from mjx_flipper.training import mjx_backend
     try:
       return mjx_backend.MjxBackend(cfg, num_envs, devices, pick_impl(backend, impl),
                                     graph_mode, agent)
     except ValueError as e:
-      raise SystemExit(f"error: {e}") from None
+      raise errors.InputError(str(e)) from None
   from mjx_flipper.training import cpu_backend
   return cpu_backend.CpuBackend(cfg, num_envs, threads, agent)

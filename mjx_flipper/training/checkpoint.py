@@ -27,23 +27,43 @@ import orbax.checkpoint as ocp
 from mjx_flipper import agents
 from mjx_flipper.core import distributed, spec, task
 from mjx_flipper.evaluation import policy
-from mjx_flipper.io import outdir, schema
+from mjx_flipper.io import errors, outdir, schema
 from mjx_flipper.training import flags, train_tick
 
 
-class CheckpointError(ValueError):
+class CheckpointError(errors.InputError):
   """A checkpoint that is missing, corrupt or from another configuration."""
 
 
+# config.json's layout, written as its `version`. 1: files without the field (those written
+# before the agent protocol keep the table's settings in `env.q`); 2: today's, with the agent
+# section. A file is read by its version and migrated to today's.
+CONFIG_VERSION = 2
+
+
 def config_dict(cfg: task.EnvConfig, agent, preset: str | None = None, **extra) -> dict:
-  """config.json's content: the env, the agent (name, `--agent` preset, config) and `extra`."""
-  return {"env": dataclasses.asdict(cfg), "agent": {**agents.as_dict(agent), "preset": preset},
-          **extra}
+  """config.json's content: its version, the env, the agent (name, `--agent` preset, config)
+  and `extra`."""
+  return {"version": CONFIG_VERSION, "env": dataclasses.asdict(cfg),
+          "agent": {**agents.as_dict(agent), "preset": preset}, **extra}
 
 
 def _migrate(d: dict) -> dict:
-  """A config.json written before the agent protocol, in today's layout: the table's settings
-  were `env.q` (with `target` "expected" for expected SARSA), the preset name was `agent`."""
+  """A config.json of any version this code reads, in today's layout; SchemaError names a
+  version it does not read (another program's, or a newer mjx_flipper's)."""
+  version = d.get("version", 1)
+  if isinstance(version, bool) or not isinstance(version, int) \
+      or not 1 <= version <= CONFIG_VERSION:
+    raise schema.SchemaError(f"version: {version!r}; this mjx_flipper reads config versions "
+                             f"1 to {CONFIG_VERSION}")
+  if version == 1:
+    d = _from_version_1(d)
+  return d
+
+
+def _from_version_1(d: dict) -> dict:
+  """Version 1 in version 2's layout: before the agent protocol the table's settings were
+  `env.q` (with `target` "expected" for expected SARSA) and the preset name was `agent`."""
   env = d.get("env")
   if isinstance(env, dict) and "q" in env and not isinstance(d.get("agent"), dict):
     env = dict(env)
@@ -53,7 +73,7 @@ def _migrate(d: dict) -> dict:
     name = "expected-sarsa" if target == "expected" else agents.DEFAULT
     preset = d.get("agent") if isinstance(d.get("agent"), str) else None
     d = {**d, "env": env, "agent": {"name": name, "preset": preset, "config": q}}
-  return d
+  return {**d, "version": 2}
 
 
 def env_config_from(d: dict) -> task.EnvConfig:
@@ -389,23 +409,23 @@ def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
     steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
     if not steps:
       raise CheckpointError(f"{run_dir}: no checkpoint found")
-    errors = []
+    problems = []
     for k in steps:
       try:
         tree = mgr.restore(k, args=ocp.args.StandardRestore())
         train, env, physics = _from_tree(tree, template)
       except (KeyError, TypeError) as e:
-        errors.append(f"checkpoint {k} has another layout ({e})")
+        problems.append(f"checkpoint {k} has another layout ({e})")
       except Exception as e:  # noqa: BLE001  Orbax raises many types for a damaged directory.
-        errors.append(f"checkpoint {k} is unreadable ({type(e).__name__})")
+        problems.append(f"checkpoint {k} is unreadable ({type(e).__name__})")
       else:
         foreign = _not_this_runs(mgr, run_dir, k, train, run_id)
         if foreign:
-          errors.append(foreign)
+          problems.append(foreign)
           continue
-        if errors:
+        if problems:
           moved = _set_aside(run_dir, [b for b in steps if b > k]) if set_aside_damaged else ""
-          print(f"warning: {run_dir}: {errors[0]}; using checkpoint {k}{moved}", file=sys.stderr)
+          print(f"warning: {run_dir}: {problems[0]}; using checkpoint {k}{moved}", file=sys.stderr)
         return train, env, physics, k
     raise CheckpointError(f"{run_dir}: {errors[0]}")
   finally:

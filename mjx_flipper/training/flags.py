@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 import errno
 
-from mjx_flipper.io import plugins
+from mjx_flipper.io import errors, plugins
 
 
 class Parser(argparse.ArgumentParser):
@@ -244,30 +244,30 @@ def variant_config(args, cfg):
 
 def agent_and_reward(cfg, algorithm: str | None, preset: str, variants: dict):
   """(`cfg` with the reward variants, the agent `algorithm` (default the paper's) with the
-  `preset` and the agent variants). `variants`: {VARIANT_FLAGS key: value}; SystemExit names
+  `preset` and the agent variants). `variants`: {VARIANT_FLAGS key: value}; `errors.InputError` names
   one the agent has no setting for."""
   from mjx_flipper import agents  # Imports JAX: only the commands that train need it.
   unknown = sorted(set(variants) - set(VARIANT_FLAGS))
   if unknown:
-    raise SystemExit(f"error: unknown variant {unknown[0]!r}; choose from "
-                     f"{', '.join(VARIANT_FLAGS)}")
+    raise errors.InputError(f"unknown variant {unknown[0]!r}; choose from "
+                            f"{', '.join(VARIANT_FLAGS)}")
   given = {f: v for f, v in variants.items() if v is not None}
   if ("alpha_end" in given or "temperature_end" in given) and "anneal_episodes" not in given:
-    raise SystemExit("error: --alpha-end / --temperature-end need --anneal-episodes")
+    raise errors.InputError("--alpha-end / --temperature-end need --anneal-episodes")
   q = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "agent"}
   r = {VARIANT_FLAGS[f][1]: v for f, v in given.items() if VARIANT_FLAGS[f][0] == "reward"}
   name = algorithm or agents.DEFAULT
   if name not in agents.names() or preset not in agents.PRESETS:
     what, choices = (("agent", agents.names()) if name not in agents.names()
                      else ("agent preset", tuple(agents.PRESETS)))
-    raise SystemExit(f"error: unknown {what} {name if what == 'agent' else preset!r}; "
-                     f"choose from {', '.join(choices)}")
+    raise errors.InputError(f"unknown {what} {name if what == 'agent' else preset!r}; "
+                            f"choose from {', '.join(choices)}")
   config_cls = agents.config_class(name)
   fields = {f.name for f in dataclasses.fields(config_cls)}
   bad = [f for f in given if VARIANT_FLAGS[f][0] == "agent" and VARIANT_FLAGS[f][1] not in fields]
   if bad or (preset != "paper" and not isinstance(agents.PRESETS[preset], config_cls)):
     flag = f"--{bad[0].replace('_', '-')}" if bad else f"--agent {preset}"
-    raise SystemExit(f"error: {flag} is not a setting of agent {name}")
+    raise errors.InputError(f"{flag} is not a setting of agent {name}")
   base = agents.PRESETS[preset] if isinstance(agents.PRESETS[preset], config_cls) \
       else config_cls()
   agent = agents.make(name, dataclasses.replace(base, **q))

@@ -20,7 +20,7 @@ import numpy as np
 
 from mjx_flipper import agents
 from mjx_flipper.core import spec as spec_lib
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 
 CSV_FIELDS = ("episode", "env", "direction", "rise", "tread", "decisions", "return", "success",
               "tipped", "bad", "sim_time")
@@ -40,13 +40,13 @@ def new_run_dir(out: Path | None) -> tuple[Path, bool]:
       return out, True
     except FileExistsError:
       if not out.is_dir():
-        raise SystemExit(f"error: --out {out} exists and is not a directory") from None
+        raise errors.InputError(f"--out {out} exists and is not a directory") from None
       if any(out.iterdir()):
         what = "a run" if (out / "config.json").exists() else "files"
-        raise SystemExit(f"error: --out {out} already holds {what}; use --resume {out} or "
-                         "another --out") from None
+        raise errors.InputError(f"--out {out} already holds {what}; use --resume {out} or "
+                                "another --out") from None
     except OSError as e:
-      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
+      raise errors.InputError(f"cannot create output dir {out}: {e.strerror}") from None
     return out, False
   stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
   for k in range(1, 1000):  # Two runs started in the same second get -2, -3, ...
@@ -57,8 +57,8 @@ def new_run_dir(out: Path | None) -> tuple[Path, bool]:
     except FileExistsError:
       continue
     except OSError as e:
-      raise SystemExit(f"error: cannot create output dir {out}: {e.strerror}") from None
-  raise SystemExit("error: could not find a free runs/<timestamp> dir")
+      raise errors.InputError(f"cannot create output dir {out}: {e.strerror}") from None
+  raise errors.InputError("could not find a free runs/<timestamp> dir")
 
 
 def write_episodes(path: Path, episodes, first_index: int) -> tuple[int, list]:
@@ -83,8 +83,8 @@ def truncate_csv(path: Path, n_rows: int) -> None:
   if not lines:
     lines = [",".join(CSV_FIELDS) + "\n"]
   if len(lines) - 1 < n_rows:  # Rows are written before the checkpoint that counts them.
-    raise SystemExit(f"error: {path} holds {len(lines) - 1} episodes, the checkpoint "
-                     f"{n_rows}: the log was cut or replaced; put the whole log back to resume")
+    raise errors.InputError(f"{path} holds {len(lines) - 1} episodes, the checkpoint "
+                            f"{n_rows}: the log was cut or replaced; put the whole log back to resume")
   outdir.write_atomic(path, "".join(lines[: n_rows + 1]))  # A full disk keeps the whole log.
 
 
@@ -140,21 +140,21 @@ def check_run_files(run: Path) -> None:
   a damaged heldout.csv must not surface after all the training is done)."""
   ckpts = run / "checkpoints"
   if ckpts.exists() and not ckpts.is_dir():
-    raise SystemExit(f"error: --resume {run}: checkpoints is not a directory")
+    raise errors.InputError(f"--resume {run}: checkpoints is not a directory")
   for name, header in (("episodes.csv", ",".join(CSV_FIELDS)), ("heldout.csv", HELDOUT_HEADER)):
     path = run / name
     if not path.exists():
       continue
     if not path.is_file():
-      raise SystemExit(f"error: --resume {run}: {name} is not a regular file")
+      raise errors.InputError(f"--resume {run}: {name} is not a regular file")
     try:
       with path.open("rb") as f:
         first = f.readline().decode("utf-8").rstrip("\r\n")
     except (OSError, UnicodeDecodeError):
       first = None
     if first not in (header, ""):
-      raise SystemExit(f"error: --resume {run}: {name} is not this run's log (its first line "
-                       f"is not {header!r}); move it away to resume")
+      raise errors.InputError(f"--resume {run}: {name} is not this run's log (its first line "
+                              f"is not {header!r}); move it away to resume")
 
 
 def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cfg,
@@ -162,16 +162,16 @@ def check_checkpoint_matches(out: Path, tick: int, train, env, num_envs: int, cf
   """Refuses a checkpoint that config.json does not describe (edited, or another run's)."""
   held = int(np.shape(env.action)[0])
   if held != num_envs:
-    raise SystemExit(f"error: {out / 'config.json'}: num_envs {num_envs}, but checkpoint "
-                     f"{tick} holds {held} envs; not this run's checkpoint")
+    raise errors.InputError(f"{out / 'config.json'}: num_envs {num_envs}, but checkpoint "
+                            f"{tick} holds {held} envs; not this run's checkpoint")
   want = jax.eval_shape(lambda: agents.init_state(agent, jax.random.PRNGKey(0),
                                                  cfg.state.n_states, spec_lib.N_ACTIONS, num_envs))
   for (path, w), h in zip(jax.tree_util.tree_flatten_with_path(want)[0],
                           jax.tree.leaves(train.agent)):
     if tuple(w.shape) != tuple(np.shape(h)):
-      raise SystemExit(f"error: {out / 'config.json'}: its state spec needs the agent's "
-                       f"{jax.tree_util.keystr(path)} of shape {tuple(w.shape)}, checkpoint "
-                       f"{tick} holds {tuple(np.shape(h))}")
+      raise errors.InputError(f"{out / 'config.json'}: its state spec needs the agent's "
+                              f"{jax.tree_util.keystr(path)} of shape {tuple(w.shape)}, checkpoint "
+                              f"{tick} holds {tuple(np.shape(h))}")
 
 
 def history(out: Path) -> str:

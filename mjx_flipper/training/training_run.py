@@ -7,7 +7,7 @@ turns its flags into these calls; the experiments call them directly.
   summary = training_run.resume(Path("runs/mix"), training_run.Options(episodes=40000))
 
 Bad input (a directory that holds something else, a checkpoint of another configuration) is
-a SystemExit with a one-line "error: ..." message, raised before any file is touched.
+an `errors.InputError` of one line, raised before any file is touched.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -27,7 +26,7 @@ import numpy as np
 from mjx_flipper import agents
 from mjx_flipper.core import randomize, task, world
 from mjx_flipper.core import spec as spec_lib
-from mjx_flipper.io import outdir
+from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import checkpoint, flags, heldout_probe, runs, train_tick, trainer
 from mjx_flipper.training.backends import make_backend, pick_backend, pick_impl
 
@@ -108,23 +107,23 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
                                     preset, variants)
   stream = heldout.VALIDATION_STREAM if validation_stream is None else validation_stream
   if population > num_envs:
-    raise SystemExit(f"error: --population {population} needs at least one world per member; "
-                     f"--num-envs is {num_envs}")
+    raise errors.InputError(f"--population {population} needs at least one world per member; "
+                            f"--num-envs is {num_envs}")
   if pbt and population == 1:
-    raise SystemExit("error: --pbt needs --population 2 or more")
+    raise errors.InputError("--pbt needs --population 2 or more")
   if stream == heldout.HELDOUT_STREAM:
-    raise SystemExit(f"error: --validation-stream {stream} is the held-out test suite's; the "
-                     "suite chooses nothing, so pick another")
+    raise errors.InputError(f"--validation-stream {stream} is the held-out test suite's; the "
+                            "suite chooses nothing, so pick another")
   if not hasattr(agent, "table") and init_from:
-    raise SystemExit(f"error: --init-from starts a table from a table (eq. 7); --algorithm "
-                     f"{agent.name} has no table to start")
+    raise errors.InputError(f"--init-from starts a table from a table (eq. 7); --algorithm "
+                            f"{agent.name} has no table to start")
   if not hasattr(agent, "table") and ((devices or 1) > 1 or (num_processes or 1) > 1):
-    raise SystemExit(f"error: --algorithm {agent.name} trains on one device (its rollout is "
-                     "per env); drop --devices / --num-processes")
+    raise errors.InputError(f"--algorithm {agent.name} trains on one device (its rollout is "
+                            "per env); drop --devices / --num-processes")
   try:
     agent = agents.with_population(agent, population, member_temperatures)
   except ValueError as e:
-    raise SystemExit(f"error: {e}") from None
+    raise errors.InputError(str(e)) from None
   backend_name = pick_backend(backend)
   # The id its checkpoints carry, so that another run's copied in are refused. Several hosts
   # would each draw their own; their checkpoints go without one.
@@ -145,7 +144,7 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
 
 # Every top-level field of a run's config.json (`new_config`'s; runs saved before some of them
 # existed lack those).
-RUN_FIELDS = ("env", "agent", "run_id", "backend", "num_envs", "seed", "physics_impl",
+RUN_FIELDS = ("version", "env", "agent", "run_id", "backend", "num_envs", "seed", "physics_impl",
               "devices", "num_processes", "state_spec", "episodes", "steps", "checkpoint_every",
               "threads", "init_from", "transfer_rate", "population", "validation_stairs",
               "validate_every", "validation_stream", "pbt", "member_temperatures",
@@ -153,23 +152,23 @@ RUN_FIELDS = ("env", "agent", "run_id", "backend", "num_envs", "seed", "physics_
 
 
 def read(out: Path) -> dict:
-  """A run dir's config.json, checked (SystemExit names what is wrong), and its files."""
+  """A run dir's config.json, checked (`errors.InputError` names what is wrong), and its files."""
   if not out.is_dir():
-    raise SystemExit(f"error: --resume {out}: no such run directory")
+    raise errors.InputError(f"--resume {out}: no such run directory")
   try:
     saved = checkpoint.read_config(out)
   except checkpoint.CheckpointError as e:
-    raise SystemExit(f"error: {e}") from None
+    raise errors.InputError(str(e)) from None
   runs.check_run_files(out)
   unknown = sorted(set(saved) - set(RUN_FIELDS))
   if unknown:  # A typo or another program's field: nothing reads it, so it must not be there.
-    raise SystemExit(f"error: {out / 'config.json'}: bad field {unknown[0]}: unknown field")
+    raise errors.InputError(f"{out / 'config.json'}: bad field {unknown[0]}: unknown field")
   # What `resume` reads beside the checked sections (train's CLI checks every field).
   num_envs, backend = saved.get("num_envs"), saved.get("backend")
   if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs > 0):
-    raise SystemExit(f"error: {out / 'config.json'}: bad field num_envs: {num_envs!r}")
+    raise errors.InputError(f"{out / 'config.json'}: bad field num_envs: {num_envs!r}")
   if backend not in ("mjx", "cpu"):
-    raise SystemExit(f"error: {out / 'config.json'}: bad field backend: {backend!r}")
+    raise errors.InputError(f"{out / 'config.json'}: bad field backend: {backend!r}")
   # Fields that must agree with each other as `new_config` wrote them: the backend and its
   # physics, the processes, the state spec's name and its bins.
   impl, bad = saved.get("physics_impl"), None
@@ -185,7 +184,7 @@ def read(out: Path) -> dict:
     if spec_lib.PRESETS[label] != checkpoint.env_config_from(saved).state:
       bad = f"state_spec {label!r}: env.state holds another state spec"
   if bad:
-    raise SystemExit(f"error: {out / 'config.json'}: bad field {bad}")
+    raise errors.InputError(f"{out / 'config.json'}: bad field {bad}")
   return saved
 
 
@@ -200,9 +199,9 @@ def start(out: Path | None, config: dict, options: Options = Options(),
     try:
       q_source, source_spec = checkpoint.load_q_table(Path(config["init_from"]))
     except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}") from None
+      raise errors.InputError(str(e)) from None
     if source_spec != cfg.state:
-      raise SystemExit(f"error: {config['init_from']} has another state spec; cannot transfer")
+      raise errors.InputError(f"{config['init_from']} has another state spec; cannot transfer")
   backend = _backend(config, cfg, agent, options)
   created = False
   if primary:
@@ -213,7 +212,7 @@ def start(out: Path | None, config: dict, options: Options = Options(),
   lock = outdir.lock(out, "train") if primary else None
   try:
     if primary and any(out.iterdir()):
-      raise SystemExit(f"error: another run started in {out} at the same time")
+      raise errors.InputError(f"another run started in {out} at the same time")
     return _record(out, config, cfg, backend, options, primary, False, q_source)
   except BaseException:
     if created and not (out / "config.json").exists():
@@ -253,7 +252,7 @@ def resume(out: Path, options: Options | None = None, saved: dict | None = None)
 
 def _backend(config: dict, cfg, agent, options: Options):
   if jax.process_count() > 1 and config["backend"] != "mjx":
-    raise SystemExit("error: multi-host training needs --backend mjx")
+    raise errors.InputError("multi-host training needs --backend mjx")
   return make_backend(cfg, config["backend"], config["num_envs"], options.threads,
                       config.get("devices"), config.get("physics_impl"), agent=agent)
 
@@ -309,15 +308,15 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
     # (bit-identically); one whose checkpoints/ is gone would lose its history: refuse.
     done = "" if (out / "checkpoints").is_dir() else runs.history(out)
     if done:
-      raise SystemExit(f"error: --resume {out}: no checkpoint left, but {done} would be lost "
-                       "by starting over; restore checkpoints/ or train into a new --out")
+      raise errors.InputError(f"--resume {out}: no checkpoint left, but {done} would be lost "
+                              "by starting over; restore checkpoints/ or train into a new --out")
     print(f"{out}: no complete checkpoint yet; starting the run over from its saved config")
 
   if resume:
     try:
       train, env, physics, tick = checkpoint.restore(out, set_aside_damaged=True)
     except checkpoint.CheckpointError as e:
-      raise SystemExit(f"error: {e}")
+      raise errors.InputError(str(e))
     runs.check_checkpoint_matches(out, tick, train, env, num_envs, cfg, backend.agent)
     carry = backend.restore(jax.tree.map(jax.numpy.asarray, train),
                             jax.tree.map(jax.numpy.asarray, env), physics)
