@@ -78,7 +78,7 @@ def main(argv=None) -> int:
                  help="table to map (default: train a short one into --out)")
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
-  from mjx_flipper.evaluation import paper
+  from mjx_flipper.training import checkpoint
   table = None
   if a.checkpoint is not None:  # A bad table is refused before --out is made.
     try:

@@ -99,7 +99,7 @@ def test_task_tick_does_not_decide_mid_move_and_flags_bad_states():
 @pytest.fixture(scope="module")
 def functional_run():
   """A user's own tabular learner, written only against the public env API, in one jit."""
-  from mjx_flipper.envs.functional import functional
+  from mjx_flipper.envs import functional
   env = functional.make_env(TINY)
   n, steps, alpha, gamma = 4, 6, 0.5, 0.9
 
@@ -159,7 +159,7 @@ def test_the_functional_env_on_mjx_warp_moves_as_on_mjx_jax():
   """`make_env(impl="warp")`: vmapped by its user over the worlds that share Warp's contact
   pool, each decision runs the ticks the JAX impl's while loop runs and the robots end
   where they do there (within 2 cm), a stall to the 3 s timeout included."""
-  from mjx_flipper.envs.functional import functional
+  from mjx_flipper.envs import functional
   cfg = task.EnvConfig(state=spec.TINY, schedule="climb")
   # Both pairs raised (40/40: climbs 0.07 m steps): one robot stalls at its first step.
   n, raised = 2, spec.action_of(40.0, 40.0)

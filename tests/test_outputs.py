@@ -128,9 +128,12 @@ def test_two_commands_claiming_one_out_at_once_are_refused(tmp_path):
   import subprocess
   import sys
   out = tmp_path / "o"
-  hold = ("import sys, time; from mjx_flipper.io import outdir; "
-          "outdir.claim(__import__('pathlib').Path(sys.argv[1]), 'experiments/x'); "
-          "print('held', flush=True); time.sleep(30)")
+  # A script as the experiments are: its refusal is one line and exit 2 (`errors.run`).
+  hold = ("import pathlib, sys, time\nfrom mjx_flipper.io import errors, outdir\n"
+          "def main():\n"
+          "  outdir.claim(pathlib.Path(sys.argv[1]), 'experiments/x')\n"
+          "  print('held', flush=True)\n  time.sleep(30)\n"
+          "errors.run(main)\n")
   first = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
                            text=True)
   try:

@@ -427,7 +427,7 @@ def _restore(run_dir: Path, step: int | None, set_aside_damaged: bool = False):
           moved = _set_aside(run_dir, [b for b in steps if b > k]) if set_aside_damaged else ""
           print(f"warning: {run_dir}: {problems[0]}; using checkpoint {k}{moved}", file=sys.stderr)
         return train, env, physics, k
-    raise CheckpointError(f"{run_dir}: {errors[0]}")
+    raise CheckpointError(f"{run_dir}: {problems[0]}")
   finally:
     # Orbax's async machinery outlives a failed restore and prints "Event loop is closed" at
     # exit unless the manager is closed here.
