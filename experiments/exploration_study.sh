@@ -8,6 +8,7 @@
 #     bash experiments/exploration_study.sh OUT K NUM_ENVS EPISODES T...
 # By default MJX-Warp on a GPU (mujoco, mujoco-mjx and warp-lang importable: the GPU machine's
 # ../shared/gpu/README.md); BACKEND=cpu runs MuJoCo C on the CPU cores instead.
+# Each run shows its progress bar (with an ETA) on stderr and its summary on stdout.
 set -uo pipefail
 out=$1 k=$2 envs=$3 episodes=$4; shift 4
 source benchmarks/gpu_lib.sh
@@ -25,7 +26,7 @@ for t in "$@"; do
     --agent tuned --schedule mixed --num-envs "$envs" --episodes "$episodes" --seed 0 \
     --population "$k" --member-temperatures "$temps" --validate-every 0 --heldout-every 0 \
     --validation-stairs "${VALIDATION_STAIRS:-8}" \
-    --no-progress ${EXTRA_FLAGS:-} --out "$run" 2>&1 | quiet | grep -v "^$" | tail -2
+    ${EXTRA_FLAGS:-} --out "$run" | quiet | grep -v "^$" | tail -2
   wall=$(python3 -c "import time; print(f'{time.time() - $t0:.1f}')")
   for m in $(seq 0 $((k - 1))); do
     python3 -m mjx_flipper.export --checkpoint "$run" --member "$m" \
@@ -36,3 +37,4 @@ for t in "$@"; do
     echo "$t,$k,$envs,$episodes,$wall,$m,$v,$n"
   done | tee -a "$out/runs.csv"
 done
+echo "wrote $out/runs.csv and $out/tables/ (score them with experiments/score_tables.py)"

@@ -2,6 +2,7 @@
 # run's deployed table exported; score them after with experiments/score_tables.py.
 #   [EXTRA_FLAGS="--heldout-every 0"] bash experiments/population_study.sh OUT K NUM_ENVS EPISODES SEED...
 # Needs mujoco, mujoco-mjx and warp-lang importable (the GPU machine: ../shared/gpu/README.md).
+# Each run shows its progress bar (with an ETA) on stderr and its summary on stdout.
 set -uo pipefail
 out=$1 k=$2 envs=$3 episodes=$4; shift 4
 source benchmarks/gpu_lib.sh
@@ -13,7 +14,7 @@ for seed in "$@"; do
   t0=$(date +%s.%N)
   python3 -m mjx_flipper.train --backend mjx --physics-impl warp --terrain mix --state-spec tuned \
     --agent tuned --schedule mixed --num-envs "$envs" --episodes "$episodes" --seed "$seed" \
-    --population "$k" --no-progress ${EXTRA_FLAGS:-} --out "$run" 2>&1 | quiet | grep -v "^$" | tail -3
+    --population "$k" ${EXTRA_FLAGS:-} --out "$run" | quiet | grep -v "^$" | tail -3
   wall=$(python3 -c "import time; print(f'{time.time() - $t0:.1f}')")
   python3 -m mjx_flipper.export --checkpoint "$run" --out "$out/tables/pop${k}_s${seed}.npz" >/dev/null
   last="" deployed=0
@@ -24,3 +25,4 @@ for seed in "$@"; do
   fi
   echo "$seed,$k,$envs,$episodes,$wall,$deployed,$last" | tee -a "$out/runs.csv"
 done
+echo "wrote $out/runs.csv and $out/tables/ (score them with experiments/score_tables.py)"

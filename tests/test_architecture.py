@@ -165,3 +165,10 @@ def test_no_tracked_file_names_a_development_session_or_an_issue_number():
 
 def test_the_readme_stays_short():
   assert len((ROOT / "README.md").read_text().splitlines()) < 250
+
+
+def test_the_readmes_links_to_docs_exist():
+  import re
+  text = (ROOT / "README.md").read_text()
+  links = re.findall(r"\]\((docs/[^)#]+)", text)
+  assert links and all((ROOT / link).is_file() for link in links), links
