@@ -91,7 +91,7 @@ def main(argv=None) -> int:
   if unknown:
     p.error(f"unknown pose {unknown[0]!r}; use FRONT/REAR of the action set, 45/45 or "
             f"{', '.join(capability.SEQUENCES)}")
-  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
+  outdir.check_appendable(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.claim(a.out, "benchmarks/capability_map")
   rises = capability.RISES
   rows = run_map(poses, rises, OFFSETS if a.offsets else ((0.0, 0.0),), a.processes, a.friction)

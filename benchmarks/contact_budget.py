@@ -64,7 +64,7 @@ def main() -> None:
   p.add_argument("--robot", choices=sorted(ROBOTS), default="v4", help="physics version")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   rows = heldout.stairs(a.per_cell, seed=0, names=tuple(a.families))
   with heldout.pool() as workers:  # Spawned, and knowing the plug-ins' families.
     runs = workers.map(one, [(r, pose, a.robot) for r in rows for pose in a.poses])

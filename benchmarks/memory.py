@@ -43,7 +43,7 @@ def main() -> None:
   p.add_argument("--out", type=flags.out_path, default=Path("benchmarks/out"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
+  outdir.check_appendable(a.results)  # Before the claim: a refusal leaves no dir.
   outdir.claim(a.out, "benchmarks")  # Before any work; never a user's dir.
   rows = []
   for st in a.specs:

@@ -42,7 +42,7 @@ def main() -> None:
   p.add_argument("--env", default="multi-step", choices=("single-step", "multi-step"))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   try:
     pol = checkpoint.load_policy(a.policy)
   except checkpoint.CheckpointError as e:

@@ -148,7 +148,7 @@ def main() -> None:
                  "run of this command reads (as python -m mjx_flipper.prebuild does for "
                  "training: the kernels do not depend on --num-envs)")
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   if a.prebuild:
     if a.physics_impl != "warp":
       p.error("--prebuild builds MJX-Warp's kernels: give --physics-impl warp")

@@ -31,7 +31,7 @@ def main() -> None:
   p.add_argument("--state-spec", default="paper", choices=tuple(spec.PRESETS))
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   if max(a.devices) > len(jax.devices()):
     p.error(f"--devices {max(a.devices)}: JAX sees only {len(jax.devices())} devices")
   rows, base = [], None

@@ -80,7 +80,7 @@ def main() -> None:
                  "the robot's, auto)")
   p.add_argument("--results", type=Path, default=None, help="append a table to this .md")
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   pairs = forty_pairs()
   own = world.DEFAULT_ROBOT
   ref = [outcome(s, pose, dataclasses.replace(own, **CONVERGED)) for s, pose in pairs]

@@ -68,8 +68,8 @@ def main() -> None:
                       "and robot (one per call of a GPU script)")
   flags.add_variant_flags(p)
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)  # Before the claim: a refusal leaves no dir.
-  outdir.check_appendable_or_exit(a.climbable_cache, "--climbable-cache")
+  outdir.check_appendable(a.results)  # Before the claim: a refusal leaves no dir.
+  outdir.check_appendable(a.climbable_cache, "--climbable-cache")
   outdir.claim(a.out, "benchmarks")  # Before any work; never a user's dir.
   cfg, agent = flags.variant_config(a, task.EnvConfig(state=spec.PRESETS[a.state_spec],
                                                     schedule="mixed"))

@@ -25,7 +25,7 @@ def main() -> None:
   p.add_argument("--physics-impl", choices=flags.PHYSICS_IMPLS, default="auto")
   p.add_argument("--results", type=Path, default=None)
   a = p.parse_args()
-  outdir.check_appendable_or_exit(a.results)
+  outdir.check_appendable(a.results)
   mjx = throughput.full_tick("mjx", a.mjx_envs, a.ticks, a.state_spec, impl=a.physics_impl)
   cpu = throughput.full_tick("cpu", a.cpu_envs, max(5, a.ticks // 5), a.state_spec,
                              os.cpu_count())

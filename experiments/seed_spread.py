@@ -87,7 +87,7 @@ def main(argv=None) -> int:
   a = p.parse_args(argv)
   if a.out.exists() or a.out.is_symlink():
     raise SystemExit(f"error: --out {a.out} exists; choose a new file")
-  outdir.check_appendable_or_exit(a.out, "--out")
+  outdir.check_appendable(a.out, "--out")
   text = spread({label: read(a.scores, prefix) for label, prefix in a.group})
   outdir.write_atomic(a.out, text)
   print(text + f"wrote {a.out}")

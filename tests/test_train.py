@@ -90,6 +90,49 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
   assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
 
 
+# A plug-in that terminates its own process while its third checkpoint is being written:
+# orbax has started the write (asynchronously) and not finished it. SIGTERM's default action:
+# no handler runs, nothing is flushed.
+SIGTERM_IN_A_SAVE = """
+import os, signal
+import orbax.checkpoint as ocp
+_save, _calls = ocp.CheckpointManager.save, []
+def save(self, step, *args, **kwargs):
+  started = _save(self, step, *args, **kwargs)
+  _calls.append(step)
+  if len(_calls) == 3:
+    os.kill(os.getpid(), signal.SIGTERM)
+  return started
+ocp.CheckpointManager.save = save
+"""
+
+
+@pytest.mark.slow
+def test_a_sigterm_during_a_checkpoint_save_resumes_bit_identically(tmp_path):
+  import os
+  import signal
+  from pathlib import Path
+  (tmp_path / "sigterm_in_a_save.py").write_text(SIGTERM_IN_A_SAVE)
+  straight, cut = tmp_path / "straight", tmp_path / "cut"
+  common = ("--episodes", "8", "--seed", "7", "--checkpoint-every", "1")
+  assert _run(*common, "--out", str(straight)).returncode == 0
+  root = Path(__file__).resolve().parents[1]
+  env = {**os.environ, "MJX_FLIPPER_PLUGINS": "sigterm_in_a_save",
+         "PYTHONPATH": os.pathsep.join([str(tmp_path), str(root)])}
+  res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",
+                        "--no-progress", "--backend", "cpu", "--num-envs", "3", *common,
+                        "--out", str(cut)], capture_output=True, text=True, timeout=600,
+                       env=env)
+  assert res.returncode == -signal.SIGTERM, res.stderr[-1500:]
+  res = _run("--episodes", "8", "--resume", str(cut))
+  assert res.returncode == 0, res.stderr[-1500:]
+  a, b = checkpoint.restore(straight)[0], checkpoint.restore(cut)[0]
+  np.testing.assert_array_equal(np.asarray(a.agent.q), np.asarray(b.agent.q))
+  np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
+  assert [int(x) for x in a.counters] == [int(x) for x in b.counters]
+  assert (straight / "episodes.csv").read_text() == (cut / "episodes.csv").read_text()
+
+
 @pytest.mark.parametrize("args, message", [
     (["--num-envs", "0"], "positive integer"),
     (["--schedule", "weekly"], "invalid choice"),

@@ -191,8 +191,8 @@ def creatable(path: Path) -> Path | None:
   return parent if parent.is_dir() and os.access(parent, os.W_OK) else None
 
 
-def check_appendable_or_exit(path: Path | None, flag: str = "--results") -> None:
-  """Exits 2 with one line unless `path` (a file a script appends to at the end) can be
+def check_appendable(path: Path | None, flag: str = "--results") -> None:
+  """`errors.InputError` unless `path` (a file a script appends to at the end) can be
   written: checked before the measurement, so a bad path does not cost it."""
   if path is None:
     return
