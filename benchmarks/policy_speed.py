@@ -18,7 +18,7 @@ import common
 from mjx_flipper.evaluation import policy, rollout
 from mjx_flipper.io import errors, outdir
 from mjx_flipper.physics import sim
-from mjx_flipper.training import checkpoint, flags
+from mjx_flipper.training import checkpoint, flags, policy_files
 from terrains import catalog
 
 
@@ -44,7 +44,7 @@ def main() -> None:
   a = p.parse_args()
   outdir.check_appendable(a.results)
   try:
-    pol = checkpoint.load_policy(a.policy)
+    pol = policy_files.load_policy(a.policy)
   except checkpoint.CheckpointError as e:
     p.error(str(e))
   # A first episode, not counted, compiles the decision rule (`task.jit_tick`) once.

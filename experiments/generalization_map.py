@@ -78,17 +78,17 @@ def main(argv=None) -> int:
                  help="table to map (default: train a short one into --out)")
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/generalization_map"))
   a = p.parse_args(argv)
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   table = None
   if a.checkpoint is not None:  # A bad table is refused before --out is made.
     try:
-      table = checkpoint.load_table(a.checkpoint)
+      table = policy_files.load_table(a.checkpoint)
     except checkpoint.CheckpointError as e:
       print(f"error: {e}", file=sys.stderr)
       return 2
   outdir.claim(a.out, "experiments/generalization_map")
   if table is None:
-    table = checkpoint.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
+    table = policy_files.load_table(_shared.train_run(a.out / "run", 0, 40 if a.quick else 1000,
                                                   8 if a.quick else 64, schedule="mixed"))
   rises = list(np.round(np.linspace(0.0, 0.35, 3 if a.quick else 8), 3))
   treads = list(np.round(np.linspace(0.12, 0.35, 3 if a.quick else 8), 3))

@@ -102,7 +102,7 @@ def main() -> None:
   episodes = a.episodes or (400 if q else 20000)
   n_heldout = a.heldout_stairs or (10 if q else 40)
   from mjx_flipper.evaluation import heldout
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   suite_rows = heldout.stairs(n_heldout, seed=0,
                               names=a.heldout_families or suite_families(a.terrain))
   base_file = a.out / "heldout_baselines.csv"
@@ -125,7 +125,7 @@ def main() -> None:
     runs = heldout.read_runs(suite / "heldout_runs.csv") \
         if (suite / "heldout_runs.csv").is_file() else []
     if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] != suite_rows:
-      runs = heldout.evaluate(checkpoint.load_table(run), suite_rows, tries=3, base=base)
+      runs = heldout.evaluate(policy_files.load_table(run), suite_rows, tries=3, base=base)
       heldout.write(runs, suite)
     g = heldout.summary(runs)["goals"]
     share = lambda key: round(sum(r[key] for r in runs) / len(runs), 3)

@@ -74,13 +74,13 @@ def main(argv=None) -> int:
   episodes = a.episodes or (60 if a.quick else 1000)
   num_envs = a.num_envs or (8 if a.quick else 64)
   from mjx_flipper.evaluation import paper
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   run_dirs, runs = [], []
   for s in range(seeds):
     d = _shared.train_run(a.out / f"seed{s}", s, episodes, num_envs,
                           schedule="paper", backend=a.backend)
     run_dirs.append(d)
-    table = checkpoint.load_table(d)
+    table = policy_files.load_table(d)
     for r in paper.evaluate(ENVS, DIRECTIONS, ("fixed", "auto"), 1, table):
       r["train_seed"] = s
       runs.append(r)

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
   a = p.parse_args(argv)
   outdir.claim(a.out, "experiments/scale_up")  # Before any work; never a user's dir.
   from mjx_flipper.evaluation import paper
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   q = a.quick
   base = dict(backend=a.backend, schedule="mixed")
   paper_size = _shared.train_run(a.out / "paper_size", 0, 60 if q else 1000, 8 if q else 64, **base)
@@ -51,11 +51,11 @@ def main(argv=None) -> int:
                                init_from=scaled, transfer_rate=0.5, **lidar)
   envs, dirs = ("single-step", "multi-step", "lidar"), ("climb", "descend")
   rows = [summarize(f"{name} ({d.name})", paper.evaluate(envs, dirs, ("auto",), 1,
-                                                            checkpoint.load_table(d)))
+                                                            policy_files.load_table(d)))
           for name, d in (("paper-size", paper_size), ("scaled", scaled))]
   rows.append(summarize("fixed 45 deg", paper.evaluate(envs, dirs, ("fixed",), 1)))
   trows = [summarize(name, paper.evaluate(("lidar",), dirs, ("auto",), 2,
-                                             checkpoint.load_table(d)))
+                                             policy_files.load_table(d)))
            for name, d in (("source only (random stairs)", scaled),
                            ("target only (LiDAR, scratch)", scratch),
                            ("transfer tau 0.5", transfer))]

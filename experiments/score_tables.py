@@ -24,7 +24,7 @@ import numpy as np
 
 from mjx_flipper.evaluation import heldout, paper, policy
 from mjx_flipper.io import errors, outdir
-from mjx_flipper.training import checkpoint, flags
+from mjx_flipper.training import checkpoint, flags, policy_files
 from terrains import families
 
 # Beside a table's stored runs: the digest of the table they are of (a name is not enough: a
@@ -96,7 +96,7 @@ def main() -> None:
   loaded = []
   for t in a.tables:  # Every table checked before any work or any write.
     try:
-      pol = checkpoint.load_policy(t)
+      pol = policy_files.load_policy(t)
       if pol.kind == "table":  # Not 1 GiB a `paper` table.
         pol = policy.Table(policy.SparseTable.of(pol.q), pol.state_spec)
       loaded.append(pol)

@@ -168,7 +168,7 @@ def _has_display() -> bool:
 def main(argv=None) -> int:
   from mjx_flipper.evaluation import policy
   from mjx_flipper.io import video
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   from mjx_flipper.training.flags import Parser, positive_int
   p = Parser(prog="python -m mjx_flipper.drive", description=__doc__.splitlines()[0])
   p.add_argument("--checkpoint", type=Path, default=None, help="training output dir")
@@ -213,7 +213,7 @@ def main(argv=None) -> int:
     stair = terrain(a.terrain)
     controller = None
     if not a.fixed:
-      controller = policy.Controller(checkpoint.load_policy(a.checkpoint or checkpoint.newest_run()))
+      controller = policy.Controller(policy_files.load_policy(a.checkpoint or policy_files.newest_run()))
     if segments is None:
       interactive(stair, controller)
       return 0

@@ -102,27 +102,27 @@ def _make_out(out: Path) -> int:
 
 
 def newest_run(root: Path = Path("runs")) -> Path:
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   try:
-    return checkpoint.newest_run(root)
+    return policy_files.newest_run(root)
   except checkpoint.CheckpointError as e:
     raise paper.EvalError(str(e)) from None
 
 
 def load_table(path: Path):
-  """`checkpoint.load_table`, its errors as `EvalError`."""
-  from mjx_flipper.training import checkpoint
+  """`policy_files.load_table`, its errors as `EvalError`."""
+  from mjx_flipper.training import checkpoint, policy_files
   try:
-    return checkpoint.load_table(path)
+    return policy_files.load_table(path)
   except checkpoint.CheckpointError as e:
     raise paper.EvalError(str(e)) from None
 
 
 def load_policy(path: Path):
-  """`checkpoint.load_policy` (a table or a network), its errors as `EvalError`."""
-  from mjx_flipper.training import checkpoint
+  """`policy_files.load_policy` (a table or a network), its errors as `EvalError`."""
+  from mjx_flipper.training import checkpoint, policy_files
   try:
-    return checkpoint.load_policy(path)
+    return policy_files.load_policy(path)
   except checkpoint.CheckpointError as e:
     raise paper.EvalError(str(e)) from None
 

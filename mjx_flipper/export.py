@@ -4,7 +4,7 @@ A paper-spec checkpoint is a 1 GiB table of which a trained run visits a few doz
 policy file (`.npz`) holds the state spec, the robot it was trained on and only the visited
 rows (kilobytes), or a PPO run's actor network and normalizer (tens of kilobytes): what a
 team copies onto a robot. `eval --checkpoint`, `drive --checkpoint`
-and the Gymnasium env take it wherever they take a run directory (`checkpoint.load_table`).
+and the Gymnasium env take it wherever they take a run directory (`policy_files.load_table`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_flipper.evaluation import policy
-from mjx_flipper.training import checkpoint, flags
+from mjx_flipper.training import checkpoint, flags, policy_files
 from mjx_flipper.io import errors
 
 
@@ -23,7 +23,7 @@ def export(run: Path, out: Path, member: int | None = None) -> str:
   """Writes the policy of `run` (its deployed table or network, or its population's
   `member`) to `out` (atomically; a second export to the same name gets FileExistsError, not
   a mix); returns what it holds ("31 visited states", "a 2x64 network")."""
-  pol = checkpoint.load_policy(run, member)
+  pol = policy_files.load_policy(run, member)
   config = checkpoint.read_config(checkpoint.run_dir_of(run))
   if pol.kind == "table":  # The visited rows only, of a table of up to 1 GiB.
     pol = policy.Table(policy.SparseTable.of(np.asarray(pol.q)), pol.state_spec)

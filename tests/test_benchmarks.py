@@ -174,11 +174,11 @@ def test_policy_speed_reports_simulated_over_wall_time_of_a_policy_file(tmp_path
 
   from mjx_flipper import export
   from mjx_flipper.core import spec, task
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   run, npz = tmp_path / "run", tmp_path / "p.npz"
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(20.0, 0.0)] = 1.0
-  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(run, q, task.EnvConfig(state=spec.TINY))
   assert export.main(["--checkpoint", str(run), "--out", str(npz)]) == 0
   res = _bench("policy_speed.py", str(npz), "--episodes", "1", "--env", "single-step",
                "--results", str(tmp_path / "R.md"))

@@ -9,13 +9,13 @@ from test_eval import rule_table  # noqa: E402  (tests/ is on sys.path via rootd
 from mjx_flipper import drive
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import policy
-from mjx_flipper.training import checkpoint
+from mjx_flipper.training import checkpoint, policy_files
 
 
 @pytest.fixture(scope="module")
 def rule_run(tmp_path_factory):
   run = tmp_path_factory.mktemp("rule") / "run"
-  checkpoint.save_table(run, rule_table(), task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(run, rule_table(), task.EnvConfig(state=spec.TINY))
   return run
 
 
@@ -28,8 +28,8 @@ def test_parse_script():
 
 
 def test_scripted_operator_drives_over_the_multi_step_stair_with_auto_flippers(rule_run):
-  from mjx_flipper.training import checkpoint
-  q, st = checkpoint.load_table(rule_run)
+  from mjx_flipper.training import checkpoint, policy_files
+  q, st = policy_files.load_table(rule_run)
   ctl = policy.table_controller(q, st)
   stair = drive.terrain("multi-step")
   cs, _ = drive.run_script(stair, drive.parse_script("forward 16s"), ctl)

@@ -44,7 +44,7 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper.training import checkpoint, training_run
+  from mjx_flipper.training import checkpoint, policy_files, training_run
   seen = set()
   for name, variant in learning_study.VARIANTS.items():
     config = training_run.new_config(backend="cpu", **variant(400))
@@ -78,11 +78,11 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
 def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(tmp_path):
   from mjx_flipper.core import spec, task
   from mjx_flipper.evaluation import heldout
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(40.0, 0.0)] = 1.0  # Holds 40/0 (after a first tick at 0/0).
-  checkpoint.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
-  checkpoint.save_table(tmp_path / "untrained", 0 * q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(tmp_path / "untrained", 0 * q, task.EnvConfig(state=spec.TINY))
   out = tmp_path / "scores"
   args = (str(tmp_path / "pose40"), str(tmp_path / "untrained"), "--heldout-stairs", "1",
           "--heldout-families", "steps", "kerbs", "--second", "drops", "--second-stairs", "1",
@@ -111,7 +111,7 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
   res = _run("score_tables.py", *args)
   assert "policies" not in res.stdout and "runs of the table" not in res.stdout
   # Another table of the same name is scored anew, not given the first one's scores.
-  checkpoint.save_table(tmp_path / "b" / "untrained", q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(tmp_path / "b" / "untrained", q, task.EnvConfig(state=spec.TINY))
   res = _run("score_tables.py", str(tmp_path / "b" / "untrained"), *args[2:])
   for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["40/0"]

@@ -8,7 +8,7 @@ import pytest
 
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import paper
-from mjx_flipper.training import checkpoint
+from mjx_flipper.training import checkpoint, policy_files
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
@@ -20,19 +20,19 @@ def test_export_keeps_the_visited_rows_and_evaluates_the_same(tmp_path):
   for s in visited:
     q[s, spec.action_of(20.0, 0.0)] = 1.0 + s
   run = tmp_path / "run"
-  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(run, q, task.EnvConfig(state=spec.TINY))
   out = tmp_path / "policy.npz"
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.export", "--checkpoint", str(run),
                         "--out", str(out)], capture_output=True, text=True, timeout=300)
   assert res.returncode == 0, res.stderr
   assert "3 visited states" in res.stdout
   assert out.stat().st_size < 10_000
-  table, st = checkpoint.load_table(out)
+  table, st = policy_files.load_table(out)
   assert st == spec.TINY and table.shape == q.shape
   for s in (0, 5, 77, 1200, 1295):
     np.testing.assert_array_equal(table[s], q[s])
   a = paper.run_cell("single-step", "climb", "auto", 0, (q, spec.TINY))
-  b = paper.run_cell("single-step", "climb", "auto", 0, checkpoint.load_table(out))
+  b = paper.run_cell("single-step", "climb", "auto", 0, policy_files.load_table(out))
   assert a["success"] == b["success"] and a["decisions"] == b["decisions"]
   # A second export to the same file is refused, and the file is kept.
   before = out.read_bytes()

@@ -95,11 +95,11 @@ def test_baselines_are_reused_only_for_the_same_suite(tmp_path):
 @pytest.mark.slow
 def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   from mjx_flipper.core import task
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(20.0, 0.0)] = 1.0  # A table that always asks for 20/0.
   run = tmp_path / "run"
-  checkpoint.save_table(run, q, task.EnvConfig(state=spec.TINY))
+  policy_files.save_table(run, q, task.EnvConfig(state=spec.TINY))
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.eval", "--checkpoint", str(run),
                         "--envs", "heldout", "--heldout-stairs", "1", "--tries", "1",
                         "--heldout-families", "steps,kerbs", "--out", str(tmp_path / "e")],
@@ -158,9 +158,9 @@ def test_train_logs_a_heldout_learning_curve(tmp_path):
   _, lines = _train_with_probes(tmp_path / "thin", "--heldout-share", "0.001")
   assert len(lines) == 2 and int(lines[1].split(",")[0]) >= 20
   # The probes run with learning off: fewer of them train the same table.
-  from mjx_flipper.training import checkpoint
-  np.testing.assert_array_equal(checkpoint.load_q_table(tmp_path / "run")[0],
-                                checkpoint.load_q_table(tmp_path / "thin")[0])
+  from mjx_flipper.training import checkpoint, policy_files
+  np.testing.assert_array_equal(policy_files.load_q_table(tmp_path / "run")[0],
+                                policy_files.load_q_table(tmp_path / "thin")[0])
 
 
 def _jax_platforms(_):

@@ -11,7 +11,7 @@ import pytest
 from mjx_flipper import export
 from mjx_flipper.core import spec, task
 from mjx_flipper.io import outdir
-from mjx_flipper.training import checkpoint, train_tick
+from mjx_flipper.training import checkpoint, policy_files, train_tick
 
 
 def _digest(path):
@@ -43,7 +43,7 @@ def _two_checkpoints(run):
   cfg = task.EnvConfig(state=spec.TINY)
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[5, spec.action_of(20.0, 0.0)] = 1.0
-  checkpoint.save_table(run, q, cfg)
+  policy_files.save_table(run, q, cfg)
   train, env, physics, _ = checkpoint.restore(run)
   q[5] = 0.0
   q[5, spec.action_of(0.0, 0.0)] = 1.0
@@ -64,9 +64,9 @@ def test_export_of_a_named_checkpoint_exports_that_one(tmp_path):
     out = tmp_path / f"p{step}.npz"
     assert export.main(["--checkpoint", str(run / "checkpoints" / str(step)),
                         "--out", str(out)]) == 0
-    q, _ = checkpoint.load_table(out)
+    q, _ = policy_files.load_table(out)
     assert int(np.argmax(q[5])) == spec.action_of(*pose)
-  newest, _ = checkpoint.load_q_table(run)  # The run itself: its newest, checkpoint 7.
+  newest, _ = policy_files.load_q_table(run)  # The run itself: its newest, checkpoint 7.
   assert int(np.argmax(newest[5])) == spec.action_of(0.0, 0.0)
 
 
@@ -112,7 +112,7 @@ def test_a_policy_file_with_a_state_twice_is_refused(tmp_path):
   twice = tmp_path / "twice.npz"
   np.savez(twice, **parts)
   with pytest.raises(checkpoint.CheckpointError, match="twice"):
-    checkpoint.load_table(twice)
+    policy_files.load_table(twice)
 
 
 def test_a_policy_file_named_in_capitals_is_a_policy_file(tmp_path):
@@ -120,7 +120,7 @@ def test_a_policy_file_named_in_capitals_is_a_policy_file(tmp_path):
   _two_checkpoints(run)
   out = tmp_path / "POLICY.NPZ"
   assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
-  q, st = checkpoint.load_table(out)
+  q, st = policy_files.load_table(out)
   assert st == spec.TINY and int(np.argmax(q[5])) == spec.action_of(0.0, 0.0)
 
 

@@ -99,8 +99,8 @@ def test_a_plugin_agent_and_terrain_train_from_the_cli_and_load_back(tmp_path):
   try:
     import toy_plugin  # noqa: F401  Registers, as the CLI's plug-in loader did.
 
-    from mjx_flipper.training import checkpoint
-    table, st = checkpoint.load_q_table(run)
+    from mjx_flipper.training import checkpoint, policy_files
+    table, st = policy_files.load_q_table(run)
     assert st == spec.TINY and np.all(np.argmax(table, axis=1) == 7)
     train, env_state, _, _ = checkpoint.restore(run)
     assert isinstance(train.agent, dict) and set(train.agent) == {"values"}
@@ -297,7 +297,7 @@ def test_a_plugin_agent_with_its_own_policy_kind_trains_evaluates_exports_drives
 
   from mjx_flipper import agents, drive, export, train
   from mjx_flipper.evaluation import paper, policy
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   (tmp_path / "own_policy_plugin.py").write_text(OWN_POLICY_PLUGIN)
   monkeypatch.syspath_prepend(str(tmp_path))
   import own_policy_plugin  # noqa: F401  Registers the agent and its policy kind.
@@ -308,8 +308,8 @@ def test_a_plugin_agent_with_its_own_policy_kind_trains_evaluates_exports_drives
                             "--heldout-every", "0", "--no-progress", "--out", run)
     assert rc == 0, err
     assert run_main(export.main, "--checkpoint", run, "--out", npz)[0] == 0
-    pol = checkpoint.load_policy(npz)
-    assert pol.kind == "one-pose" and pol.action == checkpoint.load_policy(run).action
+    pol = policy_files.load_policy(npz)
+    assert pol.kind == "one-pose" and pol.action == policy_files.load_policy(run).action
     r = paper.run_cell("single-step", "climb", "auto", 0, pol)
     assert r["decisions"] >= 1
     ctl = policy.Controller(pol)

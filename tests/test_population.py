@@ -15,7 +15,7 @@ from mjx_flipper import agents
 from mjx_flipper.agents import population, tabular
 from mjx_flipper.core import randomize, spec, task
 from mjx_flipper.evaluation import heldout
-from mjx_flipper.training import checkpoint, training_run
+from mjx_flipper.training import checkpoint, policy_files, training_run
 
 
 def test_each_member_learns_only_from_its_own_worlds():
@@ -113,7 +113,7 @@ def test_a_population_deploys_the_member_best_on_validation(tmp_path, monkeypatc
   shares = {int(r["member"]): float(r["validation_success"]) for r in rows}
   assert shares[1] > shares[0] and {int(r["deployed"]) for r in rows} == {1}
   assert {float(r["temperature"]) for r in rows} == {tabular.QConfig().temperature}
-  q, _ = checkpoint.load_q_table(out)  # What export, eval, drive and Gym run.
+  q, _ = policy_files.load_q_table(out)  # What export, eval, drive and Gym run.
   assert (np.argmax(q, 1) == spec.action_of(40.0, -40.0)).mean() > 0.99
   # Any member can be exported on its own; the default is the deployed one.
   for member in (0, 1):

@@ -14,7 +14,7 @@ from mjx_flipper import eval as eval_lib
 from mjx_flipper.agents import ppo
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import paper, policy
-from mjx_flipper.training import checkpoint
+from mjx_flipper.training import checkpoint, policy_files
 
 N_ACT = spec.N_ACTIONS
 
@@ -163,9 +163,9 @@ def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_ma
     assert rc != 0 and words in err, (argv, err)
     assert len(err.strip().splitlines()) == 1, err
   with pytest.raises(checkpoint.CheckpointError, match="holds a network policy, not a Q-table"):
-    checkpoint.load_table(npz)
+    policy_files.load_table(npz)
   with pytest.raises(checkpoint.CheckpointError, match="needs a network"):
-    checkpoint.load_policy(table_run, kind="network")
+    policy_files.load_policy(table_run, kind="network")
   assert not (tmp_path / "t").exists() and not (tmp_path / "u").exists()
 
 
@@ -175,9 +175,9 @@ def test_eval_drive_and_the_gym_env_run_a_ppo_policy_file(ppo_run, tmp_path, run
   assert npz.stat().st_size < 1_000_000
   probes = (run / "heldout.csv").read_text().splitlines()[1:]  # The network's learning curve.
   assert probes and all(0.0 <= float(r.split(",")[1]) <= 1.0 for r in probes)
-  pol = checkpoint.load_policy(npz)
+  pol = policy_files.load_policy(npz)
   assert pol.kind == "network" and pol.state_spec == spec.TINY
-  from_run = checkpoint.load_policy(run)
+  from_run = policy_files.load_policy(run)
   obs = task.Observation(*(np.asarray(x)[0] for x in _obs(1)))
   np.testing.assert_allclose(pol.scores(obs), from_run.scores(obs), rtol=1e-6)
   r = paper.run_cell("single-step", "climb", "auto", 0, pol)
@@ -209,7 +209,7 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
   robot = json_robot()
   good = policy.Network.from_arrays(agent.export(st), spec.TINY)
   policy.save(good, tmp_path / "good.npz", robot)
-  assert checkpoint.load_policy(tmp_path / "good.npz").kind == "network"
+  assert policy_files.load_policy(tmp_path / "good.npz").kind == "network"
   nan = good.arrays()
   nan["w0"] = nan["w0"].copy()
   nan["w0"][0, 0] = np.nan
@@ -221,7 +221,7 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
       np.savez(f, kind="network", spec=json.dumps(spec.TINY.to_dict()), robot=json.dumps(robot),
                **arrays)
     with pytest.raises(checkpoint.CheckpointError, match=words):
-      checkpoint.load_policy(path)
+      policy_files.load_policy(path)
     rc, _, err = run_main(eval_lib.main, "--checkpoint", path, "--envs", "single-step",
                           "--out", tmp_path / f"e_{name}")
     assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err

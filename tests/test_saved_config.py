@@ -190,7 +190,7 @@ def test_a_damaged_policy_file_is_one_line_in_eval_drive_and_gym(tmp_path, polic
   import mjx_flipper.envs.gym  # noqa: F401  Registers FlipperStairs-v0.
   from mjx_flipper import drive
   from mjx_flipper import eval as eval_cli
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   good, fields = policy
   bad = tmp_path / "bad.npz"
   if change == "truncated":
@@ -224,7 +224,7 @@ def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
     rc, _, err = run_main(main, flag, f, *args)
     assert rc == 2 and f"{f}: a file, not a training run" in err, err
   # Its config.json or one of its checkpoints/<tick> dirs name the run itself.
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   tick = next(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
   assert checkpoint.run_dir_of(run_dir / "config.json") == run_dir
   assert checkpoint.run_dir_of(tick) == run_dir
@@ -233,7 +233,7 @@ def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
 def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   """Runs saved before agents were plug-ins kept the table's settings in `env.q` (expected
   SARSA as `target`) and the preset's name in `agent`: they load as today's layout."""
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   cfg = json.loads((copy / "config.json").read_text())
   assert cfg.pop("version") == checkpoint.CONFIG_VERSION  # Version 1 files have none.
   q = cfg.pop("agent")["config"]
@@ -249,7 +249,7 @@ def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
 
 @pytest.mark.parametrize("version", [99, 0, "2", True, 2.0])
 def test_a_config_version_this_code_does_not_read_is_one_line(copy, run_main, version):
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   cfg = json.loads((copy / "config.json").read_text())
   cfg["version"] = version
   written = json.dumps(cfg)
@@ -270,7 +270,7 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
   import numpy as np
 
   from mjx_flipper.core import robot, robot_v4, spec, task, world
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   v3 = task.EnvConfig(state=spec.TINY, world=world.WorldConfig(robot=robot.RobotConfig()))
   config = json.loads(json.dumps({"env": dataclasses.asdict(v3), "agent": {
       "name": "q-learning", "config": {}}}))
@@ -279,9 +279,9 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
       robot_v4.RobotConfigV4())))
   assert checkpoint.env_config_from(config).world.robot == world.DEFAULT_ROBOT
   run = tmp_path / "v3"
-  checkpoint.save_table(run, np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32), v3)
+  policy_files.save_table(run, np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32), v3)
   with pytest.raises(checkpoint.CheckpointError, match="trained on another robot"):
-    checkpoint.load_table(run)
+    policy_files.load_table(run)
 
 
 def test_every_field_a_new_run_writes_is_one_a_resume_knows():

@@ -13,7 +13,7 @@ import pytest
 from mjx_flipper import agents, train
 from mjx_flipper.agents import tabular
 from mjx_flipper.core import randomize, spec, task
-from mjx_flipper.training import checkpoint, cpu_backend, runs
+from mjx_flipper.training import checkpoint, cpu_backend, policy_files, runs
 
 TINY = dict(state=spec.TINY, schedule="mixed")
 
@@ -72,7 +72,7 @@ def test_short_training_run_writes_every_output(tmp_path):
     assert (out / name).is_file()
   rows = list(csv.DictReader((out / "episodes.csv").open()))
   assert len(rows) >= 4 and set(rows[0]) == set(runs.CSV_FIELDS)
-  q, st = checkpoint.load_q_table(out)
+  q, st = policy_files.load_q_table(out)
   assert st == spec.TINY and q.shape == (1296, 25) and np.any(q != 0)
 
 

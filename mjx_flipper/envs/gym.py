@@ -50,7 +50,7 @@ def _checked(cfg: task.EnvConfig) -> task.EnvConfig:
   """`cfg` if config.json could hold it (the same schema: types, signs, physical ranges),
   else ValueError naming the field."""
   from mjx_flipper.io import schema
-  from mjx_flipper.training import checkpoint
+  from mjx_flipper.training import checkpoint, policy_files
   try:
     checkpoint.env_config_from({"env": json.loads(json.dumps(dataclasses.asdict(cfg)))})
   except schema.SchemaError as e:
@@ -187,8 +187,8 @@ class LearnedPolicy:
   """
 
   def __init__(self, path, greedy: bool = True, seed: int = 0):
-    from mjx_flipper.training import checkpoint
-    self.policy = checkpoint.load_policy(path)
+    from mjx_flipper.training import checkpoint, policy_files
+    self.policy = policy_files.load_policy(path)
     self.state_spec = self.policy.state_spec
     self.greedy, self.rng = greedy, np.random.default_rng(seed)
 

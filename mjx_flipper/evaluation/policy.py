@@ -5,9 +5,10 @@ A policy maps one world's `task.Observation` to a score per action (25,): a Q-ta
 (`Table`) or a network's logits (`Network`, exported by `agents.ppo`). Every caller picks the
 action from the scores with one rule (`pick_action`): the highest, or a Boltzmann sample at
 the policy's `temperature`. A policy saves itself as a small `.npz` (`save`) that
-`training.checkpoint.load_policy` reads back, as it reads a training run directory. An agent that deploys no table names
-its policy's kind (`policy_kind`, a key of `KINDS`) and exports its arrays; a plug-in adds its
-own kind to `KINDS` (a class with `from_arrays`, as `Network`).
+`training.policy_files.load_policy` reads back, as it reads a training run directory. An
+agent that deploys no table names its policy's kind (`policy_kind`, a key of `KINDS`) and
+exports its arrays; a plug-in adds its own kind to `KINDS` (a class with `from_arrays`, as
+`Network`).
 
 `Controller` takes its decisions with the learner's own rule (`task.tick`: every
 `decision_distance` m of travel, after `decision_timeout` s, at a tip-over) and reads the

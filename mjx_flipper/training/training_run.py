@@ -27,7 +27,7 @@ from mjx_flipper import agents
 from mjx_flipper.core import randomize, task, world
 from mjx_flipper.core import spec as spec_lib
 from mjx_flipper.io import errors, outdir
-from mjx_flipper.training import checkpoint, flags, heldout_probe, runs, train_tick, trainer
+from mjx_flipper.training import checkpoint, flags, heldout_probe, policy_files, runs, train_tick, trainer
 from mjx_flipper.training.backends import make_backend, pick_backend, pick_impl
 
 
@@ -197,7 +197,7 @@ def start(out: Path | None, config: dict, options: Options = Options(),
   q_source = None
   if config.get("init_from"):
     try:
-      q_source, source_spec = checkpoint.load_q_table(Path(config["init_from"]))
+      q_source, source_spec = policy_files.load_q_table(Path(config["init_from"]))
     except checkpoint.CheckpointError as e:
       raise errors.InputError(str(e)) from None
     if source_spec != cfg.state:
