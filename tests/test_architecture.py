@@ -172,3 +172,18 @@ def test_the_readmes_links_to_docs_exist():
   text = (ROOT / "README.md").read_text()
   links = re.findall(r"\]\((docs/[^)#]+)", text)
   assert links and all((ROOT / link).is_file() for link in links), links
+
+
+def test_importing_the_library_starts_no_jax_backend():
+  """A multi-host `train` calls `jax.distributed.initialize` after its imports, which JAX
+  refuses once a backend is up: no module may compute with JAX when imported."""
+  import subprocess
+  import sys
+  modules = sorted(".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+                   for p in (ROOT / "mjx_flipper").rglob("*.py"))
+  code = ("import importlib, sys\nfor m in sys.argv[1:]:\n  importlib.import_module(m)\n"
+          "from jax._src import xla_bridge\nprint(sorted(xla_bridge._backends))")
+  res = subprocess.run([sys.executable, "-c", code, *modules], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300)
+  assert res.returncode == 0, res.stderr[-1500:]
+  assert res.stdout.strip().splitlines()[-1] == "[]", res.stdout

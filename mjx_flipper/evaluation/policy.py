@@ -247,5 +247,9 @@ def table_controller(q, state_spec, cfg: task.EnvConfig = task.EnvConfig(), **kw
 
 
 _ONE_TRUE = np.ones((1,), bool)
-_NO_GOAL = task.Stairs(jnp.array([2]), jnp.array([0.0]), jnp.array([1e6]),  # Goal 1e6 m.
-                       jnp.array([task.CLIMB]), jnp.array([0]), jnp.array([0]))
+# NumPy, not jnp: importing this module must not start JAX's backend (a multi-host `train`
+# calls `jax.distributed.initialize` after its imports).
+_NO_GOAL = task.Stairs(np.array([2], np.int32), np.array([0.0], np.float32),
+                       np.array([1e6], np.float32),  # Goal 1e6 m.
+                       np.array([task.CLIMB], np.int32), np.array([0], np.int32),
+                       np.array([0], np.int32))

@@ -15,6 +15,7 @@ from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import policy
 from mjx_flipper.io import schema
 from mjx_flipper.training import checkpoint, train_tick
+from mjx_flipper.training.checkpoint import CheckpointError
 
 
 def load_q_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
@@ -22,21 +23,21 @@ def load_q_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spe
   of its checkpoints/<tick> (that one): the deployed table, or a population's `member`."""
   path = Path(path)
   if not path.exists():
-    raise checkpoint.CheckpointError(f"{path}: no such checkpoint")
+    raise CheckpointError(f"{path}: no such checkpoint")
   run_dir = checkpoint.run_dir_of(path)
   config = checkpoint.read_config(run_dir)
   cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
   if not hasattr(agent, "table"):
-    raise checkpoint.CheckpointError(f"{path}: a {agent.name} run holds a network policy, not a Q-table")
+    raise CheckpointError(f"{path}: a {agent.name} run holds a network policy, not a Q-table")
   size = getattr(agent, "size", 1)
   if member is not None and not 0 <= member < size:
-    raise checkpoint.CheckpointError(f"{path}: no member {member}; its population has "
+    raise CheckpointError(f"{path}: no member {member}; its population has "
                           + (f"members 0-{size - 1}" if size > 1 else "one table"))
   train, _, _, _ = checkpoint.restore(run_dir, checkpoint.step_named(path, run_dir))
   q = np.asarray(agent.table(train.agent) if member is None or size == 1
                  else agent.tables(train.agent)[member])
   if q.shape != (cfg.state.n_states, spec.N_ACTIONS):
-    raise checkpoint.CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
+    raise CheckpointError(f"{path}: Q-table shape {q.shape} does not match its state spec")
   return q, cfg.state
 
 
@@ -46,7 +47,8 @@ def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   run_dir = Path(run_dir)
   run_dir.mkdir(parents=True, exist_ok=True)
   agent = agents.make()
-  checkpoint.write_config(run_dir, checkpoint.config_dict(cfg, agent, backend="table", num_envs=1, seed=0))
+  checkpoint.write_config(run_dir, checkpoint.config_dict(cfg, agent, backend="table",
+                                                          num_envs=1, seed=0))
   train = train_tick.init_train_state(cfg, agent, jnp.zeros(2, jnp.uint32))
   train = train_tick.with_table(agent, train, jnp.asarray(q))
   stair = task.Stairs(*(jnp.zeros(1, t) for t in (jnp.int32, jnp.float32, jnp.float32,
@@ -59,7 +61,7 @@ def newest_run(root: Path = Path("runs")) -> Path:
   """The most recently written training output dir under `root`."""
   runs = sorted(Path(root).glob("*/config.json"), key=lambda p: p.stat().st_mtime)
   if not runs:
-    raise checkpoint.CheckpointError(f"no training run under {root}/; pass --checkpoint DIR")
+    raise CheckpointError(f"no training run under {root}/; pass --checkpoint DIR")
   return runs[-1].parent
 
 
@@ -85,28 +87,28 @@ def read_policy_file(path: Path):
       arrays = {k: np.asarray(z[k]) for k in z.files if k not in ("kind", "spec", "robot",
                                                                    "source")}
   except schema.SchemaError as e:
-    raise checkpoint.CheckpointError(f"{path}: bad field {e}") from None
+    raise CheckpointError(f"{path}: bad field {e}") from None
   except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError, RecursionError,
           zipfile.BadZipFile) as e:
-    raise checkpoint.CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
+    raise CheckpointError(f"{path}: not a policy file ({type(e).__name__})") from None
   if not isinstance(robot_cfg, dict):
-    raise checkpoint.CheckpointError(f"{path}: bad field robot: expected an object, got {robot_cfg!r}")
+    raise CheckpointError(f"{path}: bad field robot: expected an object, got {robot_cfg!r}")
   if kind != "table":
     return kind, st, robot_cfg, arrays
   states, rows = arrays.get("states"), arrays.get("rows")
   if states is None or rows is None:
-    raise checkpoint.CheckpointError(f"{path}: not a policy file (no states or rows)")
+    raise CheckpointError(f"{path}: not a policy file (no states or rows)")
   rows = rows.astype(np.float32) if np.issubdtype(rows.dtype, np.number) else rows
   if states.ndim != 1 or not np.issubdtype(states.dtype, np.integer):
-    raise checkpoint.CheckpointError(f"{path}: its states are not a list of state indices")
+    raise CheckpointError(f"{path}: its states are not a list of state indices")
   if rows.shape != (len(states), spec.N_ACTIONS) or np.any(states < 0) or np.any(
       states >= st.n_states):
-    raise checkpoint.CheckpointError(f"{path}: its rows do not match its state spec")
+    raise CheckpointError(f"{path}: its rows do not match its state spec")
   if len(np.unique(states)) != len(states):  # Which of two rows for a state is meant?
-    raise checkpoint.CheckpointError(f"{path}: it holds {len(states) - len(np.unique(states))} state(s) "
+    raise CheckpointError(f"{path}: it holds {len(states) - len(np.unique(states))} state(s) "
                           "twice; not a usable table")
   if not np.all(np.isfinite(rows)):
-    raise checkpoint.CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
+    raise CheckpointError(f"{path}: {int(np.sum(~np.isfinite(rows).all(1)))} rows hold NaN "
                           "or inf; not a usable table")
   return kind, st, robot_cfg, policy.SparseTable(states, rows, st.n_states)
 
@@ -116,14 +118,14 @@ def _check_robot_config(path, saved: dict) -> None:
   here = json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))
   diff = sorted(k for k in set(saved) | set(here) if saved.get(k) != here.get(k))
   if diff:
-    raise checkpoint.CheckpointError(f"{path}: trained on another robot (differs in {', '.join(diff[:3])})"
+    raise CheckpointError(f"{path}: trained on another robot (differs in {', '.join(diff[:3])})"
                           "; retrain it on this one")
 
 
 def check_rangefinders(path, st: spec.StateSpec) -> None:
   from mjx_flipper.core import robot
   if any(i >= len(robot.RANGEFINDERS) for i in st.rangefinders):
-    raise checkpoint.CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
+    raise CheckpointError(f"{path}: its state spec reads rangefinders this robot does not have")
 
 
 def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.StateSpec]:
@@ -133,10 +135,10 @@ def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.
   path = Path(path)
   if path.is_file() and path.suffix.lower() == ".npz":
     if member is not None:
-      raise checkpoint.CheckpointError(f"{path}: a policy file holds one policy, not a population")
+      raise CheckpointError(f"{path}: a policy file holds one policy, not a population")
     kind, st, robot_cfg, q = read_policy_file(path)
     if kind != "table":
-      raise checkpoint.CheckpointError(f"{path}: holds a {kind} policy, not a Q-table")
+      raise CheckpointError(f"{path}: holds a {kind} policy, not a Q-table")
     _check_robot_config(path, robot_cfg)
   else:
     q, st = load_q_table(path, member)
@@ -148,21 +150,21 @@ def load_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spec.
 def load_policy(path: Path, member: int | None = None, kind: str | None = None) -> policy.Policy:
   """The policy of a training run directory (its deployed member, or a population's
   `member`), of one of its checkpoints, or of a policy file, checked against this robot.
-  `kind` ("table", "network"): refuse any other. Errors are `checkpoint.CheckpointError`."""
+  `kind` ("table", "network"): refuse any other. Errors are `CheckpointError`."""
   path = Path(path)
   if path.is_file() and path.suffix.lower() == ".npz":
     if member is not None:
-      raise checkpoint.CheckpointError(f"{path}: a policy file holds one policy, not a population")
+      raise CheckpointError(f"{path}: a policy file holds one policy, not a population")
     got, st, robot_cfg, payload = read_policy_file(path)
     if got not in policy.KINDS:
-      raise checkpoint.CheckpointError(f"{path}: a policy of unknown kind {got!r}")
+      raise CheckpointError(f"{path}: a policy of unknown kind {got!r}")
     _check_robot_config(path, robot_cfg)
     check_rangefinders(path, st)
     pol = (policy.Table(payload, st) if got == "table"
            else _policy_from_arrays(payload, st, path, policy.KINDS[got]))
   elif (agent := _network_agent(path)) is not None:
     if member is not None:
-      raise checkpoint.CheckpointError(f"{path}: a {agent.name} run has one policy, not a population")
+      raise CheckpointError(f"{path}: a {agent.name} run has one policy, not a population")
     run_dir = checkpoint.run_dir_of(path)
     st = checkpoint.env_config_from(checkpoint.read_config(run_dir)).state
     train, _, _, _ = checkpoint.restore(run_dir, checkpoint.step_named(path, run_dir))
@@ -173,7 +175,7 @@ def load_policy(path: Path, member: int | None = None, kind: str | None = None) 
   else:
     pol = policy.Table(*load_table(path, member))
   if kind is not None and pol.kind != kind:
-    raise checkpoint.CheckpointError(
+    raise CheckpointError(
         f"{path}: holds a {pol.kind} policy; this needs a {kind}"
         + (" (a run of --algorithm ppo)" if kind == "network" else " (a table agent's run)"))
   return pol
@@ -191,4 +193,4 @@ def _policy_from_arrays(arrays, st, path, cls):
   try:
     return cls.from_arrays(arrays, st, f"{path}: ")
   except ValueError as e:
-    raise checkpoint.CheckpointError(str(e)) from None
+    raise CheckpointError(str(e)) from None
