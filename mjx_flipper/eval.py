@@ -109,15 +109,6 @@ def newest_run(root: Path = Path("runs")) -> Path:
     raise paper.EvalError(str(e)) from None
 
 
-def load_table(path: Path):
-  """`policy_files.load_table`, its errors as `EvalError`."""
-  from mjx_flipper.training import checkpoint, policy_files
-  try:
-    return policy_files.load_table(path)
-  except checkpoint.CheckpointError as e:
-    raise paper.EvalError(str(e)) from None
-
-
 def load_policy(path: Path):
   """`policy_files.load_policy` (a table or a network), its errors as `EvalError`."""
   from mjx_flipper.training import checkpoint, policy_files
