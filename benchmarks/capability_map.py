@@ -80,7 +80,8 @@ def main(argv=None) -> int:
   p.add_argument("--results", type=Path, default=None, help="append the map to this .md")
   p.add_argument("--offsets", action="store_true", help="also start +-5 cm and yawed +-3 deg")
   p.add_argument("--processes", type=flags.positive_int, default=None)
-  p.add_argument("--friction", type=flags.temperature, default=None, metavar="MU",
+  p.add_argument("--friction", type=flags.physical(type(capability.world.DEFAULT_ROBOT),
+                                                   "friction"), default=None, metavar="MU",
                  help="belt-terrain friction for a sensitivity map (default the robot's)")
   p.add_argument("--poses", nargs="+", default=None, metavar="FRONT/REAR",
                  help="a subset (e.g. 0/0 40/-40 front-up/rear-push/flatten); default all")

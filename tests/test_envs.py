@@ -241,7 +241,8 @@ def test_gymnasium_env_refuses_an_unknown_terrain_at_make():
 
 
 @pytest.mark.parametrize("field, value, words", [
-    ("control_dt", -0.1, "must be more than 0"), ("episode_time", 1e300, "not a physical")])
+    ("control_dt", -0.1, "not a physical"), ("episode_time", 1e300, "not a physical"),
+    ("speed", 30.0, "m/s")])
 def test_gymnasium_env_refuses_a_config_that_config_json_could_not_hold(field, value, words):
   import dataclasses
 

@@ -81,6 +81,13 @@ def _refused(run_main, run, *words):
     (("env", "world", "robot", "timestep"), 1e-300, "not a physical value"),
     (("env", "control_dt"), 1e-12, "not a physical value"),
     (("env", "episode_time"), 1e300, "not a physical value"),
+    # Inside 1000x of the default yet no robot: each field's own physical range says so.
+    (("env", "world", "robot", "friction"), 5.0, "Coulomb friction"),
+    (("env", "world", "robot", "timestep"), 0.1, "env.world.robot.timestep"),
+    (("env", "world", "robot", "flipper_mass"), 400.0, "env.world.robot.flipper_mass"),
+    (("env", "world", "robot", "flipper_range_deg"), [-70.0, 400.0], "flipper_range_deg[1]"),
+    (("env", "speed"), 30.0, "env.speed"),
+    (("env", "control_dt"), 0.001, "env.control_dt"),  # Shorter than the physics step.
     # Numbers written as strings: the flag would read "8", the code compares it with numbers.
     (("steps",), "8", "expected an integer"), (("checkpoint_every",), "5", "expected an integer"),
     # Fields that contradict each other.
@@ -289,3 +296,33 @@ def test_every_field_a_new_run_writes_is_one_a_resume_knows():
   config = training_run.new_config(backend="cpu", num_envs=2, population=2, pbt=True,
                                    member_temperatures=[0.2, 1.0])
   assert set(config) <= set(training_run.RUN_FIELDS)
+
+
+def test_every_physical_range_holds_its_default_and_names_a_unit_or_reason():
+  import dataclasses
+
+  from mjx_flipper.core import reward, robot, robot_v4, task
+  for cls in (robot.RobotConfig, robot_v4.RobotConfigV4, task.EnvConfig, reward.RewardConfig):
+    fields = {f.name for f in dataclasses.fields(cls)}
+    # Both robots share one table of ranges, so a name may be the other robot's field.
+    assert set(cls.RANGES) <= fields | set(robot.ROBOT_RANGES), cls
+    if cls in (robot.RobotConfig, robot_v4.RobotConfigV4):  # Every figure of a robot.
+      assert fields <= set(cls.RANGES), (cls.__name__, fields - set(cls.RANGES))
+    for name, (lo, hi, why) in cls.RANGES.items():
+      if name not in fields:
+        continue
+      value = getattr(cls(), name)
+      for v in value if isinstance(value, tuple) else (value,):
+        assert lo <= v <= hi and lo < hi and why, (cls.__name__, name, v)
+
+
+def test_a_flag_of_a_ranged_field_takes_what_config_json_may_hold():
+  import argparse
+
+  from mjx_flipper.core import robot_v4
+  from mjx_flipper.training import flags
+  friction = flags.physical(robot_v4.RobotConfigV4, "friction")
+  assert friction("0.7") == 0.7
+  for text in ("5", "0", "-1", "nan", "x"):
+    with pytest.raises(argparse.ArgumentTypeError):
+      friction(text)

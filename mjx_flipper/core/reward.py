@@ -6,6 +6,7 @@ All inputs are per env and broadcast; angles in degrees, distances in metres.
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import jax.numpy as jnp
 
@@ -27,6 +28,14 @@ class RewardConfig:
   # Not in the paper (0 reproduces it): added to the reward of the transition that reaches the
   # goal, so that a climb that succeeds is worth more than one that only keeps moving.
   goal_bonus: float = 0.0
+  # What config.json and the Gym env accept (`io.schema`): (lowest, highest, why).
+  RANGES: typing.ClassVar[dict] = {
+      "roll_limit": (1.0, 180.0, "deg of roll that tips the robot over"),
+      "pitch_limit": (1.0, 180.0, "deg of pitch that tips the robot over"),
+      "yaw_tolerance": (0.0, 180.0, "deg of heading change"),
+      "min_progress": (0.0, 5.0, "m of progress between decisions"),
+      "pitch_change_edges": (0.0, 360.0, "deg of pitch change"),
+  }
 
   def __post_init__(self):
     # One penalty per band: below the first edge, between each pair, past the last. A shorter

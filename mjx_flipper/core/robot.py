@@ -34,6 +34,7 @@ pulleys, a hull that collides and friction that holds).
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import mujoco
 import numpy as np
@@ -74,6 +75,36 @@ HORIZONTAL_RANGEFINDERS = tuple(i for i, r in enumerate(RANGEFINDERS) if r[3] ==
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 TERRAIN_CONTYPE, TERRAIN_CONAFFINITY = 1, 2
+
+
+# What config.json and the Gym env accept for a robot (`io.schema`): (lowest, highest, why).
+# Wide enough for any crawler from a 5 kg throwable to a 500 kg EOD robot on ground from ice
+# to rubber on rough concrete; outside them MuJoCo steps into NaN or hangs, or it is no robot.
+_SIZE = (0.01, 3.0, "m: a crawler's part, from a 1 cm pulley to a 3 m hull")
+ROBOT_RANGES: dict[str, tuple[float, float, str]] = {
+    **{f: _SIZE for f in ("chassis_length", "chassis_width", "chassis_height", "hull_rear",
+                          "hull_front", "hull_width", "hull_height", "track_y", "flipper_y",
+                          "track_radius", "flipper_length", "flipper_tip_radius",
+                          "flipper_radius", "bumper_radius")},
+    "axle_below_hull": (0.0, 1.0, "m: the axles at or under the hull's centre"),
+    "chassis_com_z": (-1.0, 1.0, "m from the hull's centre"),
+    "flipper_com": (0.0, 3.0, "m from the axle, along the flipper"),
+    "chassis_mass": (0.5, 500.0, "kg: a throwable crawler's hull to an EOD robot's"),
+    "track_mass": (0.05, 200.0, "kg per main track"),
+    "flipper_mass": (0.01, 50.0, "kg per flipper"),
+    # Ice on steel ~0.05; rubber on rough concrete up to ~1.2, on grip tape ~2.
+    "friction": (0.05, 2.0, "Coulomb friction of a belt on a surface"),
+    "hull_friction": (0.05, 2.0, "Coulomb friction of the hull on a surface"),
+    "flipper_kp": (1.0, 1e6, "Nm/rad: a position servo's stiffness"),
+    "flipper_torque": (0.1, 5000.0, "Nm: a flipper motor's torque limit"),
+    "flipper_damping": (0.01, 1e5, "Nm s/rad"),
+    "flipper_range_deg": (-180.0, 180.0, "deg: a joint limit"),
+    # MuJoCo's default step is 2 ms; past 20 ms its contacts and the stiff servo diverge.
+    "timestep": (1e-4, 0.02, "s: a physics step MuJoCo keeps stable"),
+    "solver_iterations": (1, 1000, "Newton iterations"),
+    "ls_iterations": (1, 1000, "line-search iterations"),
+    "solver_tolerance": (0.0, 1e-3, "MuJoCo's solver tolerance"),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +158,7 @@ class RobotConfig:
   solver_iterations: int = 10
   ls_iterations: int = 10
   solver_tolerance: float = 1e-8  # MuJoCo's default.
+  RANGES: typing.ClassVar[dict] = ROBOT_RANGES
 
   @property
   def axle_x(self) -> float:

@@ -38,6 +38,7 @@ before 2026-12-23 were measured).
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import mujoco
 import numpy as np
@@ -49,6 +50,7 @@ from mjx_flipper.core.robot import (
   FRONT_FLIPPERS,
   IMU_SITE,
   RANGEFINDERS,
+  ROBOT_RANGES,
   ROBOT_CONAFFINITY,
   ROBOT_CONTYPE,
   ROBOT_PRIORITY,
@@ -150,6 +152,8 @@ class RobotConfigV4:
   # slope: 4.7 mm/s at 1, 0.87 at 10, 0.60 at 20, 0.42 at 50; the smallest of those with
   # margin under 1 mm/s (benchmarks/RESULTS.md, tests/test_robot.py).
   impratio: float = 20.0
+  # MuJoCo needs impratio >= 1; past 100 the friction rows dominate the solve.
+  RANGES: typing.ClassVar[dict] = {**ROBOT_RANGES, "impratio": (1.0, 100.0, "MuJoCo's impratio")}
 
   @property
   def axle_x(self) -> float:

@@ -15,7 +15,7 @@ Everything here is written for a batch of n envs (leading axis) and is jittable.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -47,6 +47,21 @@ class EnvConfig:
   terrain: str = "random"
   learn: bool = True  # False: the table is only used (evaluation, parity runs).
   greedy: bool = False  # True: highest Q instead of Boltzmann sampling.
+  # What config.json and the Gym env accept (`io.schema`): (lowest, highest, why).
+  RANGES: ClassVar[dict] = {
+      "control_dt": (0.005, 1.0, "s: a flipper controller's tick, 200 Hz to 1 Hz"),
+      "decision_distance": (0.01, 5.0, "m driven between decisions"),
+      "decision_timeout": (0.1, 120.0, "s between decisions"),
+      "flipper_settled_deg": (0.1, 45.0, "deg from the target"),
+      "flipper_move_timeout": (0.1, 60.0, "s for a flipper move"),
+      "episode_time": (1.0, 3600.0, "s: an episode of up to an hour"),
+      "speed": (0.01, 3.0, "m/s: a crawler's forward command"),
+  }
+
+  def __post_init__(self):
+    if 0 < self.control_dt < self.world.robot.timestep:  # (Its sign: `RANGES`.)
+      raise ValueError(f"control_dt {self.control_dt} s is shorter than the physics step "
+                       f"{self.world.robot.timestep} s")
 
   @property
   def substeps(self) -> int:

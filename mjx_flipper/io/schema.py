@@ -1,9 +1,10 @@
 """A saved configuration read back as strictly as the command line: one schema for both.
 
 `decode(cls, data)` rebuilds a (nested) config dataclass from JSON. Every field is checked
-against its default's type (a bool is not a number, a number is finite), a field with a
-positive default must stay positive (a time step, a mass, a friction) and within
-`SCALE_BAND` times of that default, and a field that has
+against its default's type (a bool is not a number, a number is finite), a field its class
+gives a physical range (`RANGES`: lowest, highest, why: a robot's lengths, masses, friction,
+time steps) must lie in it, any other field with a positive default must stay positive and
+within `SCALE_BAND` times of that default, and a field that has
 a command-line flag is checked by that flag's own argparse type and choices (`FIELD_CHECKS`),
 so `config.json` can hold nothing the flags would refuse. Errors name the field, one line.
 """
@@ -106,6 +107,13 @@ def _decode_one_of(kinds: list[type], data, where: str):
   raise first
 
 
+def _in_range(v, physical: tuple[float, float, str], where: str) -> None:
+  lo, hi, why = physical
+  if not lo <= v <= hi:
+    raise SchemaError(f"{where}: {v:g} is outside {lo:g} to {hi:g} ({why}); not a physical "
+                      "value")
+
+
 def decode(cls, data, where: str = ""):
   """An instance of dataclass `cls` from a JSON dict; missing fields take their defaults (runs
   saved before a field existed still load), unknown ones are refused."""
@@ -130,15 +138,21 @@ def decode(cls, data, where: str = ""):
         raise SchemaError(f"{at}: must not be null")
       values[name] = None
       continue
+    physical = getattr(cls, "RANGES", {}).get(name)
     if isinstance(default, tuple) or typing.get_origin(annotation) is tuple:
       if not isinstance(v, (list, tuple)):
         raise SchemaError(f"{at}: expected a list, got {v!r}")
       elem = (typing.get_args(annotation) or (float,))[0]
       elem = _kind(elem, default[0] if default else None)
       v = tuple(_scalar(x, elem, f"{at}[{k}]") for k, x in enumerate(v))
+      if physical:
+        for k, x in enumerate(v):
+          _in_range(x, physical, f"{at}[{k}]")
     else:
       v = _scalar(v, _kind(annotation, default), at)
-      if isinstance(default, (int, float)) and not isinstance(default, bool) and default > 0:
+      if physical:
+        _in_range(v, physical, at)
+      elif isinstance(default, (int, float)) and not isinstance(default, bool) and default > 0:
         if v <= 0:
           raise SchemaError(f"{at}: must be more than 0, got {v}")
         # A positive quantity (a mass, a length, a time step, a friction, a count) more than

@@ -168,6 +168,17 @@ def share(text: str) -> float:
   return _number(text, 0.0, 1.0, "value")
 
 
+def physical(cls, field: str):
+  """argparse type of a config field with a physical range (`cls.RANGES`): the flag takes
+  what config.json may hold, one schema for both."""
+  lo, hi, why = cls.RANGES[field]
+
+  def check(text: str) -> float:
+    return _number(text, lo, hi, f"{field} ({why})")
+  check.__name__ = field
+  return check
+
+
 def temperature(text: str) -> float:
   """argparse type: a Boltzmann temperature, > 0."""
   return _number(text, 0.0, 1e6, "temperature", open_lo=True)
