@@ -75,7 +75,7 @@ def mean_ci95(values) -> tuple[float, float]:
 
 
 def md_table(rows: list[dict]) -> str:
-  """`heldout.md_table`, ending in a newline."""
-  from mjx_flipper.evaluation import heldout
-  return heldout.md_table(rows) + "\n"
+  """`heldout_report.md_table`, ending in a newline."""
+  from mjx_flipper.evaluation import heldout_report
+  return heldout_report.md_table(rows) + "\n"
 

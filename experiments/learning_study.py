@@ -73,7 +73,7 @@ def suite_families(terrain: str) -> tuple[str, ...]:
 
   So a table trained on a mix with `steep` (or a plug-in's family) is also scored there.
   """
-  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.evaluation import heldout, heldout_report
   extra = [f for f in families.members(terrain) if f not in heldout.SUITE_FAMILIES]
   return (*heldout.SUITE_FAMILIES, *extra)
 
@@ -106,10 +106,10 @@ def main() -> None:
   suite_rows = heldout.stairs(n_heldout, seed=0,
                               names=a.heldout_families or suite_families(a.terrain))
   base_file = a.out / "heldout_baselines.csv"
-  base = heldout.read_baselines(suite_rows, base_file)
+  base = heldout_report.read_baselines(suite_rows, base_file)
   if base is None:  # Table-free: once per suite, for every variant.
     base = heldout.baselines(suite_rows)
-    heldout.write_baselines(suite_rows, base, base_file)
+    heldout_report.write_baselines(suite_rows, base, base_file)
   _earlier_rows(a.out / "study.csv", set(), len(suite_rows), a.terrain)  # Before any work.
   rows = []
   for name in a.variants:
@@ -122,12 +122,12 @@ def main() -> None:
       wall_file.write_text(f"{time.perf_counter() - t0:.1f}\n")
     wall = _read_number(wall_file)
     suite = a.out / name / "heldout_suite"
-    runs = heldout.read_runs(suite / "heldout_runs.csv") \
+    runs = heldout_report.read_runs(suite / "heldout_runs.csv") \
         if (suite / "heldout_runs.csv").is_file() else []
     if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] != suite_rows:
       runs = heldout.evaluate(policy_files.load_table(run), suite_rows, tries=3, base=base)
-      heldout.write(runs, suite)
-    g = heldout.summary(runs)["goals"]
+      heldout_report.write(runs, suite)
+    g = heldout_report.summary(runs)["goals"]
     share = lambda key: round(sum(r[key] for r in runs) / len(runs), 3)
     rows.append(dict(variant=name, paper_reward="yes" if PAPER_REWARD[name] else "no",
                      terrain=a.terrain, episodes=episodes, envs=envs,

@@ -22,7 +22,7 @@ from pathlib import Path
 import _shared  # noqa: F401  (puts the repo on sys.path)
 import numpy as np
 
-from mjx_flipper.evaluation import heldout, paper, policy
+from mjx_flipper.evaluation import heldout, heldout_report, paper, policy
 from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import checkpoint, flags, policy_files
 from terrains import families
@@ -38,19 +38,19 @@ def _suite(rows, out: Path, stem: str, table_dir: Path, table) -> list[dict]:
   """The suite's runs of `table`: stored ones when they are of these rows and this table (its
   digest, `TABLE_DIGEST` beside them), else scored now."""
   base_file = out / f"{stem}_baselines.csv"
-  base = heldout.read_baselines(rows, base_file)
+  base = heldout_report.read_baselines(rows, base_file)
   if base is None:
     base = heldout.baselines(rows)
-    heldout.write_baselines(rows, base, base_file)
+    heldout_report.write_baselines(rows, base, base_file)
   done, digest = table_dir / stem / "heldout_runs.csv", table_dir / stem / TABLE_DIGEST
   same_table = digest.is_file() and digest.read_text().strip() == _digest(table)
   if done.is_file() and same_table:
-    runs = heldout.read_runs(done)
+    runs = heldout_report.read_runs(done)
     if [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows:
       return runs
   runs = heldout.evaluate(table, rows, tries=3, base=base)
   digest.unlink(missing_ok=True)  # The runs and their table's digest are replaced together.
-  heldout.write(runs, table_dir / stem)
+  heldout_report.write(runs, table_dir / stem)
   outdir.write_atomic(digest, _digest(table) + "\n")
   return runs
 
@@ -111,7 +111,7 @@ def main() -> None:
   for name, table in zip(names, loaded):
     tdir = a.out / name
     runs = _suite(suite, a.out, "heldout", tdir, table)
-    goals = heldout.summary(runs)["goals"]
+    goals = heldout_report.summary(runs)["goals"]
     row = dict(table=name, heldout_stairs=len(runs), heldout_greedy=goals["greedy"],
                best_single_pose=f"{goals['best_single_pose']} {goals['best_single_pose_success']}",
                oracle=goals["oracle"])
@@ -119,7 +119,7 @@ def main() -> None:
       row[f"{fam}_passes"] = f"{f['greedy']}/{f['stairs']}"
     if second:
       sruns = _suite(second, a.out, f"heldout_{a.second}", tdir, table)
-      sgoals = heldout.summary(sruns)["goals"]
+      sgoals = heldout_report.summary(sruns)["goals"]
       row.update(second_set=f"{a.second} ({len(sruns)})",
                  second_greedy=sum(r["greedy"] for r in sruns),
                  second_best_pose=f"{sgoals['best_single_pose']} "

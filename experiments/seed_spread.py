@@ -20,7 +20,7 @@ from pathlib import Path
 
 import _shared  # noqa: F401  (puts the repo on sys.path)
 
-from mjx_flipper.evaluation import heldout
+from mjx_flipper.evaluation import heldout, heldout_report
 from mjx_flipper.io import errors, outdir
 from mjx_flipper.training import flags
 
@@ -56,7 +56,7 @@ def spread(groups: dict[str, dict[str, dict]]) -> str:
   md = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
   for fam in fams:
     base = next(r for r in first["families"] if r["family"] == fam)
-    c = heldout.cell
+    c = heldout_report.cell
     row = [fam, str(base["stairs"]), c(base["fixed45"]), c(base["untrained"]),
            c(base["single_pose"]), f"{c(base['family_pose'])} ({base['pose']})",
            c(base["oracle"])]

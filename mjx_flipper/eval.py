@@ -164,13 +164,13 @@ def _eval(args) -> int:
       table = load_policy(run)
     args.lock = _make_out(args.out)  # Only now: a refused command leaves no empty --out.
     if "heldout" in envs:
-      from mjx_flipper.evaluation import heldout
+      from mjx_flipper.evaluation import heldout, heldout_report
       rows = heldout.stairs(args.heldout_stairs, args.heldout_seed, args.heldout_families)
       print(f"held-out suite: {len(rows)} stairs, every fixed pose and the table, C MuJoCo on "
             "all cores (a few minutes on 2)", flush=True)
       runs = heldout.evaluate(table, rows, args.tries)
       with outdir.result_set(args.out) as stage:
-        report = heldout.write(runs, stage)
+        report = heldout_report.write(runs, stage)
       print(report)
       print(f"wrote {args.out}/heldout.md, heldout.json, heldout_runs.csv")
       envs = tuple(e for e in envs if e != "heldout")

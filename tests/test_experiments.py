@@ -62,7 +62,7 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.evaluation import heldout, heldout_report
   from terrains import families
   try:
     import steep_stairs  # noqa: F401  (registers mix-steep)
@@ -92,20 +92,20 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
   rows = {r["table"]: r for r in csv.DictReader((out / "summary.tsv").open(), delimiter="\t")}
   assert set(rows) == {"pose40", "untrained"}
   for name in rows:
-    runs = heldout.read_runs(out / name / "heldout" / "heldout_runs.csv")
+    runs = heldout_report.read_runs(out / name / "heldout" / "heldout_runs.csv")
     assert len(runs) == 3 and rows[name]["heldout_stairs"] == "3"
     assert float(rows[name]["heldout_greedy"]) == pytest.approx(
         sum(r["greedy"] for r in runs) / 3, abs=1e-3)
     assert rows[name]["steps_passes"] == f"{sum(r['greedy'] for r in runs[:1])}/1"
-    second = heldout.read_runs(out / name / "heldout_drops" / "heldout_runs.csv")
+    second = heldout_report.read_runs(out / name / "heldout_drops" / "heldout_runs.csv")
     assert rows[name]["second_greedy"] == str(sum(r["greedy"] for r in second))
   # The LiDAR column is the climb (the stair 40/0 climbs), as eval runs it.
   from mjx_flipper.evaluation import paper
   climbs = paper.run_cell("lidar", "climb", "auto", 0, (q, spec.TINY))["success"]
   assert rows["pose40"]["lidar_climbs"] == f"{int(climbs)}/1"
-  for r in heldout.read_runs(out / "pose40" / "heldout" / "heldout_runs.csv"):
+  for r in heldout_report.read_runs(out / "pose40" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["40/0"]  # The table is the fixed pose, so it scores as one.
-  for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
+  for r in heldout_report.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["untrained"]
   # Again: every table and both sets' baselines are reused; nothing is scored anew.
   res = _run("score_tables.py", *args)
@@ -113,7 +113,7 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
   # Another table of the same name is scored anew, not given the first one's scores.
   policy_files.save_table(tmp_path / "b" / "untrained", q, task.EnvConfig(state=spec.TINY))
   res = _run("score_tables.py", str(tmp_path / "b" / "untrained"), *args[2:])
-  for r in heldout.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
+  for r in heldout_report.read_runs(out / "untrained" / "heldout" / "heldout_runs.csv"):
     assert r["greedy"] == r["40/0"]
   # A table that is not one: one line, exit 2, and --out untouched.
   before = sorted(p.name for p in out.rglob("*"))
@@ -179,7 +179,7 @@ def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp
   for name, lost_steps, lost_random in (("t_a", 0, 1), ("t_b", 2, 0), ("u_c", 0, 0)):
     runs = [suite_row("steps", "climb", 0.1, {"40/0"}, k >= lost_steps) for k in range(20)]
     runs += [suite_row("random", "climb", 0.1, {"0/0"}, k >= lost_random) for k in range(20)]
-    heldout.write(runs, scores / name / "heldout")
+    heldout_report.write(runs, scores / name / "heldout")
   out = tmp_path / "spread.md"
   assert seed_spread.main([str(scores), "--group", "tables t=t_", "--out", str(out)]) == 0
   rows = {ln.split(" | ")[0].strip("| "): ln.split(" | ") for ln in out.read_text().splitlines()}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_flipper.core import spec
-from mjx_flipper.evaluation import heldout
+from mjx_flipper.evaluation import heldout, heldout_report
 from mjx_flipper.io import errors
 from terrains import families
 
@@ -42,7 +42,7 @@ def test_summary_names_the_best_single_pose_and_each_familys_own(suite_row):
           suite_row("steps", "climb", 0.45, set(), False),                 # Nothing climbs it.
           suite_row("random", "climb", 0.10, {"0/0"}, True),
           suite_row("random", "descend", 0.10, {"0/0", "40/0"}, True)]
-  s = heldout.summary(runs)
+  s = heldout_report.summary(runs)
   g = s["goals"]
   # 40/0 passes 2 of 5 (as 0/0 does; 40/0 comes first in POSES), greedy 4, the oracle 4.
   assert g["best_single_pose"] == "40/0" and g["best_single_pose_success"] == 0.4
@@ -70,26 +70,26 @@ def test_the_report_names_each_place_a_fixed_pose_beats_the_table(suite_row):
           suite_row("steps", "climb", 0.20, {"40/0"}, True),
           suite_row("random", "climb", 0.10, {"0/0"}, False),
           suite_row("random", "descend", 0.10, {"0/0"}, False)]
-  lines = heldout.shortfalls(heldout.summary(runs)["goals"])
+  lines = heldout_report.shortfalls(heldout_report.summary(runs)["goals"])
   assert lines == ["on random the table passes 0 of 2, flippers held at 0/0 2"]
-  assert "**Below a fixed pose**: on random" in heldout.report(heldout.summary(runs))
+  assert "**Below a fixed pose**: on random" in heldout_report.report(heldout_report.summary(runs))
   # Losing one stair of 20 to a family's pose is within the margin; of the suite, it is not.
   runs = [suite_row("steps", "climb", 0.15, {"40/0"}, k > 0) for k in range(20)]
-  assert heldout.shortfalls(heldout.summary(runs)["goals"]) == [
+  assert heldout_report.shortfalls(heldout_report.summary(runs)["goals"]) == [
       "the table passes 19 of 20 stairs, fewer than flippers held at 40/0 (20)"]
   runs = [suite_row("steps", "climb", 0.15, {"40/0"}, True) for _ in range(20)]
-  assert heldout.shortfalls(heldout.summary(runs)["goals"]) == []
-  assert "Below a fixed pose" not in heldout.report(heldout.summary(runs))
+  assert heldout_report.shortfalls(heldout_report.summary(runs)["goals"]) == []
+  assert "Below a fixed pose" not in heldout_report.report(heldout_report.summary(runs))
 
 
 def test_baselines_are_reused_only_for_the_same_suite(tmp_path):
   rows = heldout.stairs(1, names=("drops",))
   base = [{p: True for p in heldout.BASELINES}]
   path = tmp_path / "b.csv"
-  heldout.write_baselines(rows, base, path)
-  assert heldout.read_baselines(rows, path) == base
-  assert heldout.read_baselines(heldout.stairs(1, seed=2, names=("drops",)), path) is None
-  assert heldout.read_baselines(rows, tmp_path / "none.csv") is None
+  heldout_report.write_baselines(rows, base, path)
+  assert heldout_report.read_baselines(rows, path) == base
+  assert heldout_report.read_baselines(heldout.stairs(1, seed=2, names=("drops",)), path) is None
+  assert heldout_report.read_baselines(rows, tmp_path / "none.csv") is None
 
 
 @pytest.mark.slow
@@ -111,7 +111,7 @@ def test_eval_heldout_runs_every_policy_and_the_oracle_covers_them(tmp_path):
   assert all(isinstance(r[c], float) for r in summ["families"] + summ["cells"]
              for c in ("fixed45", "greedy", "oracle"))
   assert f"wrote {tmp_path / 'e'}/heldout.md" in res.stdout  # Says where it wrote.
-  runs = heldout.read_runs(tmp_path / "e" / "heldout_runs.csv")
+  runs = heldout_report.read_runs(tmp_path / "e" / "heldout_runs.csv")
   rows = heldout.stairs(1, names=("steps", "kerbs"))
   assert [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs] == rows
   for r in runs:
@@ -124,7 +124,7 @@ def test_read_runs_refuses_a_malformed_file_in_one_line(tmp_path):
   bad = tmp_path / "heldout_runs.csv"
   bad.write_text("family,direction,n_steps,rise,tread,greedy\nsteps,climb,1,high,0.3,True\n")
   with pytest.raises(errors.InputError, match="cannot read held-out runs"):
-    heldout.read_runs(bad)
+    heldout_report.read_runs(bad)
 
 
 def test_a_due_probe_waits_while_the_probes_have_taken_more_than_their_share():

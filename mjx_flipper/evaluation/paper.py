@@ -110,9 +110,9 @@ def tables(runs: list[dict]):
 
 
 def _write_table(rows, out: Path, stem: str, title: str) -> str:
-  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.evaluation import heldout, heldout_report
   cols = list(rows[0])
-  text = f"**{title}**\n\n" + heldout.md_table(rows) + "\n"
+  text = f"**{title}**\n\n" + heldout_report.md_table(rows) + "\n"
   outdir.write_atomic(out / f"{stem}.md", text)
   with outdir.atomic(out / f"{stem}.csv") as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=cols)
