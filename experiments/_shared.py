@@ -35,13 +35,13 @@ def train_run(out: Path, seed: int, episodes: int, num_envs: int, heldout_every:
   """Trains into `out` (`training_run.start`; `config`: `training_run.new_config`'s keywords,
   train's flags), or reuses the finished run there, or resumes an interrupted one (never
   deletes it: a dir that is not one of its runs is refused)."""
-  from mjx_flipper.training import checkpoint, training_run
+  from mjx_flipper.training import checkpoint, run_config, training_run
   options = training_run.Options(episodes=episodes, heldout_every=heldout_every,
                                  heldout_stairs=heldout_stairs, progress=False)
   wanted = training_run.new_config(num_envs=num_envs, seed=seed, options=options, **config)
   if (out / "config.json").is_file():
     try:
-      saved = checkpoint.read_config(out)
+      saved = run_config.read_config(out)
     except checkpoint.CheckpointError as e:
       raise SystemExit(f"error: {e}") from None
     differs = _first_difference(

@@ -73,7 +73,7 @@ def suite_families(terrain: str) -> tuple[str, ...]:
 
   So a table trained on a mix with `steep` (or a plug-in's family) is also scored there.
   """
-  from mjx_flipper.evaluation import heldout, heldout_report
+  from mjx_flipper.evaluation import heldout
   extra = [f for f in families.members(terrain) if f not in heldout.SUITE_FAMILIES]
   return (*heldout.SUITE_FAMILIES, *extra)
 
@@ -101,8 +101,8 @@ def main() -> None:
   envs = a.num_envs or (16 if q else 4096)
   episodes = a.episodes or (400 if q else 20000)
   n_heldout = a.heldout_stairs or (10 if q else 40)
-  from mjx_flipper.evaluation import heldout
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.evaluation import heldout, heldout_report
+  from mjx_flipper.training import policy_files
   suite_rows = heldout.stairs(n_heldout, seed=0,
                               names=a.heldout_families or suite_families(a.terrain))
   base_file = a.out / "heldout_baselines.csv"

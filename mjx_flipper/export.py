@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_flipper.evaluation import policy
-from mjx_flipper.training import checkpoint, flags, policy_files
+from mjx_flipper.training import checkpoint, flags, policy_files, run_config
 from mjx_flipper.io import errors
 
 
@@ -24,7 +24,7 @@ def export(run: Path, out: Path, member: int | None = None) -> str:
   `member`) to `out` (atomically; a second export to the same name gets FileExistsError, not
   a mix); returns what it holds ("31 visited states", "a 2x64 network")."""
   pol = policy_files.load_policy(run, member)
-  config = checkpoint.read_config(checkpoint.run_dir_of(run))
+  config = run_config.read_config(checkpoint.run_dir_of(run))
   if pol.kind == "table":  # The visited rows only, of a table of up to 1 GiB.
     pol = policy.Table(policy.SparseTable.of(np.asarray(pol.q)), pol.state_spec)
   policy.save(pol, out, config["env"]["world"]["robot"], str(Path(run).resolve()))

@@ -154,7 +154,7 @@ def _check_saved_run(saved: dict, path: Path) -> None:
       raise errors.InputError(f"{path}: bad field {field}: missing")
   for action in parser()._actions:
     v = saved.get(action.dest)
-    # The agent section is checked by `checkpoint.agent_from` (read_config).
+    # The agent section is checked by `run_config.agent_from` (read_config).
     if v is None or action.dest in ("resume", "out", "init_from", "help", "agent", "algorithm"):
       continue
     try:
@@ -209,7 +209,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   import jax
 
   from mjx_flipper.io import cache
-  from mjx_flipper.training import checkpoint, training_run
+  from mjx_flipper.training import run_config, training_run
 
   if args.coordinator or args.num_processes:
     if args.coordinator is None or args.num_processes is None or args.process_id is None:
@@ -256,7 +256,7 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
         validation_stream=args.validation_stream,
         member_temperatures=args.member_temperatures, pbt=args.pbt, options=options,
         **{f: getattr(args, f) for f in flags.VARIANT_FLAGS})
-  cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+  cfg, agent = run_config.env_config_from(config), run_config.agent_from(config)
   impl = config.get("physics_impl")
   print(f"backend: {config['backend']} ({'picked automatically' if args.backend == 'auto' else 'asked'};"
         f" JAX on {jax.default_backend()}" + (f"; physics impl {impl}" if impl else "") + ")")

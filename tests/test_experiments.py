@@ -44,11 +44,11 @@ def test_every_learning_study_variant_is_a_valid_training_config():
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper.training import checkpoint, policy_files, training_run
+  from mjx_flipper.training import policy_files, run_config, training_run
   seen = set()
   for name, variant in learning_study.VARIANTS.items():
     config = training_run.new_config(backend="cpu", **variant(400))
-    cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+    cfg, agent = run_config.env_config_from(config), run_config.agent_from(config)
     seen.add((config["state_spec"], agent, cfg.reward))
     if name == "tiny+T-anneal":
       q = agent.config
@@ -62,7 +62,7 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
   sys.path.insert(0, str(ROOT / "experiments"))
   import learning_study
 
-  from mjx_flipper.evaluation import heldout, heldout_report
+  from mjx_flipper.evaluation import heldout
   from terrains import families
   try:
     import steep_stairs  # noqa: F401  (registers mix-steep)
@@ -77,8 +77,8 @@ def test_the_learning_study_scores_a_mix_on_the_suite_and_the_mix_s_own_families
 
 def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(tmp_path):
   from mjx_flipper.core import spec, task
-  from mjx_flipper.evaluation import heldout
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.evaluation import heldout_report
+  from mjx_flipper.training import policy_files
   q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
   q[:, spec.action_of(40.0, 0.0)] = 1.0  # Holds 40/0 (after a first tick at 0/0).
   policy_files.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
@@ -172,7 +172,7 @@ def test_the_seed_spread_gives_min_median_max_and_counts_tables_below_a_pose(tmp
   sys.path.insert(0, str(ROOT / "experiments"))
   import seed_spread
 
-  from mjx_flipper.evaluation import heldout
+  from mjx_flipper.evaluation import heldout_report
   # Two 20-stair families: 40/0 passes every steps stair; 0/0 every random one. Table a
   # passes all but one random stair (within one in 20), table b loses two steps stairs.
   scores = tmp_path / "scores"

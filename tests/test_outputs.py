@@ -11,7 +11,7 @@ import pytest
 from mjx_flipper import export
 from mjx_flipper.core import spec, task
 from mjx_flipper.io import outdir
-from mjx_flipper.training import checkpoint, policy_files, train_tick
+from mjx_flipper.training import checkpoint, policy_files, run_config, train_tick
 
 
 def _digest(path):
@@ -47,7 +47,7 @@ def _two_checkpoints(run):
   train, env, physics, _ = checkpoint.restore(run)
   q[5] = 0.0
   q[5, spec.action_of(0.0, 0.0)] = 1.0
-  train = train_tick.with_table(checkpoint.agent_from(checkpoint.read_config(run)), train,
+  train = train_tick.with_table(run_config.agent_from(run_config.read_config(run)), train,
                                 jnp.asarray(q))
   # Saved at tick 7, as a run would: a checkpoint's name is its tick.
   train = train._replace(counters=train.counters._replace(

@@ -240,14 +240,14 @@ def test_a_file_given_as_a_run_is_named_itself(run_dir, tmp_path, run_main):
 def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
   """Runs saved before agents were plug-ins kept the table's settings in `env.q` (expected
   SARSA as `target`) and the preset's name in `agent`: they load as today's layout."""
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.training import policy_files, run_config
   cfg = json.loads((copy / "config.json").read_text())
-  assert cfg.pop("version") == checkpoint.CONFIG_VERSION  # Version 1 files have none.
+  assert cfg.pop("version") == run_config.CONFIG_VERSION  # Version 1 files have none.
   q = cfg.pop("agent")["config"]
   cfg["env"]["q"] = {**q, "target": "expected", "alpha": 0.2}
   cfg["agent"] = "anneal"
   (copy / "config.json").write_text(json.dumps(cfg))
-  agent = checkpoint.agent_from(checkpoint.read_config(copy))
+  agent = run_config.agent_from(run_config.read_config(copy))
   assert agent.name == "expected-sarsa" and agent.config.alpha == 0.2
   rc, out, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
   assert rc == 0, err
@@ -256,13 +256,13 @@ def test_a_config_from_before_the_agent_protocol_still_resumes(copy, run_main):
 
 @pytest.mark.parametrize("version", [99, 0, "2", True, 2.0])
 def test_a_config_version_this_code_does_not_read_is_one_line(copy, run_main, version):
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.training import checkpoint, policy_files, run_config
   cfg = json.loads((copy / "config.json").read_text())
   cfg["version"] = version
   written = json.dumps(cfg)
   (copy / "config.json").write_text(written)
   with pytest.raises(checkpoint.CheckpointError, match="bad field version"):
-    checkpoint.read_config(copy)
+    run_config.read_config(copy)
   rc, _, err = run_main(train.main, "--resume", copy, "--steps", "20", "--no-progress")
   assert rc == 2 and "bad field version" in err and len(err.strip().splitlines()) == 1
   assert (copy / "config.json").read_text() == written  # Refused, not rewritten.
@@ -277,14 +277,14 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
   import numpy as np
 
   from mjx_flipper.core import robot, robot_v4, spec, task, world
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.training import checkpoint, policy_files, run_config
   v3 = task.EnvConfig(state=spec.TINY, world=world.WorldConfig(robot=robot.RobotConfig()))
   config = json.loads(json.dumps({"env": dataclasses.asdict(v3), "agent": {
       "name": "q-learning", "config": {}}}))
-  assert checkpoint.env_config_from(config).world.robot == robot.RobotConfig()
+  assert run_config.env_config_from(config).world.robot == robot.RobotConfig()
   config["env"]["world"]["robot"] = json.loads(json.dumps(dataclasses.asdict(
       robot_v4.RobotConfigV4())))
-  assert checkpoint.env_config_from(config).world.robot == world.DEFAULT_ROBOT
+  assert run_config.env_config_from(config).world.robot == world.DEFAULT_ROBOT
   run = tmp_path / "v3"
   policy_files.save_table(run, np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32), v3)
   with pytest.raises(checkpoint.CheckpointError, match="trained on another robot"):

@@ -46,7 +46,7 @@ def test_fit_stops_at_a_tick_target_or_when_asked():
 def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
   """`training_run` from Python, as the experiments call it: the run dir train writes, a
   resume that goes on from the checkpoint, and a dir already holding a run refused."""
-  from mjx_flipper.training import checkpoint, runs, training_run
+  from mjx_flipper.training import checkpoint, run_config, runs, training_run
   options = training_run.Options(steps=20, checkpoint_every=1, heldout_every=0, threads=2,
                                  progress=False)
   config = training_run.new_config(backend="cpu", state_spec="tiny", num_envs=2, seed=3,
@@ -56,7 +56,7 @@ def test_a_recorded_run_starts_resumes_and_refuses_another_runs_dir(tmp_path):
   assert first.out == out and not first.interrupted
   assert sorted(p.name for p in out.iterdir()) == [
       "checkpoints", "config.json", "episodes.csv", "learning_curve.png"]
-  saved = checkpoint.read_config(out)
+  saved = run_config.read_config(out)
   assert saved["agent"]["config"]["epsilon"] == 0.1 and saved["num_envs"] == 2
   assert checkpoint.latest_step(out) == 20
   again = training_run.resume(out, dataclasses.replace(options, steps=30))

@@ -50,9 +50,9 @@ def _checked(cfg: task.EnvConfig) -> task.EnvConfig:
   """`cfg` if config.json could hold it (the same schema: types, signs, physical ranges),
   else ValueError naming the field."""
   from mjx_flipper.io import schema
-  from mjx_flipper.training import checkpoint, policy_files
+  from mjx_flipper.training import policy_files, run_config
   try:
-    checkpoint.env_config_from({"env": json.loads(json.dumps(dataclasses.asdict(cfg)))})
+    run_config.env_config_from({"env": json.loads(json.dumps(dataclasses.asdict(cfg)))})
   except schema.SchemaError as e:
     raise ValueError(f"FlipperStairs-v0 cfg: {e}") from None
   return cfg
@@ -187,7 +187,7 @@ class LearnedPolicy:
   """
 
   def __init__(self, path, greedy: bool = True, seed: int = 0):
-    from mjx_flipper.training import checkpoint, policy_files
+    from mjx_flipper.training import policy_files
     self.policy = policy_files.load_policy(path)
     self.state_spec = self.policy.state_spec
     self.greedy, self.rng = greedy, np.random.default_rng(seed)

@@ -14,7 +14,7 @@ from mjx_flipper import agents
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import policy
 from mjx_flipper.io import schema
-from mjx_flipper.training import checkpoint, train_tick
+from mjx_flipper.training import checkpoint, run_config, train_tick
 from mjx_flipper.training.checkpoint import CheckpointError
 
 
@@ -25,8 +25,8 @@ def load_q_table(path: Path, member: int | None = None) -> tuple[np.ndarray, spe
   if not path.exists():
     raise CheckpointError(f"{path}: no such checkpoint")
   run_dir = checkpoint.run_dir_of(path)
-  config = checkpoint.read_config(run_dir)
-  cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+  config = run_config.read_config(run_dir)
+  cfg, agent = run_config.env_config_from(config), run_config.agent_from(config)
   if not hasattr(agent, "table"):
     raise CheckpointError(f"{path}: a {agent.name} run holds a network policy, not a Q-table")
   size = getattr(agent, "size", 1)
@@ -47,7 +47,7 @@ def save_table(run_dir: Path, q: np.ndarray, cfg: task.EnvConfig) -> None:
   run_dir = Path(run_dir)
   run_dir.mkdir(parents=True, exist_ok=True)
   agent = agents.make()
-  checkpoint.write_config(run_dir, checkpoint.config_dict(cfg, agent, backend="table",
+  run_config.write_config(run_dir, run_config.config_dict(cfg, agent, backend="table",
                                                           num_envs=1, seed=0))
   train = train_tick.init_train_state(cfg, agent, jnp.zeros(2, jnp.uint32))
   train = train_tick.with_table(agent, train, jnp.asarray(q))
@@ -70,7 +70,7 @@ def check_robot(path: Path) -> None:
   layout: its states and actions would mean other things on this one."""
   path = Path(path)
   run_dir = checkpoint.run_dir_of(path)
-  _check_robot_config(path, checkpoint.read_config(run_dir)["env"]["world"]["robot"])
+  _check_robot_config(path, run_config.read_config(run_dir)["env"]["world"]["robot"])
 
 
 def read_policy_file(path: Path):
@@ -78,7 +78,7 @@ def read_policy_file(path: Path):
   kind "table" with a `policy.SparseTable` of the file's visited rows, or another kind (a
   network's) with its arrays {name: array}, checked by `load_policy`."""
   import zipfile
-  checkpoint.register_checks()
+  run_config.register_checks()
   try:
     with np.load(path, allow_pickle=False) as z:
       kind = str(z["kind"]) if "kind" in z else "table"  # Files of before networks: tables.
@@ -166,7 +166,7 @@ def load_policy(path: Path, member: int | None = None, kind: str | None = None) 
     if member is not None:
       raise CheckpointError(f"{path}: a {agent.name} run has one policy, not a population")
     run_dir = checkpoint.run_dir_of(path)
-    st = checkpoint.env_config_from(checkpoint.read_config(run_dir)).state
+    st = run_config.env_config_from(run_config.read_config(run_dir)).state
     train, _, _, _ = checkpoint.restore(run_dir, checkpoint.step_named(path, run_dir))
     check_robot(path)
     check_rangefinders(path, st)
@@ -185,7 +185,7 @@ def _network_agent(path: Path):
   """The agent of the run `path` is in, if it deploys no table; else None."""
   if not path.exists():
     return None  # `load_table` says so.
-  agent = checkpoint.agent_from(checkpoint.read_config(checkpoint.run_dir_of(path)))
+  agent = run_config.agent_from(run_config.read_config(checkpoint.run_dir_of(path)))
   return None if hasattr(agent, "table") else agent
 
 

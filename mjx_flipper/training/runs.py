@@ -1,7 +1,7 @@
 """A training run's directory: created safely, its logs (episodes.csv, heldout.csv), its
 learning curve, and the checks a resume makes on what it finds there.
 
-  config.json        what was trained (`checkpoint.config_dict`)
+  config.json        what was trained (`run_config.config_dict`)
   checkpoints/       orbax, the newest two
   episodes.csv       one row per finished episode (`CSV_FIELDS`)
   heldout.csv        held-out greedy success during training (`HELDOUT_HEADER`)

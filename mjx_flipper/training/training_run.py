@@ -27,7 +27,8 @@ from mjx_flipper import agents
 from mjx_flipper.core import randomize, task, world
 from mjx_flipper.core import spec as spec_lib
 from mjx_flipper.io import errors, outdir
-from mjx_flipper.training import checkpoint, flags, heldout_probe, policy_files, runs, train_tick, trainer
+from mjx_flipper.training import (checkpoint, flags, heldout_probe, policy_files, run_config,
+                                  runs, train_tick, trainer)
 from mjx_flipper.training.backends import make_backend, pick_backend, pick_impl
 
 
@@ -128,7 +129,7 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
   # The id its checkpoints carry, so that another run's copied in are refused. Several hosts
   # would each draw their own; their checkpoints go without one.
   run_id = uuid.uuid4().hex if jax.process_count() == 1 else None
-  return checkpoint.config_dict(
+  return run_config.config_dict(
       cfg, agent, preset, run_id=run_id, backend=backend_name, num_envs=num_envs, seed=seed,
       physics_impl=pick_impl(backend_name, physics_impl), devices=devices,
       num_processes=num_processes, state_spec=state_spec, episodes=options.episodes,
@@ -156,7 +157,7 @@ def read(out: Path) -> dict:
   if not out.is_dir():
     raise errors.InputError(f"--resume {out}: no such run directory")
   try:
-    saved = checkpoint.read_config(out)
+    saved = run_config.read_config(out)
   except checkpoint.CheckpointError as e:
     raise errors.InputError(str(e)) from None
   runs.check_run_files(out)
@@ -181,7 +182,7 @@ def read(out: Path) -> dict:
            "process(es); pass --num-processes as the run did")
   label = saved.get("state_spec")
   if bad is None and label in spec_lib.PRESETS:
-    if spec_lib.PRESETS[label] != checkpoint.env_config_from(saved).state:
+    if spec_lib.PRESETS[label] != run_config.env_config_from(saved).state:
       bad = f"state_spec {label!r}: env.state holds another state spec"
   if bad:
     raise errors.InputError(f"{out / 'config.json'}: bad field {bad}")
@@ -193,7 +194,7 @@ def start(out: Path | None, config: dict, options: Options = Options(),
   """Trains a new run into `out` (created, or an empty dir; None: runs/<timestamp>) from
   `config` (`new_config`). `primary`: this process writes the run dir (multi-host: process 0;
   the others train their envs only)."""
-  cfg, agent = checkpoint.env_config_from(config), checkpoint.agent_from(config)
+  cfg, agent = run_config.env_config_from(config), run_config.agent_from(config)
   q_source = None
   if config.get("init_from"):
     try:
@@ -241,7 +242,7 @@ def resume(out: Path, options: Options | None = None, saved: dict | None = None)
     options = Options(episodes=saved.get("episodes") or 1000, steps=saved.get("steps"),
                       checkpoint_every=saved.get("checkpoint_every") or 200,
                       threads=saved.get("threads"), **probe_options(saved))
-  cfg, agent = checkpoint.env_config_from(saved), checkpoint.agent_from(saved)
+  cfg, agent = run_config.env_config_from(saved), run_config.agent_from(saved)
   backend = _backend(saved, cfg, agent, options)
   lock = outdir.lock(out, "train")
   try:
@@ -331,7 +332,7 @@ def _train_into(out: Path, config: dict, cfg, backend, options: Options, primary
           backend.agent, carry.train, jax.numpy.asarray(q_source), rate))
       print(f"transfer: Q_t += {rate} * Q_s from {config['init_from']}")
     if primary:
-      checkpoint.write_config(out, config)
+      run_config.write_config(out, config)
       runs.truncate_csv(csv_path, 0)
 
   mgr = checkpoint.manager(out, writer=primary)  # After the restore: it may set steps aside.
