@@ -17,7 +17,7 @@ from pathlib import Path
 
 from mjx_flipper.evaluation import paper
 from mjx_flipper.io import errors, outdir
-from mjx_flipper.training import flags
+from mjx_flipper.training import flags, policy_files
 from terrains import catalog
 from terrains.catalog import PAPER as PAPER_ENVS
 from terrains.families import FAMILIES
@@ -72,8 +72,9 @@ def parser():
 
 
 def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False) -> None:
-  """Refuses an --out it cannot write, or one holding files this eval would replace (an
-  earlier result), unless `overwrite`; creates it otherwise."""
+  """Refuses an --out it cannot write, one holding files no eval wrote (a run dir, a user's),
+  or one holding files this eval would replace (an earlier result) unless `overwrite`."""
+  outdir.check_claimable(out, "eval")
   not_files = [f for f in writes if (out / f).exists() and not (out / f).is_file()]
   if not_files:
     raise paper.EvalError(f"--out {out}: {not_files[0]} is not a regular file; this eval "
@@ -89,39 +90,9 @@ def _check_out(out: Path, writes: tuple[str, ...] = (), overwrite: bool = False)
     raise paper.EvalError(f"--out {out}: cannot create or write it")
 
 
-def _make_out(out: Path) -> int:
-  """Creates --out once every input passed, and locks it (returns the lock's descriptor)."""
-  try:
-    out.mkdir(parents=True, exist_ok=True)
-  except OSError as e:
-    raise paper.EvalError(f"--out {out}: cannot create it ({e.strerror})") from None
-  try:  # Two evals into one --out would lose one's results.
-    return outdir.lock(out, "eval")
-  except errors.InputError as e:
-    raise paper.EvalError(str(e)) from None
-
-
-def newest_run(root: Path = Path("runs")) -> Path:
-  from mjx_flipper.training import checkpoint, policy_files
-  try:
-    return policy_files.newest_run(root)
-  except checkpoint.CheckpointError as e:
-    raise paper.EvalError(str(e)) from None
-
-
-def load_policy(path: Path):
-  """`policy_files.load_policy` (a table or a network), its errors as `EvalError`."""
-  from mjx_flipper.training import checkpoint, policy_files
-  try:
-    return policy_files.load_policy(path)
-  except checkpoint.CheckpointError as e:
-    raise paper.EvalError(str(e)) from None
-
-
 @errors.one_line
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
-  args.lock = None
   try:
     return _eval(args)
   except OSError as e:
@@ -132,9 +103,6 @@ def main(argv=None) -> int:
                                         for f in paper.TABLE_FILES + paper.HELDOUT_FILES) else ""
     print(f"{line}; free space, then run it again{again}", file=sys.stderr)
     return 2
-  finally:
-    if args.lock is not None:  # The lock is the process's; a caller in-process may eval again.
-      os.close(args.lock)
 
 
 def _eval(args) -> int:
@@ -158,11 +126,13 @@ def _eval(args) -> int:
       video.ensure_backend()  # Before any run, after the flags' own errors.
     table = None
     if "auto" in args.policies or "heldout" in envs:
-      run = args.checkpoint or newest_run()
+      run = args.checkpoint or policy_files.newest_run()
       if args.checkpoint is None:
         print(f"evaluating the newest run, {run} (pass --checkpoint DIR for another)")
-      table = load_policy(run)
-    args.lock = _make_out(args.out)  # Only now: a refused command leaves no empty --out.
+      table = policy_files.load_policy(run)
+    # Only now: a refused command leaves no empty --out. Locked: two evals into one --out
+    # would lose one's results.
+    outdir.claim(args.out, "eval")
     if "heldout" in envs:
       from mjx_flipper.evaluation import heldout, heldout_report
       rows = heldout.stairs(args.heldout_stairs, args.heldout_seed, args.heldout_families)
@@ -179,7 +149,7 @@ def _eval(args) -> int:
     runs = paper.evaluate(envs, args.directions, args.policies, args.seeds, table,
                           args.boltzmann,
                     args.cloud, args.out / "videos" if args.video else None)
-  except (paper.EvalError, VideoError) as e:
+  except (errors.InputError, VideoError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
   args.out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ from terrains import cloud_io, reconstruct, scan, stairs
 
 def transform(points: np.ndarray, axes: str | None, translate) -> np.ndarray:
   """Reorders/flips axes ("x,z,-y": new x = x, new y = z, new z = -y), then translates."""
-  if axes:
+  if axes is not None:  # "" too: a flag given empty is a mistake, not "no flip".
     cols = []
     for a in axes.split(","):
       a = a.strip()
@@ -118,6 +118,8 @@ def check_out(out: Path, overwrite: bool) -> None:
   """Refuses an output that exists, unless it is a previous output of this command (only its
   files) and `overwrite` is set. Called before any work; `write` checks again. A symlink is
   followed: the terrain goes where it points, and the link stays."""
+  if Path(out).is_symlink() and not Path(out).exists():
+    raise OutputError(f"--out {out} is a link to nothing; name a directory")
   out = Path(out).resolve()
   if not out.exists():
     return
@@ -208,6 +210,9 @@ def _out_path(text: str) -> Path:
   if not text.strip():
     raise argparse.ArgumentTypeError("an empty path would write into the current directory; "
                                      "name the output")
+  if any(ord(c) < 32 for c in text):  # A newline would split every line that names it.
+    raise argparse.ArgumentTypeError(f"{text!r} holds a control character; name the output "
+                                     "without one")
   return Path(text)
 
 

@@ -596,3 +596,44 @@ def test_benchmarks_ending_at_once_keep_every_results_table(tmp_path):
   assert sorted(rows) == sorted(f"| {k} | {i} |" for k in range(6) for i in range(30))
   assert results.stat().st_mode & 0o777 == 0o640  # Renamed in, it keeps its permissions.
   assert [p.name for p in tmp_path.iterdir()] == ["RESULTS.md"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (("--seed=--",), "--seed: expected a value, got '--'"),  # argparse would hand it [].
+    (("--episodes=--",), "--episodes: expected a value"),
+    (("--out", "a\nb"), "control character"),  # (Relative: it would be made in the cwd.)
+])
+def test_train_refuses_a_value_argparse_would_pass_unconverted_or_a_name_that_splits_lines(
+    tmp_path, run_main, argv, words):
+  from mjx_flipper import train
+  out = () if "--out" in argv else ("--out", tmp_path / "o")
+  rc, _, err = run_main(train.main, *TRAIN, *argv, *out)
+  assert rc == 2 and len(err.strip().splitlines()) == 1 and words in err, err
+  assert not any(tmp_path.iterdir())
+
+
+def test_a_path_the_system_refuses_is_one_line(tmp_path, run_main, run_dir):
+  from mjx_flipper import export
+  long_name = tmp_path / ("x" * 300 + ".npz")  # Past the file system's 255 bytes a name.
+  rc, _, err = run_main(export.main, "--checkpoint", run_dir, "--out", long_name)
+  assert rc == 2 and len(err.strip().splitlines()) == 1 and "File name too long" in err, err
+  assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--flip-axes=",), "is not x, y or z"),  # Empty is a mistake, not "no flip".
+    (("--out-link",), "a link to nothing"),
+])
+def test_lidar_refuses_an_empty_axes_flag_and_an_out_linked_to_nothing(tmp_path, run_main,
+                                                                      args, words):
+  from terrains import lidar
+  np.save(tmp_path / "c.npy", np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2]]))
+  out = tmp_path / "t"
+  if args == ("--out-link",):
+    out.symlink_to(tmp_path / "nowhere")
+    args = ()
+  before = sorted(p.name for p in tmp_path.iterdir())
+  rc, _, err = run_main(lidar.main, "--cloud", tmp_path / "c.npy", *args, "--out", out)
+  assert rc == 2 and len(err.strip().splitlines()) == 1 and words in err, err
+  assert sorted(p.name for p in tmp_path.iterdir()) == before
+  assert not (tmp_path / "nowhere").exists()

@@ -125,7 +125,9 @@ def test_two_evals_into_one_out_dir_are_refused(tmp_path, run_main):
 
 
 def test_a_directory_where_a_result_goes_is_refused_before_the_runs(tmp_path, run_main):
+  from mjx_flipper.io import outdir
   (tmp_path / "e" / "table2.md").mkdir(parents=True)
+  (tmp_path / "e" / outdir.MARKER).write_text("eval\n")  # An earlier eval's --out.
   rc, out, err = run_main(eval_lib.main, "--policies", "fixed", "--envs", "single-step",
                           "--directions", "climb", "--overwrite", "--out", tmp_path / "e")
   assert rc == 2 and "table2.md is not a regular file" in err, err
@@ -210,3 +212,18 @@ def test_a_full_disk_during_overwrite_keeps_the_earlier_result_set_whole(tmp_pat
   rc, _, err = run_main(eval_lib.main, *args, "--overwrite")
   assert rc == 2 and "space" in err, err
   assert digest() == before  # Not 4 files of the new run and 4 of the old.
+
+
+@pytest.mark.parametrize("place", ["run dir", "user dir", "dangling link"])
+def test_eval_writes_only_into_a_new_or_empty_dir_or_an_earlier_evals(tmp_path, run_main, place):
+  out = tmp_path / "o"
+  if place == "dangling link":
+    out.symlink_to(tmp_path / "nowhere")
+  else:
+    out.mkdir()
+    (out / ("config.json" if place == "run dir" else "notes.txt")).write_text("mine")
+  before = sorted(p.name for p in tmp_path.rglob("*"))
+  rc, _, err = run_main(eval_lib.main, "--policies", "fixed", "--envs", "single-step",
+                        "--directions", "climb", "--out", out)
+  assert rc == 2 and len(err.strip().splitlines()) == 1 and str(out) in err, err
+  assert sorted(p.name for p in tmp_path.rglob("*")) == before

@@ -16,13 +16,20 @@ class InputError(ValueError):
 
 
 def one_line(main):
-  """A command's `main(argv=None)`, with an `InputError` printed as one line and exit 2."""
+  """A command's `main(argv=None)`, with an `InputError` printed as one line and exit 2, and
+  so is a path the system refused that no check caught first (a name too long, a file where a
+  directory must be, no permission): the user fixes the path, not the program."""
   @functools.wraps(main)
   def command(*args, **kwargs):
     try:
       return main(*args, **kwargs)
     except InputError as e:
       print(f"error: {e}", file=sys.stderr)
+      return 2
+    except OSError as e:
+      if e.filename is None:  # Not a path of the user's: a fault to report in full.
+        raise
+      print(f"error: cannot use {e.filename}: {e.strerror or e}", file=sys.stderr)
       return 2
   return command
 

@@ -145,16 +145,13 @@ def _refuse(message: str):
   raise errors.InputError(message)
 
 
-def claim(out: Path, command: str) -> Path:
-  """Makes `out` this command's output dir, or refuses it (`errors.InputError`) before any
-  work.
-
-  A new or empty dir becomes ours (marked with MARKER); one we made before (its MARKER names
-  this command) is ours again, so a script can resume or extend its results; anything else,
-  a user's files or another command's, is refused and left as it is. A symlink is followed.
-  """
-  out = Path(out)
-  target = out.resolve()
+def check_claimable(out: Path, command: str) -> Path:
+  """Refuses `out` (`errors.InputError`) where `claim` would, touching nothing: a command
+  checks its --out before the work and claims it after its other inputs passed. Returns the
+  directory a symlink at `out` names."""
+  if Path(out).is_symlink() and not Path(out).exists():
+    _refuse(f"--out {out} is a link to nothing; name a directory")
+  target = Path(out).resolve()
   if target.exists() and not target.is_dir():
     _refuse(f"--out {out} exists and is not a directory")
   if target.is_dir():
@@ -164,6 +161,19 @@ def claim(out: Path, command: str) -> Path:
       if owner != command:
         what = f"{owner}'s output" if owner else "files this command did not write"
         _refuse(f"--out {out} holds {what}; choose a new or empty directory")
+  return target
+
+
+def claim(out: Path, command: str) -> Path:
+  """Makes `out` this command's output dir, or refuses it (`errors.InputError`) before any
+  work.
+
+  A new or empty dir becomes ours (marked with MARKER); one we made before (its MARKER names
+  this command) is ours again, so a script can resume or extend its results; anything else,
+  a user's files or another command's, is refused and left as it is. A symlink is followed.
+  """
+  out = Path(out)
+  target = check_claimable(out, command)
   try:
     target.mkdir(parents=True, exist_ok=True)
   except OSError as e:

@@ -22,6 +22,13 @@ class Parser(argparse.ArgumentParser):
   def error(self, message):  # One clear line and exit 2, not the whole usage text.
     self.exit(2, f"{self.prog}: error: {message}\n")
 
+  def _get_values(self, action, arg_strings):
+    # argparse drops a value "--" (`--seed=--`) and hands the flag an empty list, unconverted.
+    if arg_strings == ["--"] and action.option_strings and action.nargs not in (
+        argparse.OPTIONAL, argparse.ZERO_OR_MORE, argparse.REMAINDER, argparse.PARSER):
+      self.error(f"argument {'/'.join(action.option_strings)}: expected a value, got '--'")
+    return super()._get_values(action, arg_strings)
+
 
 # A write the machine refused, not the program: a full disk, a quota, a file-size limit, a
 # read-only or failing disk. A command says so in one line; what it wrote before is kept.
@@ -104,6 +111,9 @@ def out_path(text: str):
   if not text.strip():
     raise argparse.ArgumentTypeError("an empty path would write into the current directory; "
                                      "name the output")
+  if any(ord(c) < 32 for c in text):  # A newline would split every line that names it.
+    raise argparse.ArgumentTypeError(f"{text!r} holds a control character; name the output "
+                                     "without one")
   return Path(text)
 
 
