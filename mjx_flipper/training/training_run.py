@@ -8,6 +8,12 @@ turns its flags into these calls; the experiments call them directly.
 
 Bad input (a directory that holds something else, a checkpoint of another configuration) is
 an `errors.InputError` of one line, raised before any file is touched.
+
+Longer than the other modules (about 450 lines) for a reason: a run's config, its start or
+resume and the loop that interleaves chunks, checkpoints, probes and validation are one
+sequence, and what a resume must redo exactly (episodes.csv cut back, the probes' next
+episodes, the deployed member) is decided in both halves; split, each would hold half of
+that contract.
 """
 
 from __future__ import annotations
