@@ -188,3 +188,31 @@ def test_policy_speed_reports_simulated_over_wall_time_of_a_policy_file(tmp_path
   assert "Deployed policy in C MuJoCo, one core" in table and "| table | single-step | 1 |" in table
   bad = _bench("policy_speed.py", str(tmp_path / "missing.npz"))
   assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_the_hostile_input_battery_tells_handled_from_mishandled(tmp_path):
+  import hostile_inputs as hi
+  base = tmp_path / "base"
+  base.mkdir()
+  (base / "data.txt").write_text("the user's")
+  py = [sys.executable, "-c"]
+  verdict = lambda argv, expect="refuse": hi.run_case(
+      hi.Case("c", [*py, argv], None, expect, {}, 30), base, tmp_path / "c")
+  assert verdict("import sys; print('error: bad', file=sys.stderr); sys.exit(2)")["handled"]
+  assert verdict("raise ValueError('x')")["why"] == "traceback"
+  assert verdict("pass")["why"] == "exit 0"  # Bad input accepted.
+  assert verdict("pass", "any")["handled"]  # ... where accepting it is right.
+  assert verdict("open('data.txt', 'w').write('gone'); raise SystemExit(2)")["why"] == \
+      "changed data.txt"
+  assert verdict("import sys; [print(k, file=sys.stderr) for k in range(3)]; sys.exit(2)")[
+      "why"] == "3 lines"
+  assert (base / "data.txt").read_text() == "the user's"  # Each case runs on a copy.
+
+
+@pytest.mark.slow
+def test_the_hostile_input_battery_runs_a_selection(tmp_path):
+  res = _bench("hostile_inputs.py", "--out", str(tmp_path / "o"), "--only", "export --member")
+  assert res.returncode == 0, res.stderr[-2000:]
+  rows = list(csv.DictReader((tmp_path / "o" / "cases.csv").open()))
+  assert len(rows) == 5 and all(r["handled"] == "True" for r in rows), rows
+  assert "handled 5 of 5" in res.stdout
