@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -388,6 +389,76 @@ def cases() -> list[Case]:
        env={"MJX_FLIPPER_CACHE": "{d}/cachefile"})
   case("prebuild --ou abbreviation", M("prebuild") + ["--ou", "x"])
   case("prebuild --arch bogus", M("prebuild") + ["--arch", "bogus"])
+
+  # -- a run's config.json edited by hand: resume, eval, export and drive read it
+  def edit(path, value):
+
+    def setup(d):
+      cfg = json.loads((d / "run" / "config.json").read_text())
+      node = cfg
+      for k in path[:-1]:
+        node = node[k]
+      if value is KeyError:
+        node.pop(path[-1])
+      else:
+        node[path[-1]] = value
+      (d / "run" / "config.json").write_text(json.dumps(cfg))
+
+    return setup
+
+  edits = [
+      (("env", "world", "n_boxes"), 10**9), (("env", "world", "n_boxes"), 0),
+      (("env", "world", "robot", "friction"), 3.0), (("env", "world", "robot", "timestep"), 0.5),
+      (("env", "world", "robot", "flipper_mass"), -1.0),
+      (("env", "world", "robot", "flipper_range_deg"), [90.0, -70.0]),
+      (("env", "world", "robot", "track_radius"), "0.089"), (("env", "control_dt"), 0.001),
+      (("env", "speed"), 100.0), (("env", "episode_time"), 0.01), (("env", "terrain"), "mars"),
+      (("env", "state", "attitude_edges"), [10.0, -10.0]), (("env", "reward", "roll_limit"), 0.0),
+      (("env", "state"), KeyError), (("num_envs",), "2"), (("num_envs",), 2.0), (("seed",), -1),
+      (("version",), 3), (("agent", "config", "alpha"), float("nan")), (("agent", "name"), 7),
+      (("population",), 0), (("population",), 5), (("member_temperatures",), ["a"]),
+      (("heldout_stairs",), 10**9)
+  ]
+  for path, value in edits:
+    label = ".".join(path) + "=" + ("deleted" if value is KeyError else json.dumps(value))
+    case(f"train --resume config {label}",
+         M("train") + ["--resume", "run", "--no-progress"],
+         setup=edit(path, value))
+    case(f"export config {label}",
+         M("export") + ["--checkpoint", "run", "--out", "x.npz"],
+         setup=edit(path, value))
+    case(f"eval config {label}",
+         M("eval") + ["--checkpoint", "run", "--envs", "single-step", "--out", "e"],
+         setup=edit(path, value))
+  case("config.json garbage bytes",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (d / "run" / "config.json").write_bytes(b"\x89\xff{"))
+  case("config.json a list",
+       M("export") + ["--checkpoint", "run", "--out", "x.npz"],
+       setup=lambda d: (d / "run" / "config.json").write_text("[]"))
+  case("config.json a directory",
+       M("export") + ["--checkpoint", "run", "--out", "x.npz"],
+       setup=lambda d: ((d / "run" / "config.json").unlink(), (d / "run" / "config.json").mkdir()))
+  case("episodes.csv garbage",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (d / "run" / "episodes.csv").write_bytes(b"\xff\xfe,,,\n1,2\n"))
+  case("checkpoints a file",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (shutil.rmtree(d / "run" / "checkpoints"),
+                        (d / "run" / "checkpoints").write_text("x")))
+  # -- the experiments' counts and inputs
+  SCORE = [PY, str(ROOT / "experiments" / "score_tables.py"), "p.npz", "--out", "s"]
+  for flag, v in [("--heldout-stairs", "1e8"), ("--heldout-stairs", "100000000"),
+                  ("--lidar-starts", "1000000000000"), ("--second-stairs", "-1"),
+                  ("--heldout-families", "mars"), ("--second", "mars")]:
+    case(f"score_tables {flag} {v}", SCORE + [flag, v])
+  case("score_tables a table that is no policy",
+       [PY, str(ROOT / "experiments" / "score_tables.py"), "junk.npz", "--out", "s"])
+  case("score_tables a missing table",
+       [PY, str(ROOT / "experiments" / "score_tables.py"), "nope.npz", "--out", "s"])
+  CAP = [PY, str(ROOT / "benchmarks" / "capability_map.py"), "--out", "m"]
+  for v in ["5", "0", "-1", "nan", "abc"]:
+    case(f"capability_map --friction {v}", CAP + ["--friction", v])
 
   return found
 

@@ -269,8 +269,9 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
                          else f" at T {', '.join(map(str, temps))}" if temps else "")
           + f"; the best on {config['validation_stairs']} validation stairs per cell deployed")
   preset = f", {config['agent'].get('preset') or 'paper'} preset" if hasattr(agent, "table") else ""
-  print(f"agent {agent.name}{preset}: {agent.config.describe()}" + (f"; goal bonus {cfg.reward.goal_bonus} (not the "
-                                        "paper's reward)" if cfg.reward.goal_bonus else ""))
+  bonus = (f"; goal bonus {cfg.reward.goal_bonus} (not the paper's reward)"
+           if cfg.reward.goal_bonus else "")
+  print(f"agent {agent.name}{preset}: {agent.config.describe()}{bonus}")
   args.run_dir = args.resume or args.out  # For the line a Ctrl-C prints.
   if args.resume:
     summary = training_run.resume(args.resume, _options(args), config)

@@ -11,10 +11,10 @@ start). Each member's schedules (annealed T, alpha) run on its own share of the 
 The temperatures are part of the state, not of the compiled tick: runs that differ only by
 them share one compilation.
 
-The run scores every member on the validation stream (`heldout.validation_stairs`) and
+The run scores every member on the validation stream (`heldout.VALIDATION_STREAM`) and
 deploys the best; with population-based training (`exploit`) the worst quarter then restart
-from a copy of the best member's table at a perturbed T. The best is deployed: `table` is the deployed member's, so export, eval, drive and the Gym env
-run it without knowing there was a population. `deployed` is part of the state, so a resumed
+from a copy of the best member's table at a perturbed T. `table` is the deployed member's, so
+export, eval, drive and the Gym env run it without knowing there was a population. `deployed` is part of the state, so a resumed
 run deploys what the uninterrupted one would.
 """
 
