@@ -141,31 +141,6 @@ def main(argv=None) -> int:
     return 130
 
 
-# config.json's run fields that must be there (the rest may be null or absent: older runs).
-_REQUIRED_RUN_FIELDS = ("num_envs", "backend")
-
-
-def _check_saved_run(saved: dict, path: Path) -> None:
-  """Refuses a config.json whose run fields the flags would refuse (the flags' own types and
-  choices: one schema), naming the field."""
-  from mjx_flipper.io import schema
-  for field in _REQUIRED_RUN_FIELDS:
-    if saved.get(field) is None:
-      raise errors.InputError(f"{path}: bad field {field}: missing")
-  for action in parser()._actions:
-    v = saved.get(action.dest)
-    # The agent section is checked by `run_config.agent_from` (read_config).
-    if v is None or action.dest in ("resume", "out", "init_from", "help", "agent", "algorithm"):
-      continue
-    try:
-      if action.choices is not None:
-        schema.one_of(action.choices)(v)
-      elif action.type is not None:  # int("5.5") and int("True") fail as the flag would.
-        schema.by_flag_type(action.type)(v)
-    except ValueError as e:
-      raise errors.InputError(f"{path}: bad field {action.dest}: {e}") from None
-
-
 def _check_resume_flags(args, explicit: set[str], saved: dict) -> None:
   """Refuses a flag given with --resume whose value differs from the run's, naming it."""
   if "out" in explicit and args.out.resolve() != args.resume.resolve():
@@ -226,7 +201,6 @@ def _train(args, explicit: set[str] = frozenset()) -> int:
   # Everything is checked before any directory is made or touched.
   if args.resume:
     config = training_run.read(args.resume)
-    _check_saved_run(config, args.resume / "config.json")
     _check_resume_flags(args, explicit, config)
     if not {"episodes", "steps"} & explicit:  # Where the run was going, unless told anew.
       args.episodes = config.get("episodes") or args.episodes

@@ -292,10 +292,41 @@ def test_a_config_of_the_physics_v3_robot_reads_as_v3_and_its_tables_are_refused
 
 
 def test_every_field_a_new_run_writes_is_one_a_resume_knows():
-  from mjx_flipper.training import training_run
+  from mjx_flipper.training import run_config, training_run
   config = training_run.new_config(backend="cpu", num_envs=2, population=2, pbt=True,
                                    member_temperatures=[0.2, 1.0])
-  assert set(config) <= set(training_run.RUN_FIELDS)
+  assert set(config) <= set(run_config.RUN_FIELDS)
+  run_config.check_run_fields(json.loads(json.dumps(config)))  # What it writes, it reads.
+
+
+def test_train_parses_each_run_field_as_config_json_is_read():
+  """One schema: a train flag that sets a run field has that field's type or choices."""
+  from mjx_flipper.training import run_config
+  for action in train.parser()._actions:
+    check = run_config.RUN_FIELDS.get(action.dest)
+    if check is None or action.dest == "backend":  # The flag also takes "auto".
+      continue
+    if isinstance(check, tuple):
+      assert (action.choices and set(check) <= set(action.choices)) or (
+          check == (True, False) and action.nargs == 0), action.dest
+    else:
+      assert action.type is check, action.dest
+
+
+@pytest.mark.parametrize("path, value, words", [
+    (("num_envs",), "2", "num_envs"), (("seed",), -1, "seed"), (("population",), 0, "population"),
+    (("heldout_stairs",), 10**9, "heldout_stairs"),
+    (("population",), 2, "validation_stairs: missing"),  # A population's fields are not there.
+    (("env", "world", "robot", "flipper_range_deg"), [90.0, -70.0], "low < high"),
+])
+def test_every_reader_of_a_run_refuses_an_edited_config(copy, tmp_path, run_main, path, value,
+                                                        words):
+  from mjx_flipper import export
+  _edit(copy, path, value)
+  rc, _, err = run_main(export.main, "--checkpoint", copy, "--out", tmp_path / "p.npz")
+  assert rc == 2 and len(err.strip().splitlines()) == 1 and words in err, err
+  assert not (tmp_path / "p.npz").exists()
+  _refused(run_main, copy, "config.json", words)
 
 
 def test_every_physical_range_holds_its_default_and_names_a_unit_or_reason():

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from mjx_flipper import agents
 from mjx_flipper.core import randomize, robot, task
+from mjx_flipper.core import spec as spec_lib
 from mjx_flipper.io import errors, outdir, schema
 from mjx_flipper.training import flags
 
@@ -89,7 +90,8 @@ def agent_from(d: dict):
   if unknown:
     raise schema.SchemaError(f"agent.{unknown[0]}: unknown field")
   config = schema.decode(agents.config_class(name), section.get("config", {}), "agent.config")
-  size = d.get("population") or 1
+  size = d.get("population", 1)
+  size = 1 if size is None else size
   if isinstance(size, bool) or not isinstance(size, int) or size < 1:
     raise schema.SchemaError(f"population: expected a positive integer, got {size!r}")
   temps = d.get("member_temperatures")
@@ -168,7 +170,69 @@ def register_checks() -> None:
                 "pitch_change_edges"):
     schema.register("StateSpec", field, increasing)
   schema.register("RewardConfig", "pitch_change_edges", increasing)
-  schema.register("RobotConfig", "flipper_range_deg", angle_range)
+  for robot_config in ("RobotConfig", "RobotConfigV4"):
+    schema.register(robot_config, "flipper_range_deg", angle_range)
+
+
+# config.json's top level: each run field, read as the train flag of the same name parses it
+# (`flags`; `tests/test_saved_config.py` holds train's flags to these), so every command that
+# reads a run (resume, eval, export, drive, the Gym env) refuses what the flags would. A
+# tuple: the values it may take; None: a section decoded above, or a field set by the code.
+RUN_FIELDS = {
+    "version": None, "env": None, "agent": None, "run_id": None,
+    # table: a dir `policy_files.save_table` wrote, no training run.
+    "backend": ("mjx", "cpu", "table"), "physics_impl": ("jax", "warp"),
+    "num_envs": flags.num_envs,
+    "seed": flags.seed, "devices": flags.positive_int, "num_processes": flags.positive_int,
+    "state_spec": tuple(spec_lib.PRESETS), "episodes": flags.positive_int,
+    "steps": flags.positive_int, "checkpoint_every": flags.positive_int,
+    "threads": flags.positive_int, "init_from": None, "transfer_rate": flags.rate,
+    "population": flags.positive_int, "validation_stairs": flags.stairs_per_cell,
+    "validate_every": flags.count, "validation_stream": flags.seed, "pbt": (True, False),
+    "member_temperatures": flags.temperatures, "heldout_every": flags.count,
+    "heldout_stairs": flags.stairs_per_cell, "heldout_share": flags.share,
+}
+# What a population's run writes beside `population` (`training_run.new_config`).
+POPULATION_FIELDS = ("validation_stairs", "validate_every", "validation_stream", "pbt")
+
+
+def check_run_fields(d: dict) -> None:
+  """Refuses (SchemaError, naming the field) a top-level field of config.json the flags would
+  refuse, an unknown one, or fields that contradict each other."""
+  unknown = sorted(set(d) - set(RUN_FIELDS))
+  if unknown:  # A typo or another program's field: nothing reads it, so it must not be there.
+    raise schema.SchemaError(f"{unknown[0]}: unknown field")
+  for field in ("num_envs", "backend"):
+    if d.get(field) is None:
+      raise schema.SchemaError(f"{field}: missing")
+  for field, check in RUN_FIELDS.items():
+    v = d.get(field)
+    if v is None or check is None:
+      continue
+    try:
+      if isinstance(check, tuple):
+        if isinstance(v, bool) != isinstance(check[0], bool) or v not in check:
+          raise ValueError(f"must be one of {', '.join(map(str, check))}, got {v!r}")
+      else:
+        schema.by_flag_type(check)(v)
+    except ValueError as e:
+      raise schema.SchemaError(f"{field}: {e}") from None
+  size = d.get("population", 1)
+  if size is not None and size > 1:
+    missing = [f for f in POPULATION_FIELDS if d.get(f) is None]
+    if missing:
+      raise schema.SchemaError(f"{missing[0]}: missing for a population of {size}")
+    if size > d["num_envs"]:
+      raise schema.SchemaError(f"population: {size} members need {size} worlds, num_envs is "
+                               f"{d['num_envs']}")
+  impl = d.get("physics_impl")
+  if d["backend"] == "mjx" and impl is None:
+    raise schema.SchemaError("physics_impl: missing; an mjx run has jax or warp")
+  if d["backend"] == "cpu" and impl is not None:
+    raise schema.SchemaError(f"physics_impl {impl!r}: a cpu run has none (MuJoCo C)")
+  label = d.get("state_spec")
+  if label is not None and spec_lib.PRESETS[label] != env_config_from(d).state:
+    raise schema.SchemaError(f"state_spec {label!r}: env.state holds another state spec")
 
 
 def write_config(run_dir: Path, config: dict) -> None:
@@ -192,6 +256,7 @@ def read_config(run_dir: Path) -> dict:
     config = _migrate(config)
     env_config_from(config)
     agent_from(config)
+    check_run_fields(config)
   except schema.SchemaError as e:
     raise CheckpointError(f"{path}: bad field {e}") from None
   return config

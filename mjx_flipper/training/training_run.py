@@ -149,49 +149,21 @@ def new_config(*, terrain: str = "random", schedule: str = "paper", state_spec: 
       **({"member_temperatures": list(member_temperatures)} if member_temperatures else {}))
 
 
-# Every top-level field of a run's config.json (`new_config`'s; runs saved before some of them
-# existed lack those).
-RUN_FIELDS = ("version", "env", "agent", "run_id", "backend", "num_envs", "seed", "physics_impl",
-              "devices", "num_processes", "state_spec", "episodes", "steps", "checkpoint_every",
-              "threads", "init_from", "transfer_rate", "population", "validation_stairs",
-              "validate_every", "validation_stream", "pbt", "member_temperatures",
-              "heldout_every", "heldout_stairs", "heldout_share")
-
-
 def read(out: Path) -> dict:
   """A run dir's config.json, checked (`errors.InputError` names what is wrong), and its files."""
   if not out.is_dir():
     raise errors.InputError(f"--resume {out}: no such run directory")
   try:
-    saved = run_config.read_config(out)
+    saved = run_config.read_config(out)  # Every field, as the flags would read it.
   except checkpoint.CheckpointError as e:
     raise errors.InputError(str(e)) from None
   runs.check_run_files(out)
-  unknown = sorted(set(saved) - set(RUN_FIELDS))
-  if unknown:  # A typo or another program's field: nothing reads it, so it must not be there.
-    raise errors.InputError(f"{out / 'config.json'}: bad field {unknown[0]}: unknown field")
-  # What `resume` reads beside the checked sections (train's CLI checks every field).
-  num_envs, backend = saved.get("num_envs"), saved.get("backend")
-  if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs > 0):
-    raise errors.InputError(f"{out / 'config.json'}: bad field num_envs: {num_envs!r}")
-  if backend not in ("mjx", "cpu"):
-    raise errors.InputError(f"{out / 'config.json'}: bad field backend: {backend!r}")
-  # Fields that must agree with each other as `new_config` wrote them: the backend and its
-  # physics, the processes, the state spec's name and its bins.
-  impl, bad = saved.get("physics_impl"), None
-  if backend == "mjx" and impl not in ("jax", "warp"):
-    bad = f"physics_impl {impl!r}: an mjx run has jax or warp"
-  elif backend == "cpu" and impl is not None:
-    bad = f"physics_impl {impl!r}: a cpu run has none (MuJoCo C)"
-  elif saved.get("num_processes") not in (None, jax.process_count()):
-    bad = (f"num_processes {saved.get('num_processes')!r}: this is {jax.process_count()} "
-           "process(es); pass --num-processes as the run did")
-  label = saved.get("state_spec")
-  if bad is None and label in spec_lib.PRESETS:
-    if spec_lib.PRESETS[label] != run_config.env_config_from(saved).state:
-      bad = f"state_spec {label!r}: env.state holds another state spec"
-  if bad:
-    raise errors.InputError(f"{out / 'config.json'}: bad field {bad}")
+  if saved["backend"] == "table":
+    raise errors.InputError(f"--resume {out}: it holds a saved table, not a training run")
+  if saved.get("num_processes") not in (None, jax.process_count()):
+    raise errors.InputError(
+        f"{out / 'config.json'}: bad field num_processes {saved.get('num_processes')!r}: this "
+        f"is {jax.process_count()} process(es); pass --num-processes as the run did")
   return saved
 
 
