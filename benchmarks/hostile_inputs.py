@@ -2,7 +2,7 @@
 small base (a 10-tick run, its exported policy, a simulated point cloud), and every file in
 it is hashed before and after.
 
-  python benchmarks/hostile_inputs.py --out experiments/out/hostile [--only TEXT] [--jobs 2]
+  python benchmarks/hostile_inputs.py --out experiments/out/hostile [--only TEXT ...] [--jobs 2]
 
 A case is handled when the command refuses it in one line (exit non-zero, no traceback, at
 most two lines on stderr besides progress bars and argparse's usage) and changes nothing, or,
@@ -155,14 +155,14 @@ def cases() -> list[Case]:
   def pol(kind):
 
     def setup(d):
-      src = dict(np.load(BASE / "p.npz", allow_pickle=False))
+      src = dict(np.load(d / "p.npz", allow_pickle=False))
       p = d / "bad.npz"
       if kind == "empty":
         p.write_bytes(b"")
       elif kind == "text":
         p.write_text("hello")
       elif kind == "truncated":
-        p.write_bytes((BASE / "p.npz").read_bytes()[:500])
+        p.write_bytes((d / "p.npz").read_bytes()[:500])
       elif kind == "zip of nothing":
         import zipfile
         zipfile.ZipFile(p, "w").close()
@@ -218,7 +218,7 @@ def cases() -> list[Case]:
       elif kind == "directory":
         p.mkdir()
       elif kind == "upper NPZ":
-        shutil.copy(BASE / "p.npz", d / "P.NPZ")
+        shutil.copy(d / "p.npz", d / "P.NPZ")
         return
 
     return setup
@@ -309,7 +309,7 @@ def cases() -> list[Case]:
 
     def setup(d):
       p = d / "c.npy"
-      pts = np.load(BASE / "cloud.npy")
+      pts = np.load(d / "cloud.npy")
       if kind == "empty":
         np.save(p, np.zeros((0, 3)))
       elif kind == "2 cols":
@@ -456,6 +456,83 @@ def cases() -> list[Case]:
        [PY, str(ROOT / "experiments" / "score_tables.py"), "junk.npz", "--out", "s"])
   case("score_tables a missing table",
        [PY, str(ROOT / "experiments" / "score_tables.py"), "nope.npz", "--out", "s"])
+
+  # -- drive's operator scripts
+  for v, ex in [("forward 5s; left 1s", "any"), ("forward -5s", "refuse"),
+                ("forward nans", "refuse"), ("forward 1e300s", "refuse"), ("fly 5s", "refuse"),
+                ("forward 5", "refuse"), ("forward 5s;;", "any"), ("forward 99999999s", "refuse"),
+                (";", "refuse"), ("forward 0s", "any")]:
+    case(f"drive operator script {v!r}",
+         DR + ["--terrain", "single-step", "--script", v, "--record", "v.mp4"],
+         expect=ex,
+         timeout=90)
+  # -- point cloud files of every format the LiDAR terrain reads
+  def cloud_file(name, data):
+    return lambda d: (d / name).write_bytes(data)
+
+  for name, data in [("c.ply", b"ply\nformat garbage\n"),
+                     ("c.ply",
+                      b"ply\nformat ascii 1.0\nelement vertex 1000000000\nproperty float x\n"
+                      b"property float y\nproperty float z\nend_header\n1 2 3\n"),
+                     ("c.pcd", b"# .PCD\nVERSION 0.7\nnonsense\n"),
+                     ("c.pcd", b"VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\n"
+                      b"HEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n"), ("c.xyz", b"1 2\n3 4\n"),
+                     ("c.xyz", b"a b c\n"), ("c.csv", b"x,y,z\n"), ("c.txt", b"nan 1 2\n1 2 3\n"),
+                     ("c.csv", b"1e400,0,0\n0,0,0\n"), ("c.ply", b"\x93NUMPY not a ply"),
+                     ("c.xyz", b""), ("c.las", b"LASF")]:
+    case(f"lidar cloud file {name} {data[:24]!r}",
+         [PY, "-m", "terrains.lidar", "--cloud", name, "--out", "lo"],
+         setup=cloud_file(name, data))
+  # -- prebuild's architectures
+  for v in ["90,90", "0", "9999", "", "90,", "-90", "sm_90"]:
+    case(f"prebuild --arch {v!r}",
+         M("prebuild") + [f"--arch={v}"],
+         expect="any" if v == "90,90" else "refuse",
+         timeout=60)
+  # -- scoring and spreading tables
+  SC = [PY, str(ROOT / "experiments" / "score_tables.py")]
+  case("score_tables a table named summary.tsv",
+       SC + ["summary.tsv", "--out", "s"],
+       setup=lambda d: shutil.copy(d / "p.npz", d / "summary.tsv"))
+  case("score_tables --out a user dir",
+       SC + ["p.npz", "--out", "full"],
+       setup=lambda d: ((d / "full").mkdir(), (d / "full" / "mine.txt").write_text("x")))
+  case("score_tables --out a file", SC + ["p.npz", "--out", "p.npz"])
+  case("score_tables a run without checkpoints",
+       SC + ["run", "--out", "s"],
+       setup=lambda d: shutil.rmtree(d / "run" / "checkpoints"))
+  SP = [PY, str(ROOT / "experiments" / "seed_spread.py")]
+  case("seed_spread a missing scores dir", SP + ["nope", "--group", "a=s", "--out", "x.md"])
+  case("seed_spread --group without =", SP + ["run", "--group", "abc", "--out", "x.md"])
+  case("seed_spread --group =x", SP + ["run", "--group", "=x", "--out", "x.md"])
+  case("seed_spread --out a dir", SP + ["run", "--group", "a=s", "--out", "run"])
+  case("seed_spread scores without summary", SP + ["run", "--group", "a=s", "--out", "x.md"])
+  # -- a run's other files
+  case("train --resume episodes.csv deleted",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (d / "run" / "episodes.csv").unlink())
+  case("train --resume config.json empty",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (d / "run" / "config.json").write_text(""))
+  case("train --resume a stray file in checkpoints",
+       M("train") + ["--resume", "run", "--no-progress"],
+       setup=lambda d: (d / "run" / "checkpoints" / "notes.txt").write_text("x"),
+       expect="any",
+       timeout=90)
+  case("export --checkpoint config.json",
+       M("export") + ["--checkpoint", "run/config.json", "--out", "x.npz"])
+  case("export --checkpoint the checkpoints dir",
+       M("export") + ["--checkpoint", "run/checkpoints", "--out", "x.npz"],
+       expect="any")
+  case("export --out under a missing dir",
+       M("export") + ["--checkpoint", "run", "--out", "no/such/x.npz"],
+       expect="any")
+  for v in ["", ",", "steps,,kerbs"]:
+    case(f"eval --heldout-families {v!r}", EV + ["--envs", "heldout", f"--heldout-families={v}"])
+    case(f"eval --envs {v!r} (empty parts)", EV + [f"--envs={v}"])
+  for flag, v in [("--schedule", "sideways"), ("--state-spec", "huge"), ("--agent", "genius"),
+                  ("--algorithm", "dqn"), ("--duplicates", "maybe"), ("--physics-impl", "cuda")]:
+    case(f"train {flag} {v}", TRAIN + [flag, v, "--out", "o"])
   CAP = [PY, str(ROOT / "benchmarks" / "capability_map.py"), "--out", "m"]
   for v in ["5", "0", "-1", "nan", "abc"]:
     case(f"capability_map --friction {v}", CAP + ["--friction", v])
@@ -534,12 +611,13 @@ def make_base(base: Path) -> None:
 def main() -> None:
   p = flags.Parser(description=__doc__.splitlines()[0])
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/hostile_inputs"))
-  p.add_argument("--only", default="", help="run the cases whose name holds this text")
+  p.add_argument("--only", nargs="+", default=[""], metavar="TEXT",
+                 help="run the cases whose name holds one of these texts")
   p.add_argument("--jobs", type=flags.positive_int, default=2)
   a = p.parse_args()
-  selected = [c for c in cases() if a.only in c.name]
+  selected = [c for c in cases() if any(t in c.name for t in a.only)]
   if not selected:
-    raise errors.InputError(f"--only {a.only!r}: no case's name holds it")
+    raise errors.InputError(f"--only {' '.join(a.only)!r}: no case's name holds one")
   outdir.claim(a.out, "benchmarks/hostile_inputs")
   base = a.out / BASE
   shutil.rmtree(base, ignore_errors=True)  # Ours (the claim): remade from this code.
