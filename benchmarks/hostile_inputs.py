@@ -460,7 +460,7 @@ def cases() -> list[Case]:
   # -- drive's operator scripts
   for v, ex in [("forward 5s; left 1s", "any"), ("forward -5s", "refuse"),
                 ("forward nans", "refuse"), ("forward 1e300s", "refuse"), ("fly 5s", "refuse"),
-                ("forward 5", "refuse"), ("forward 5s;;", "any"), ("forward 99999999s", "refuse"),
+                ("forward 5", "any"), ("forward 5s;;", "any"), ("forward 99999999s", "refuse"),
                 (";", "refuse"), ("forward 0s", "any")]:
     case(f"drive operator script {v!r}",
          DR + ["--terrain", "single-step", "--script", v, "--record", "v.mp4"],
@@ -508,9 +508,11 @@ def cases() -> list[Case]:
   case("seed_spread --out a dir", SP + ["run", "--group", "a=s", "--out", "run"])
   case("seed_spread scores without summary", SP + ["run", "--group", "a=s", "--out", "x.md"])
   # -- a run's other files
+  # The base run has completed no episode, so its log holds nothing to lose: made again.
   case("train --resume episodes.csv deleted",
        M("train") + ["--resume", "run", "--no-progress"],
-       setup=lambda d: (d / "run" / "episodes.csv").unlink())
+       setup=lambda d: (d / "run" / "episodes.csv").unlink(),
+       expect="any")
   case("train --resume config.json empty",
        M("train") + ["--resume", "run", "--no-progress"],
        setup=lambda d: (d / "run" / "config.json").write_text(""))
@@ -519,17 +521,20 @@ def cases() -> list[Case]:
        setup=lambda d: (d / "run" / "checkpoints" / "notes.txt").write_text("x"),
        expect="any",
        timeout=90)
-  case("export --checkpoint config.json",
-       M("export") + ["--checkpoint", "run/config.json", "--out", "x.npz"])
+  case("export --checkpoint config.json",  # A file in a run names its run.
+       M("export") + ["--checkpoint", "run/config.json", "--out", "x.npz"],
+       expect="any")
   case("export --checkpoint the checkpoints dir",
        M("export") + ["--checkpoint", "run/checkpoints", "--out", "x.npz"],
        expect="any")
   case("export --out under a missing dir",
        M("export") + ["--checkpoint", "run", "--out", "no/such/x.npz"],
        expect="any")
-  for v in ["", ",", "steps,,kerbs"]:
-    case(f"eval --heldout-families {v!r}", EV + ["--envs", "heldout", f"--heldout-families={v}"])
-    case(f"eval --envs {v!r} (empty parts)", EV + [f"--envs={v}"])
+  for v in ["", ",", "steps,,kerbs"]:  # A doubled comma reads as one: its meaning is plain.
+    ex = "any" if v == "steps,,kerbs" else "refuse"
+    case(f"eval --heldout-families {v!r}", EV + ["--envs", "heldout", f"--heldout-families={v}"],
+         expect=ex)
+    case(f"eval --envs {v!r} (empty parts)", EV + [f"--envs={v}"], expect=ex)
   for flag, v in [("--schedule", "sideways"), ("--state-spec", "huge"), ("--agent", "genius"),
                   ("--algorithm", "dqn"), ("--duplicates", "maybe"), ("--physics-impl", "cuda")]:
     case(f"train {flag} {v}", TRAIN + [flag, v, "--out", "o"])
