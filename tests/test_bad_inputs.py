@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mjx_flipper.io import outdir
 from terrains import cloud_io, scan
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
@@ -280,6 +281,7 @@ def test_eval_checks_its_out_before_any_run(tmp_path, run_dir):
 def test_eval_never_replaces_an_earlier_result_unasked(tmp_path, run_dir):
   out = tmp_path / "e"
   out.mkdir()
+  (out / outdir.MARKER).write_text("eval\n")  # An earlier eval's --out ...
   (out / "table2.md").write_text("an earlier result")
   (out / "notes.txt").write_text("mine")
   before = _snapshot(out)
@@ -551,6 +553,7 @@ def test_a_full_disk_keeps_an_earlier_eval_result_whole(tmp_path, run_dir):
   file stays as it was (written beside and renamed, never cut), and one line says so."""
   out = tmp_path / "e"
   out.mkdir()
+  (out / outdir.MARKER).write_text("eval\n")  # An earlier eval's --out.
   (out / "table2.md").write_text("an earlier result")
   before = _snapshot(out)
   res = _run_on_a_full_disk("mjx_flipper.eval", "--checkpoint", str(run_dir), "--envs",

@@ -183,7 +183,9 @@ def claim(out: Path, command: str) -> Path:
   if target not in _CLAIMED:  # This process may claim it again (a script calling twice).
     _CLAIMED[target] = lock(target, command.rsplit("/", 1)[-1])
   try:
-    (target / MARKER).write_text(command + "\n")
+    marker = target / MARKER
+    if not (marker.is_file() and marker.read_text() == command + "\n"):  # No needless write.
+      marker.write_text(command + "\n")
   except OSError as e:
     _refuse(f"--out {out}: cannot write there ({e.strerror})")
   return out
