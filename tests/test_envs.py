@@ -22,7 +22,8 @@ def _hand_built():
   meas = measure.Measurement(
       ranges=jnp.full((n, 12), jnp.inf), roll=jnp.array([0.0, 0.0]),
       pitch=jnp.array([12.0, 70.0]), yaw=jnp.array([1.0, -5.0]),
-      pos=jnp.array([[0.31, 0.0, 0.15], [0.10, 0.0, 0.2]]), flippers=jnp.zeros((n, 4)))
+      pos=jnp.array([[0.31, 0.0, 0.15], [0.10, 0.0, 0.2]]), flippers=jnp.zeros((n, 4)),
+      rates=jnp.zeros((n, 2)))
   return env, meas
 
 

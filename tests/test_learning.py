@@ -161,7 +161,7 @@ def _transition(s_next, r, terminal, mask):
   n = s_next.shape[0]
   no = jnp.zeros(n, bool)
   obs = task.Observation(jnp.zeros((n, 12)), jnp.zeros(n), jnp.zeros(n), no, jnp.zeros((n, 4)),
-                         s_next)
+                         s_next, jnp.zeros((n, 2)))
   return task.Transition(mask, mask, no, obs, r, terminal, terminal, no, no, no)
 
 

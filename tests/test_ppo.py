@@ -2,6 +2,8 @@
 does, exact resume, what it refuses, and eval / drive / Gym running its policy file."""
 
 import json
+import shutil
+from pathlib import Path
 
 import gymnasium as gym
 import jax
@@ -11,7 +13,7 @@ import pytest
 
 from mjx_flipper import drive, export, train
 from mjx_flipper import eval as eval_lib
-from mjx_flipper.agents import ppo
+from mjx_flipper.agents import network, ppo
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import paper, policy
 from mjx_flipper.training import checkpoint, policy_files
@@ -28,7 +30,8 @@ def _obs(n, key=0):
                           jnp.asarray(rng.uniform(-40, 40, n), jnp.float32),
                           jnp.asarray(rng.random(n) < 0.5),
                           jnp.asarray(rng.uniform(-40, 40, (n, 4)), jnp.float32),
-                          jnp.zeros(n, jnp.int32))
+                          jnp.zeros(n, jnp.int32),
+                          jnp.asarray(rng.uniform(-60, 60, (n, 2)), jnp.float32))
 
 
 def _transition(obs, reward, learn=True, terminal=False, done=False):
@@ -144,7 +147,8 @@ def test_a_ppo_run_resumed_equals_an_uninterrupted_one(ppo_run, tmp_path, run_ma
 
 
 @pytest.mark.slow
-def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_main):
+def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_main,
+                                                        monkeypatch):
   run, npz = ppo_run
   table_run = tmp_path / "table"
   assert _train(run_main, "--steps", "10", "--out", table_run)[0] == 0
@@ -164,6 +168,14 @@ def test_tables_and_networks_refuse_each_others_places(ppo_run, tmp_path, run_ma
     assert len(err.strip().splitlines()) == 1, err
   with pytest.raises(checkpoint.CheckpointError, match="holds a network policy, not a Q-table"):
     policy_files.load_table(npz)
+  # A checkpoint whose network has other inputs than its config.json says is refused.
+  older = tmp_path / "older"
+  shutil.copytree(run, older)
+  monkeypatch.setattr(ppo.PPOConfig, "n_features", property(lambda c: network.N_FEATURES))
+  rc, _, err = run_main(train.main, "--resume", older, "--steps", "480", "--no-progress")
+  assert rc != 0 and "another layout" in err and "this agent keeps (21," in err, err
+  assert len(err.strip().splitlines()) == 1, err
+  assert (older / "episodes.csv").read_text() == (run / "episodes.csv").read_text()
   with pytest.raises(checkpoint.CheckpointError, match="needs a network"):
     policy_files.load_policy(table_run, kind="network")
   assert not (tmp_path / "t").exists() and not (tmp_path / "u").exists()
@@ -214,7 +226,7 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
   nan["w0"] = nan["w0"].copy()
   nan["w0"][0, 0] = np.nan
   short = {k: v for k, v in good.arrays().items() if k != "w2"}  # Stops at 64 outputs.
-  for name, arrays, words in [("nan", nan, "NaN"), ("short", short, "does not map 19 features"),
+  for name, arrays, words in [("nan", nan, "NaN"), ("short", short, "does not map 21 or 19 features"),
                               ("none", {"mean": good.mean}, "not a network policy")]:
     path = tmp_path / f"{name}.npz"
     with open(path, "wb") as f:
@@ -233,3 +245,19 @@ def json_robot():
 
   from mjx_flipper.core import world
   return json.loads(json.dumps(dataclasses.asdict(world.DEFAULT_ROBOT)))
+
+
+def test_a_network_exported_before_the_gyro_rates_still_runs():
+  """Networks of 19 inputs (no roll / pitch rates) act on the first 19 features, as trained."""
+  obs = task.Observation(*(np.asarray(x)[0] for x in _obs(1)))
+  full = network.features(obs, np)
+  assert full.shape == (network.N_FEATURES,)
+  np.testing.assert_array_equal(network.features(obs, np, network.N_FEATURES_NO_RATES),
+                                full[:network.N_FEATURES_NO_RATES])
+  np.testing.assert_allclose(full[network.N_FEATURES_NO_RATES:], np.asarray(obs.rates) / 90.0)
+  old = Path(__file__).parents[1] / "experiments/results/2026-12-24_ppo/cpu/tables/ppo_s0.npz"
+  pol = policy_files.load_policy(old)
+  assert pol.kind == "network" and pol.mean.shape == (network.N_FEATURES_NO_RATES,)
+  x = network.normalized(full[:network.N_FEATURES_NO_RATES], pol.mean, pol.var, np)
+  np.testing.assert_allclose(pol.scores(obs), network.forward(pol.layers, x, np), rtol=1e-6)
+  assert np.all(np.isfinite(pol.scores(obs)))

@@ -93,3 +93,26 @@ def test_every_stair_compiles_to_the_same_structure():
   assert a.ngeom == b.ngeom == c.ngeom
   assert a.nbody == b.nbody and a.nu == b.nu and a.nsensordata == b.nsensordata
   assert not np.allclose(a.geom_pos, b.geom_pos)
+
+
+@pytest.mark.parametrize("roll_rate, pitch_rate", [(0.4, 0.0), (0.0, 0.4), (-0.3, 0.2)])
+def test_the_gyro_reads_how_fast_roll_and_pitch_change(roll_rate, pitch_rate):
+  """The IMU gyro's rates (deg/s) are the rates of the measured roll and pitch: integrating the
+  base's own angular velocity for a short time moves roll and pitch by rate * dt."""
+  import mujoco
+  cs = sim.CpuSim(stairs.stairs(1, 0.0, 0.3))
+  m, d = cs.model, cs.data
+  d.qvel[:] = 0.0
+  # Pitch (nose up > 0) is minus the turn about the body's +y (it lowers the nose).
+  d.qvel[3:6] = [roll_rate, -pitch_rate, 0.0]
+  mujoco.mj_forward(m, d)
+  before = cs.measurement()
+  np.testing.assert_allclose(before.rates, np.rad2deg([roll_rate, pitch_rate]), atol=1e-4)
+  dt = 1e-3
+  qpos = d.qpos.copy()
+  mujoco.mj_integratePos(m, qpos, d.qvel, dt)
+  d.qpos[:] = qpos
+  mujoco.mj_forward(m, d)
+  after = cs.measurement()
+  moved = np.array([after.roll - before.roll, after.pitch - before.pitch]) / dt
+  np.testing.assert_allclose(moved, before.rates, rtol=0.02, atol=0.05)

@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_flipper.agents.network import N_FEATURES, features, forward, normalized
+from mjx_flipper.agents.network import (N_FEATURES, N_FEATURES_NO_RATES, features, forward,
+                                         normalized)
 from mjx_flipper.core import distributed
 
 
@@ -44,10 +45,18 @@ class PPOConfig:
   minibatches: int = 4
   hidden_size: int = 64
   hidden_layers: int = 2
+  # The IMU gyro's roll and pitch rates as two more inputs. Off by default: on 5 seeds at the
+  # CPU budget they did not help (experiments/RESULTS.md), and runs from before keep 19 inputs.
+  gyro_inputs: bool = False
+
+  @property
+  def n_features(self) -> int:
+    return N_FEATURES if self.gyro_inputs else N_FEATURES_NO_RATES
 
   def describe(self) -> str:
     return (f"PPO lr {self.learning_rate}, {self.hidden_layers}x{self.hidden_size} tanh, "
-            f"horizon {self.horizon}, {self.epochs} epochs x {self.minibatches} minibatches")
+            f"horizon {self.horizon}, {self.epochs} epochs x {self.minibatches} minibatches"
+            + (", gyro rates as inputs" if self.gyro_inputs else ""))
 
 
 class Buffer(NamedTuple):
@@ -105,9 +114,9 @@ class PPO:
     del n_states
     c, k_a, k_c, k_s = self.config, *jax.random.split(key, 3)
     hidden = [c.hidden_size] * c.hidden_layers
-    actor = _mlp(k_a, [N_FEATURES, *hidden, n_actions], 0.01)
-    critic = _mlp(k_c, [N_FEATURES, *hidden, 1], 1.0)
-    h, f = c.horizon, N_FEATURES
+    actor = _mlp(k_a, [c.n_features, *hidden, n_actions], 0.01)
+    critic = _mlp(k_c, [c.n_features, *hidden, 1], 1.0)
+    h, f = c.horizon, c.n_features
     zeros = lambda *s, t=jnp.float32: jnp.zeros(s, t)
     buffer = Buffer(zeros(n_envs, h, f), zeros(n_envs, h, f), zeros(n_envs, h, t=jnp.int32),
                     zeros(n_envs, h), zeros(n_envs, h), zeros(n_envs, h, t=bool),
@@ -132,7 +141,7 @@ class PPO:
   def act(self, state: PPOState, obs, key, episodes, greedy: bool = False,
           shard: distributed.Shard = distributed.Shard()):
     del episodes
-    logits = self._logits(state, state.actor, features(obs))
+    logits = self._logits(state, state.actor, features(obs, width=self.config.n_features))
     if greedy:
       return jnp.argmax(logits, -1).astype(jnp.int32)
     n = logits.shape[0]  # Drawn for all envs and sliced, as the table's noise.
@@ -156,7 +165,7 @@ class PPO:
     b, h = state.buffer, self.config.horizon
     n = b.count.shape[0]
     rows = jnp.arange(n)
-    x_next = features(tr.obs)
+    x_next = features(tr.obs, width=self.config.n_features)
     write = tr.learn & (b.count < h)
     k = jnp.minimum(b.count, h - 1)
 

@@ -30,6 +30,8 @@ class Measurement(NamedTuple):
     roll, pitch, yaw: attitude (...,), deg; pitch > 0 is nose up, roll > 0 is left side up.
     pos: GPS position of the base (..., 3), m.
     flippers: flipper joint angles (..., 4), deg, 0 = horizontal, > 0 = tip raised.
+    rates: the IMU gyro's roll and pitch rates (..., 2), deg/s, signed as roll and pitch are
+      (body frame: the rates of roll and pitch while the base is near level).
   """
 
   ranges: np.ndarray
@@ -38,6 +40,7 @@ class Measurement(NamedTuple):
   yaw: np.ndarray
   pos: np.ndarray
   flippers: np.ndarray
+  rates: np.ndarray
 
 
 def healthy(qpos, qvel):
@@ -69,4 +72,7 @@ def from_sensordata(sensordata, ids: world.Ids) -> Measurement:
   roll, pitch, yaw = euler_deg(quat)
   pos = sensordata[..., ids.gps_adr:ids.gps_adr + 3]
   flippers = xp.rad2deg(sensordata[..., ids.flipper_angle_adr])
-  return Measurement(ranges, roll, pitch, yaw, pos, flippers)
+  gyro = xp.rad2deg(sensordata[..., ids.gyro_adr:ids.gyro_adr + 3])
+  # Pitch is nose up > 0, and a positive turn about the body's +y lowers the nose.
+  rates = xp.stack([gyro[..., 0], -gyro[..., 1]], -1)
+  return Measurement(ranges, roll, pitch, yaw, pos, flippers, rates)

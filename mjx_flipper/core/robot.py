@@ -295,3 +295,7 @@ def add_servos_and_sensors(spec: mujoco.MjSpec, cfg) -> None:
   for name in FLIPPERS:
     spec.add_sensor(name=f"{name}_angle", type=mujoco.mjtSensor.mjSENS_JOINTPOS,
                     objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=name)
+  # The IMU's rate gyro (the body's angular velocity in its own frame), which a real IMU reads
+  # beside its attitude; a sensor only, it changes no dynamics.
+  spec.add_sensor(name="imu_gyro", type=mujoco.mjtSensor.mjSENS_GYRO,
+                  objtype=mujoco.mjtObj.mjOBJ_SITE, objname=IMU_SITE)

@@ -121,6 +121,7 @@ class Observation(NamedTuple):
   ranges: (n, 12) rangefinder distances, m (inf: no hit).  roll, pitch: (n,) deg.
   moved_forward: (n,) bool, the base moved forward since the last decision (the GPS bit).
   flippers: (n, 4) flipper angles, deg.  index: (n,) int32 state index.
+  rates: (n, 2) the IMU gyro's roll and pitch rates, deg/s.
   """
 
   ranges: jax.Array
@@ -129,6 +130,7 @@ class Observation(NamedTuple):
   moved_forward: jax.Array
   flippers: jax.Array
   index: jax.Array
+  rates: jax.Array
 
 
 class Transition(NamedTuple):
@@ -155,7 +157,7 @@ class Transition(NamedTuple):
     """A decision taken now in state `state` (n,) int32 on the reading `meas`, closing nothing
     (the envs' step)."""
     no = jnp.zeros(state.shape, bool)
-    obs = Observation(meas.ranges, meas.roll, meas.pitch, no, meas.flippers, state)
+    obs = Observation(meas.ranges, meas.roll, meas.pitch, no, meas.flippers, state, meas.rates)
     return Transition(~no, no, no, obs, jnp.zeros(state.shape), no, no, no, no, no)
 
 
@@ -230,7 +232,8 @@ def tick(cfg: EnvConfig, env: EnvState, meas: measure.Measurement, finite
                    safe(meas.pitch) - jnp.where(settled, settle_pitch, safe(meas.pitch)))
   r = r + jnp.where(success, rcfg.goal_bonus, 0.0)
   learn = decide & ~first & finite
-  obs = Observation(meas.ranges, meas.roll, meas.pitch, moved_forward, meas.flippers, s_next)
+  obs = Observation(meas.ranges, meas.roll, meas.pitch, moved_forward, meas.flippers, s_next,
+                    meas.rates)
   env = env._replace(settle_pitch=settle_pitch, settled=settled, since_decision=since,
                      episode_time=ep_time,
                      episode_return=env.episode_return + jnp.where(learn, r, 0.0),

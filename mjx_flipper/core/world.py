@@ -109,6 +109,7 @@ class Ids:
   box_geoms: np.ndarray  # (n_boxes,)
   rangefinder_adr: np.ndarray  # (12,) sensordata addresses
   quat_adr: int
+  gyro_adr: int
   gps_adr: int
   flipper_angle_adr: np.ndarray  # (4,)
   track_geoms: np.ndarray  # (len(TRACK_GEOMS) of the robot's module,) geoms whose surface moves
@@ -124,6 +125,7 @@ class Ids:
         box_geoms=np.array([m.geom(box_name(i)).id for i in range(n_boxes)]),
         rangefinder_adr=np.array([sadr(n) for n in robot.RANGEFINDER_NAMES]),
         quat_adr=sadr("imu_quat"),
+        gyro_adr=sadr("imu_gyro"),
         gps_adr=sadr("gps"),
         flipper_angle_adr=np.array([sadr(f"{n}_angle") for n in robot.FLIPPERS]),
         track_geoms=np.array([m.geom(n).id for n in _track_geom_names(m)]),

@@ -73,7 +73,7 @@ class Env:
 
   def _observation(self, meas, index, moved_forward) -> Observation:
     return Observation(meas.ranges[0], meas.roll[0], meas.pitch[0], moved_forward[0],
-                       meas.flippers[0], index[0].astype(jnp.int32))
+                       meas.flippers[0], index[0].astype(jnp.int32), meas.rates[0])
 
   def _new_episode(self, key, episodes):
     """(data, geom_pos, task state, obs) of a fresh world on a stair drawn from `key`."""

@@ -41,6 +41,8 @@ from terrains import families
 from terrains import stairs as stairs_lib
 
 MAX_RANGE = measure.MAX_RANGE  # Reported for "no hit" (inf does not fit a Box).
+GYRO_RANGE = 2000.0  # deg/s: the full scale of common MEMS IMU gyros (e.g. +-2000 dps).
+
 # A family draws a new stair each reset (`terrains.families`); a preset is the same stair.
 def terrains() -> tuple[str, ...]:
   return (*families.names(), "single-step", "multi-step")
@@ -84,6 +86,8 @@ class FlipperStairsEnv(gymnasium.Env):
         "moved_forward": spaces.Discrete(2),
         "flippers": spaces.Box(-180.0, 180.0, (4,), np.float32),
         "state": spaces.Discrete(cfg.state.n_states),
+        # The gyro's roll and pitch rates, deg/s, within a MEMS gyro's usual full scale.
+        "rates": spaces.Box(-GYRO_RANGE, GYRO_RANGE, (2,), np.float32),
     })
     self._sim = None
     self._renderer = None
@@ -92,14 +96,14 @@ class FlipperStairsEnv(gymnasium.Env):
   def _meas(self):
     m = self._sim.measurement()
     batch = lambda x: jnp.asarray(np.asarray(x, np.float32))[None]
-    return measure.Measurement(batch(m.ranges), batch(m.roll), batch(m.pitch), batch(m.yaw),
-                               batch(m.pos), batch(m.flippers)), m
+    return measure.Measurement(*(batch(x) for x in m)), m
 
   def _obs(self, m: measure.Measurement, index: int, moved_forward: bool) -> dict:
     f32 = lambda x: np.asarray(x, np.float32).reshape(-1)
     return {"ranges": np.minimum(f32(m.ranges), MAX_RANGE), "roll": f32(m.roll),
             "pitch": np.clip(f32(m.pitch), -90, 90), "moved_forward": int(moved_forward),
-            "flippers": f32(m.flippers), "state": int(index)}
+            "flippers": f32(m.flippers), "state": int(index),
+            "rates": np.clip(f32(m.rates), -GYRO_RANGE, GYRO_RANGE)}
 
   def _stair(self) -> stairs_lib.Stair:
     if self.terrain in families.names():
@@ -195,14 +199,14 @@ class LearnedPolicy:
   def __call__(self, obs: dict) -> int:
     from mjx_flipper.evaluation import policy
     if self.policy.kind == "table":  # It reads the state index alone.
-      o = task.Observation(None, None, None, None, None, int(obs["state"]))
+      o = task.Observation(None, None, None, None, None, int(obs["state"]), None)
     else:
       ranges = np.asarray(obs["ranges"], np.float32)
       o = task.Observation(np.where(ranges >= MAX_RANGE, np.inf, ranges),
                            float(np.asarray(obs["roll"]).reshape(-1)[0]),
                            float(np.asarray(obs["pitch"]).reshape(-1)[0]),
                            bool(obs["moved_forward"]), np.asarray(obs["flippers"], np.float32),
-                           int(obs["state"]))
+                           int(obs["state"]), np.asarray(obs["rates"], np.float32))
     return policy.pick_action(self.policy.scores(o), self.greedy, self.rng,
                               self.policy.temperature)
 

@@ -93,7 +93,8 @@ class Network:
   temperature = 1.0  # A sample of the network's own softmax.
 
   def scores(self, obs) -> np.ndarray:
-    x = network.normalized(network.features(obs, np), self.mean, self.var, np)
+    x = network.normalized(network.features(obs, np, self.mean.shape[-1]), self.mean, self.var,
+                           np)
     return network.forward(self.layers, x, np)
 
   def arrays(self) -> dict[str, np.ndarray]:
@@ -114,14 +115,16 @@ class Network:
                 np.asarray(arrays["var"], np.float32), state_spec)
     except (KeyError, ValueError, TypeError) as e:
       raise ValueError(f"{where}not a network policy ({type(e).__name__})") from None
-    width = network.N_FEATURES
-    ok = net.mean.shape == net.var.shape == (width,) and bool(layers)
+    # Networks exported before the gyro rates were inputs read the features without them.
+    width = net.mean.shape[0] if net.mean.ndim == 1 else -1
+    ok = (width in (network.N_FEATURES, network.N_FEATURES_NO_RATES)
+          and net.mean.shape == net.var.shape == (width,) and bool(layers))
     for w, b in layers:
       ok = ok and w.ndim == 2 and w.shape[0] == width and b.shape == (w.shape[1],)
       width = w.shape[1] if w.ndim == 2 else -1
     if not ok or width != spec.N_ACTIONS:
-      raise ValueError(f"{where}its network does not map {network.N_FEATURES} features to "
-                       f"{spec.N_ACTIONS} actions")
+      raise ValueError(f"{where}its network does not map {network.N_FEATURES} or "
+                       f"{network.N_FEATURES_NO_RATES} features to {spec.N_ACTIONS} actions")
     if not all(np.all(np.isfinite(x)) for x in net.arrays().values()) or np.any(net.var < 0):
       raise ValueError(f"{where}its network holds NaN, inf or a negative variance; not a "
                        "usable policy")

@@ -57,6 +57,10 @@ def _from_tree(tree: dict, template):
   names = [_leaf_name(p) for p, _ in paths]
   if sorted(names) != sorted(saved):
     raise KeyError(f"agent state holds {sorted(saved)}, this agent keeps {sorted(names)}")
+  for (_, want), k in zip(paths, names):  # E.g. a network saved with other inputs.
+    if tuple(np.shape(saved[k])) != tuple(want.shape):
+      raise TypeError(f"its {k} is {tuple(np.shape(saved[k]))}, this agent keeps "
+                      f"{tuple(want.shape)}")
   agent_state = jax.tree_util.tree_unflatten(treedef, [saved[k] for k in names])
   train = train_tick.TrainState(agent_state, key,
                                 train_tick.Counters(**tree["train"]["counters"]))

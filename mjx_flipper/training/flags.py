@@ -241,6 +241,8 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
                  default=None, help="PPO: decisions per env between updates (default 16)")
   g.add_argument("--entropy-cost", type=share, default=None,
                  help="PPO: weight of the policy's entropy in its loss (default 0.01)")
+  g.add_argument("--gyro-inputs", action="store_const", const=True, default=None,
+                 help="PPO: the IMU gyro's roll and pitch rates as two more network inputs")
   g.add_argument("--goal-bonus", type=finite, default=None,
                  help="added to the reward of reaching the goal (paper 0; not paper-faithful)")
 
@@ -253,6 +255,7 @@ VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperat
                  "epsilon": ("agent", "epsilon"), "duplicates": ("agent", "duplicates"),
                  "learning_rate": ("agent", "learning_rate"), "horizon": ("agent", "horizon"),
                  "entropy_cost": ("agent", "entropy_cost"),
+                 "gyro_inputs": ("agent", "gyro_inputs"),
                  "goal_bonus": ("reward", "goal_bonus")}
 
 

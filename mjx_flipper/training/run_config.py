@@ -105,6 +105,11 @@ def agent_from(d: dict):
     raise schema.SchemaError(f"member_temperatures: {e}") from None
 
 
+def _boolean(v):
+  if type(v) is not bool:
+    raise ValueError(f"must be true or false, got {v!r}")
+
+
 def register_checks() -> None:
   """Field checks of config.json's env section: the variant flags' own argparse types and
   choices, and the ranges the code relies on."""
@@ -120,6 +125,9 @@ def register_checks() -> None:
       section, field = flags.VARIANT_FLAGS[action.dest]
       owner = ("RewardConfig" if section == "reward" else
                ppo_config.__name__ if field in ppo_fields and field != "gamma" else table_config)
+      if action.type is None:  # An on/off switch (store_const): the saved value is a bool.
+        schema.register(owner, field, _boolean)
+        continue
       schema.register(owner, field, schema.one_of(action.choices) if action.choices
                       else schema.by_flag_type(action.type))
 
