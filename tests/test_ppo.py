@@ -64,9 +64,9 @@ def test_advantages_are_gae_along_each_envs_row_by_hand():
   assert valid.tolist() == [[True, True, True], [True, True, False]]
 
 
-def _bandit(updates=12, n=16):
+def _bandit(updates=12, n=16, gyro_inputs=False):
   """PPO on a one-state bandit: action 7 pays 1, the others 0. Returns (agent, states)."""
-  agent = ppo.PPO(ppo.PPOConfig(horizon=4, learning_rate=3e-3))
+  agent = ppo.PPO(ppo.PPOConfig(horizon=4, learning_rate=3e-3, gyro_inputs=gyro_inputs))
   st = agent.init(jax.random.PRNGKey(0), 1, N_ACT, n_envs=n)
   obs = _obs(n)
   learn = jax.jit(agent.learn)
@@ -85,7 +85,8 @@ def _bandit(updates=12, n=16):
 
 def test_ppo_learns_the_paying_action_of_a_bandit():
   agent, obs, history = _bandit()
-  probs = lambda st: jax.nn.softmax(agent._logits(st, st.actor, ppo.features(obs)))
+  x = ppo.features(obs, width=agent.config.n_features)
+  probs = lambda st: jax.nn.softmax(agent._logits(st, st.actor, x))
   p7 = lambda st: float(jnp.mean(probs(st)[:, 7]))
   assert int(history[-1].updates) == 12
   assert p7(history[0]) < 0.06  # Near uniform at the start (1/25).
@@ -93,18 +94,21 @@ def test_ppo_learns_the_paying_action_of_a_bandit():
   assert float(history[-1].norm_count) == 12 * 4 * 16  # Every closed transition seen once.
 
 
-def test_the_exported_network_acts_as_the_training_policy():
-  agent, obs, history = _bandit(updates=3)
+@pytest.mark.parametrize("gyro_inputs", [False, True])
+def test_the_exported_network_acts_as_the_training_policy(gyro_inputs):
+  agent, obs, history = _bandit(updates=3, gyro_inputs=gyro_inputs)
   st = history[-1]
   assert float(st.norm_count) > 0  # The normalizer is part of what is exported.
   net = policy.Network.from_arrays(agent.export(st), spec.TINY)
+  assert net.mean.shape == (21 if gyro_inputs else 19,)
   obs = _obs(32, key=5)
   greedy = np.asarray(agent.act(st, obs, jax.random.PRNGKey(0), 0, True))
+  x = ppo.features(obs, width=agent.config.n_features)
   for i in range(32):
-    one = task.Observation(*(np.asarray(x)[i] for x in obs))
+    one = task.Observation(*(np.asarray(v)[i] for v in obs))
     scores = net.scores(one)
     assert int(np.argmax(scores)) == greedy[i]
-    np.testing.assert_allclose(scores, agent._logits(st, st.actor, ppo.features(obs))[i],
+    np.testing.assert_allclose(scores, agent._logits(st, st.actor, x)[i],
                                rtol=1e-4, atol=1e-5)
 
 

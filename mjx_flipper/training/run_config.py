@@ -125,7 +125,7 @@ def register_checks() -> None:
       section, field = flags.VARIANT_FLAGS[action.dest]
       owner = ("RewardConfig" if section == "reward" else
                ppo_config.__name__ if field in ppo_fields and field != "gamma" else table_config)
-      if action.type is None:  # An on/off switch (store_const): the saved value is a bool.
+      if action.type is None and not action.choices:  # An on/off switch: a bool is saved.
         schema.register(owner, field, _boolean)
         continue
       schema.register(owner, field, schema.one_of(action.choices) if action.choices
