@@ -201,3 +201,30 @@ def test_expected_sarsa_bootstraps_on_the_exploring_policys_mean():
     tr = _transition(s_next, r, jnp.array([True]), mask)
     new = agent.table(agent.learn(state, s, a, tr, jnp.array(0)))
     np.testing.assert_allclose(new[0, 0], 0.2 + 0.1 * (0.5 - 0.2), rtol=1e-6)
+
+
+def test_a_count_bonus_draws_untried_poses_and_fades_with_visits():
+  """eq. 2 on Q + c / sqrt(1 + N(s, a)): an untried pose is drawn as if its Q were c higher,
+  one tried 99 times as if 0.1 c higher; greedy choices and the learned Q ignore it."""
+  agent = agents.make("q-learning", tabular.QConfig(temperature=1.0, count_bonus=2.0))
+  state = agent.init(jax.random.PRNGKey(0), 1, 2)
+  assert state.counts.shape == (1, 2)
+  assert agents.make().init(jax.random.PRNGKey(0), 1, 2).counts is None  # No bonus: no leaf.
+  s = jnp.zeros(20000, jnp.int32)
+  obs = _transition(s, jnp.zeros(20000), jnp.zeros(20000, bool), jnp.ones(20000, bool)).obs
+  q = jnp.array([[1.0, 0.0]])
+  state = agent.with_table(state, q)._replace(counts=jnp.array([[0.0, 0.0]]))
+  share = lambda st: float(np.mean(np.asarray(agent.act(st, obs, jax.random.PRNGKey(1), 0))))
+  # Equal bonuses (no visits): action 1's share is 1 / (1 + e) at T 1.
+  assert share(state) == pytest.approx(1 / (1 + np.e), abs=0.01)
+  # Action 0 tried 99 times: its bonus 2 / 10, action 1's 2; logits 1.2 and 2.
+  tried = state._replace(counts=jnp.array([[99.0, 0.0]]))
+  assert share(tried) == pytest.approx(np.exp(2) / (np.exp(2) + np.exp(1.2)), abs=0.01)
+  assert np.all(np.asarray(agent.act(tried, obs, jax.random.PRNGKey(1), 0, True)) == 0)
+  # Learning counts each learned transition once per (s, a); the update is eq. 1's alone.
+  n = 3
+  tr = _transition(jnp.zeros(n, jnp.int32), jnp.array([1.0, 1.0, 1.0]), jnp.ones(n, bool),
+                   jnp.array([True, True, False]))
+  new = agent.learn(state, jnp.zeros(n, jnp.int32), jnp.array([1, 1, 0]), tr, jnp.array(0))
+  np.testing.assert_array_equal(new.counts, [[0.0, 2.0]])
+  np.testing.assert_allclose(new.q, [[1.0, 0.1]], rtol=1e-6)  # alpha (1 - 0), averaged.

@@ -164,10 +164,11 @@ def _run(*args):
 
 
 @pytest.mark.slow
-def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
+@pytest.mark.parametrize("bonus", [(), ("--count-bonus", "1")])
+def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path, bonus):
   straight, split = tmp_path / "straight", tmp_path / "split"
   common = ("--num-envs", "4", "--population", "2", "--validation-stairs", "1",
-            "--validate-every", "2", "--seed", "3")
+            "--validate-every", "2", "--seed", "3", *bonus)
   assert _run(*common, "--steps", "120", "--out", str(straight)).returncode == 0
   assert _run(*common, "--steps", "60", "--out", str(split)).returncode == 0
   res = _run("--steps", "120", "--resume", str(split))
@@ -176,6 +177,8 @@ def test_a_resumed_population_equals_an_uninterrupted_one(tmp_path):
   for x, y in zip(jax.tree.leaves(a.agent), jax.tree.leaves(b.agent)):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
   assert np.asarray(a.agent.members.q).shape == (2 * spec.TINY.n_states, spec.N_ACTIONS)
+  if bonus:  # The visit counts resume too, and they count what was learned.
+    assert float(np.asarray(a.agent.members.counts).sum()) > 0
   assert (straight / "episodes.csv").read_text() == (split / "episodes.csv").read_text()
   # The split run's log also holds its first call's end-of-run scores; the scores that chose
   # the deployed member (the last ones) are the same.

@@ -230,7 +230,8 @@ def test_a_damaged_network_file_is_refused_in_one_line(tmp_path, run_main):
   nan["w0"] = nan["w0"].copy()
   nan["w0"][0, 0] = np.nan
   short = {k: v for k, v in good.arrays().items() if k != "w2"}  # Stops at 64 outputs.
-  for name, arrays, words in [("nan", nan, "NaN"), ("short", short, "does not map 21 or 19 features"),
+  for name, arrays, words in [("nan", nan, "NaN"),
+                              ("short", short, "does not map 21 or 19 features"),
                               ("none", {"mean": good.mean}, "not a network policy")]:
     path = tmp_path / f"{name}.npz"
     with open(path, "wb") as f:

@@ -32,6 +32,10 @@ class QConfig:
   alpha_end: float | None = None
   anneal_episodes: int = 0
   epsilon: float = 0.0  # Share of decisions taken uniformly at random (an exploration floor).
+  # An exploration bonus c / sqrt(1 + N(s, a)) added to Q in eq. 2's draw only (never to the
+  # learned Q or a greedy choice); N counts the transitions learned from (s, a). c = 1 is the
+  # Q-gap (one -10 penalty at alpha 0.1) at which a table locks in at the paper's T.
+  count_bonus: float = 0.0
   # Envs that share (s, a) in one tick: "mean" moves Q as one transition would; "sequential"
   # as that many transitions applied one after another would (1 - (1 - alpha)^count).
   duplicates: str = "mean"
@@ -43,6 +47,7 @@ class QConfig:
             + (f" -> {self.temperature_end}" if self.temperature_end else "")
             + (f" over {self.anneal_episodes} episodes" if self.anneal_episodes else "")
             + (f", epsilon {self.epsilon}" if self.epsilon else "")
+            + (f", count bonus {self.count_bonus}" if self.count_bonus else "")
             + (f", {self.duplicates} duplicates" if self.duplicates != "mean" else ""))
 
   def annealed(self, start: float, end: float | None, episodes):
@@ -70,10 +75,14 @@ class AgentState(NamedTuple):
   """What the agent carries between ticks."""
 
   q: jax.Array  # (n_states, n_actions) float32
+  # (n_states, n_actions) float32 transitions learned from each (s, a); None (no leaf, so the
+  # checkpoint keeps the table alone) unless a count bonus needs it.
+  counts: jax.Array | None = None
 
 
-def init(n_states: int, n_actions: int) -> AgentState:
-  return AgentState(jnp.zeros((n_states, n_actions), jnp.float32))
+def init(n_states: int, n_actions: int, counts: bool = False) -> AgentState:
+  zeros = lambda: jnp.zeros((n_states, n_actions), jnp.float32)
+  return AgentState(zeros(), zeros() if counts else None)
 
 
 def boltzmann_probs(q_row, temperature: float):
@@ -116,6 +125,18 @@ def behaviour_probs(cfg: QConfig, q_rows, episodes, temperature_scale=None):
   return (1.0 - cfg.epsilon) * p + cfg.epsilon / q_rows.shape[-1]
 
 
+def _flat(q, s, a, mask):
+  """(n,) each masked env's flat (s, a) index into q; unmasked ones out of range (dropped)."""
+  n_states, n_actions = q.shape
+  return jnp.where(mask, s * n_actions + a, n_states * n_actions)
+
+
+def count_visits(counts, s, a, mask):
+  """`counts` (n_states, n_actions) plus one for each masked env's (s, a), each (n,)."""
+  return counts.reshape(-1).at[_flat(counts, s, a, mask)].add(1.0, mode="drop").reshape(
+      counts.shape)
+
+
 def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
   """Q(s,a) += alpha' * mean(delta) over the masked envs that share (s, a).
 
@@ -131,7 +152,7 @@ def apply_updates(q, s, a, delta, mask, alpha, duplicates: str = "mean"):
     mask: (n,) bool, which envs learn from their transition this step.
   """
   n_states, n_actions = q.shape
-  flat = jnp.where(mask, s * n_actions + a, n_states * n_actions)  # Out of range: dropped.
+  flat = _flat(q, s, a, mask)
   _, inverse, counts = jnp.unique(flat, return_inverse=True, return_counts=True,
                                   size=flat.shape[0], fill_value=n_states * n_actions)
   count = counts[inverse.reshape(flat.shape)]
@@ -156,14 +177,17 @@ def learn(cfg: QConfig, q, s, a, r, s_next, terminal, mask, episodes,
 
 
 def act(cfg: QConfig, q, s, key, episodes, greedy: bool = False,
-        shard: distributed.Shard = distributed.Shard(), temperature_scale=None):
+        shard: distributed.Shard = distributed.Shard(), temperature_scale=None, counts=None):
   """Each env's action (n,) int32 in state `s` (n,): eq. 2 (or the highest Q if `greedy`),
-  each env's T scaled by `temperature_scale` (n,) if given.
+  each env's T scaled by `temperature_scale` (n,) if given, on Q plus the count bonus where
+  `counts` (n_states, n_actions) are given.
 
   Noise is drawn for all envs and sliced to this block (see `distributed.Shard`)."""
   rows = q[s]
   if greedy:
     return jnp.argmax(rows, axis=-1).astype(jnp.int32)
+  if counts is not None:
+    rows = rows + cfg.count_bonus / jnp.sqrt(1.0 + counts[s])
   n, n_actions = rows.shape
   n_all = shard.n_global(n)
   gumbel = shard.local(jax.random.gumbel(key, (n_all, n_actions)), n)
@@ -188,18 +212,22 @@ class QLearning:
 
   def init(self, key, n_states: int, n_actions: int) -> AgentState:
     del key  # A zero table; the exploration noise comes with each `act`.
-    return init(n_states, n_actions)
+    return init(n_states, n_actions, counts=self.config.count_bonus > 0)
 
   def act(self, state: AgentState, obs, key, episodes, greedy: bool = False,
           shard: distributed.Shard = distributed.Shard(), temperature_scale=None):
     return act(self.config, state.q, obs.index, key, episodes, greedy, shard,
-               temperature_scale)
+               temperature_scale, state.counts)
 
   def learn(self, state: AgentState, s, a, tr, episodes,
             shard: distributed.Shard = distributed.Shard(),
             temperature_scale=None) -> AgentState:
-    return AgentState(learn(self.config, state.q, s, a, tr.reward, tr.obs.index, tr.terminal,
-                            tr.learn, episodes, shard, self.expected, temperature_scale))
+    q = learn(self.config, state.q, s, a, tr.reward, tr.obs.index, tr.terminal, tr.learn,
+              episodes, shard, self.expected, temperature_scale)
+    if state.counts is None:
+      return AgentState(q)
+    g = shard.gather
+    return AgentState(q, count_visits(state.counts, g(s), g(a), g(tr.learn)))
 
   def table(self, state: AgentState):
     return state.q

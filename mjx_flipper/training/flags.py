@@ -194,6 +194,11 @@ def temperature(text: str) -> float:
   return _number(text, 0.0, 1e6, "temperature", open_lo=True)
 
 
+def bonus(text: str) -> float:
+  """argparse type: an exploration bonus in Q's units, 0 to 100 (one penalty is -10)."""
+  return _number(text, 0.0, 100.0, "bonus")
+
+
 def learning_rate(text: str) -> float:
   """argparse type: an optimizer's step size in (0, 1]."""
   return _number(text, 0.0, 1.0, "learning rate", open_lo=True)
@@ -232,6 +237,8 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
   g.add_argument("--anneal-episodes", type=positive_int, default=None)
   g.add_argument("--epsilon", type=share, default=None,
                  help="share of decisions taken uniformly at random (paper 0)")
+  g.add_argument("--count-bonus", type=bonus, default=None,
+                 help="add c / sqrt(1 + visits of (s, a)) to Q in eq. 2's draw (paper 0)")
   g.add_argument("--duplicates", choices=agents.DUPLICATES, default=None,
                  help="envs sharing (s, a) in a tick: averaged (default) or as that many "
                  "updates in a row")
@@ -253,6 +260,7 @@ VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperat
                  "temperature_end": ("agent", "temperature_end"),
                  "anneal_episodes": ("agent", "anneal_episodes"),
                  "epsilon": ("agent", "epsilon"), "duplicates": ("agent", "duplicates"),
+                 "count_bonus": ("agent", "count_bonus"),
                  "learning_rate": ("agent", "learning_rate"), "horizon": ("agent", "horizon"),
                  "entropy_cost": ("agent", "entropy_cost"),
                  "gyro_inputs": ("agent", "gyro_inputs"),
