@@ -10,7 +10,8 @@ Actions: `Discrete(25)`, the (front, rear) flipper pairs of `spec.FLIPPER_ANGLES
 is one decision, as in `mjx_flipper.envs.functional` (same rules: `task.tick` and
 `task.decide`, run on one C MuJoCo world). Observation: a `Dict` of the raw features
 (`ranges` (12,) m with no-hit as `MAX_RANGE`, `roll`/`pitch` (1,) deg, `moved_forward`
-(0/1), `flippers` (4,) deg) and the discrete `state` index of the state spec. `terminated`:
+(0/1), `flippers` (4,) deg, `rates` (2,) the gyro's roll and pitch rates in deg/s) and the
+discrete `state` index of the state spec. `terminated`:
 goal or tip-over; `truncated`: the 40 s limit or a NaN/exploded state.
 
 A learned policy (a table or a PPO network) runs on it as a policy of the observation (a
