@@ -64,7 +64,7 @@ def cases() -> list[Case]:
       "--heldout-share", "--population", "--member-temperatures", "--validation-stairs",
       "--validate-every", "--validation-stream", "--alpha", "--temperature", "--alpha-end",
       "--temperature-end", "--anneal-episodes", "--epsilon", "--learning-rate", "--horizon",
-      "--entropy-cost", "--goal-bonus", "--num-processes", "--process-id"
+      "--entropy-cost", "--goal-bonus", "--num-processes", "--process-id", "--count-bonus"
   ]:
     for v in BAD_NUM:
       # Python reads Arabic-Indic digits as the number they are (12): right to accept.
@@ -417,7 +417,9 @@ def cases() -> list[Case]:
       (("env", "state"), KeyError), (("num_envs",), "2"), (("num_envs",), 2.0), (("seed",), -1),
       (("version",), 3), (("agent", "config", "alpha"), float("nan")), (("agent", "name"), 7),
       (("population",), 0), (("population",), 5), (("member_temperatures",), ["a"]),
-      (("heldout_stairs",), 10**9)
+      (("heldout_stairs",), 10**9), (("agent", "config", "count_bonus"), "1"),
+      (("agent", "config", "count_bonus"), -1.0), (("agent", "config", "count_bonus"), True),
+      (("agent", "config", "gyro_inputs"), True)  # A table has no network inputs.
   ]
   for path, value in edits:
     label = ".".join(path) + "=" + ("deleted" if value is KeyError else json.dumps(value))
@@ -538,6 +540,9 @@ def cases() -> list[Case]:
   for flag, v in [("--schedule", "sideways"), ("--state-spec", "huge"), ("--agent", "genius"),
                   ("--algorithm", "dqn"), ("--duplicates", "maybe"), ("--physics-impl", "cuda")]:
     case(f"train {flag} {v}", TRAIN + [flag, v, "--out", "o"])
+  # An on/off flag given a value, and a network-only flag given to a table.
+  case("train --gyro-inputs=1", TRAIN + ["--algorithm", "ppo", "--gyro-inputs=1", "--out", "o"])
+  case("train --gyro-inputs (table)", TRAIN + ["--gyro-inputs", "--out", "o"])
   CAP = [PY, str(ROOT / "benchmarks" / "capability_map.py"), "--out", "m"]
   for v in ["5", "0", "-1", "nan", "abc"]:
     case(f"capability_map --friction {v}", CAP + ["--friction", v])
@@ -597,20 +602,25 @@ def run_case(c: Case, base: Path, d: Path) -> dict:
 def make_base(base: Path) -> None:
   """A 10-tick cpu run (`run/`), its policy (`p.npz`), a simulated scan (`cloud.npy`) and a
   file that is no policy (`junk.npz`)."""
+  from tqdm import tqdm
+
   from terrains import scan
   base.mkdir(parents=True)
   env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
-  for argv in ([
-      "train", "--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
-      "--no-progress", "--out", "run"
-  ], ["export", "--checkpoint", "run", "--out", "p.npz"]):
-    subprocess.run([PY, "-m", f"mjx_flipper.{argv[0]}", *argv[1:]],
-                   cwd=base,
-                   env=env,
-                   check=True,
-                   capture_output=True)
-  np.save(base / "cloud.npy", scan.simulate_scan())
-  (base / "junk.npz").write_bytes(b"PK not a zip")
+  with tqdm(total=3, unit="step", desc=f"base run in {base}") as bar:  # About 12 s.
+    for argv in ([
+        "train", "--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
+        "--no-progress", "--out", "run"
+    ], ["export", "--checkpoint", "run", "--out", "p.npz"]):
+      subprocess.run([PY, "-m", f"mjx_flipper.{argv[0]}", *argv[1:]],
+                     cwd=base,
+                     env=env,
+                     check=True,
+                     capture_output=True)
+      bar.update()
+    np.save(base / "cloud.npy", scan.simulate_scan())
+    (base / "junk.npz").write_bytes(b"PK not a zip")
+    bar.update()
 
 
 def main() -> None:
