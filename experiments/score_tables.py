@@ -8,7 +8,9 @@ second set's passes (default: 20 `steep` stairs, 10 up and 10 down), and the gre
 the paper's LiDAR stair from `--lidar-starts` starts (start k > 0 is perturbed as `eval
 --seeds`). Writes `OUT/<table>/heldout/` and `OUT/<table>/heldout_<family>/` (eval's
 held-out reports) and `OUT/summary.tsv`, one row per table; a table already scored on the same
-stairs in `--out` is reused.
+stairs in `--out` is reused. `--stream validation` scores the validation stream's stairs
+instead (`OUT/<table>/validation/`, no second set or LiDAR climb): the stairs that may choose
+between settings, where the test suite chooses nothing.
 
   python experiments/score_tables.py runs/seed0 runs/seed1 policy2.npz --out experiments/out/scores
 """
@@ -88,8 +90,13 @@ def main() -> None:
   p.add_argument("--lidar-starts", type=flags.at_most(flags.MAX_REPEATS, "climbs, each a rollout", 0),
                  default=3,
                  help="LiDAR climbs per table (0: none)")
+  p.add_argument("--stream", choices=("test", "validation"), default="test",
+                 help="the held-out test suite (default) or the validation stream's stairs")
   p.add_argument("--out", type=flags.out_path, default=Path("experiments/out/score_tables"))
   a = p.parse_args()
+  validation = a.stream == "validation"
+  if validation:  # Only the suite's own cells have a validation stream apart from the test's.
+    a.second_stairs, a.lidar_starts = 0, 0
   names = [t.stem if t.suffix == ".npz" else t.name for t in a.tables]
   if len(set(names)) != len(names):
     p.error(f"two tables share a name: {names}")
@@ -104,15 +111,17 @@ def main() -> None:
       p.error(str(e))
   outdir.claim(a.out, "experiments/score_tables")
   suite = heldout.stairs(a.heldout_stairs, seed=0,
-                         names=a.heldout_families or heldout.SUITE_FAMILIES)
+                         names=a.heldout_families or heldout.SUITE_FAMILIES,
+                         stream=heldout.VALIDATION_STREAM if validation else heldout.HELDOUT_STREAM)
+  stem = "validation" if validation else "heldout"
   second = (heldout.stairs(a.second_stairs, seed=0, names=(a.second,))
             if a.second_stairs > 0 else [])
   rows = []
   for name, table in zip(names, loaded):
     tdir = a.out / name
-    runs = _suite(suite, a.out, "heldout", tdir, table)
+    runs = _suite(suite, a.out, stem, tdir, table)
     goals = heldout_report.summary(runs)["goals"]
-    row = dict(table=name, heldout_stairs=len(runs), heldout_greedy=goals["greedy"],
+    row = dict(table=name, **{f"{stem}_stairs": len(runs), f"{stem}_greedy": goals["greedy"]},
                best_single_pose=f"{goals['best_single_pose']} {goals['best_single_pose_success']}",
                oracle=goals["oracle"])
     for fam, f in goals["per_family"].items():
@@ -131,7 +140,8 @@ def main() -> None:
       row["lidar_climbs"] = f"{sum(climbs)}/{a.lidar_starts}"
     print("  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
     rows.append(row)
-  fields = list(FIELDS) + sorted({k for r in rows for k in r} - set(FIELDS))
+  first = [f.replace("heldout", stem) for f in FIELDS]
+  fields = first + sorted({k for r in rows for k in r} - set(first))
   with outdir.atomic(a.out / "summary.tsv") as tmp, tmp.open("w", newline="") as f:
     w = csv.DictWriter(f, fields, delimiter="\t", restval="")
     w.writeheader()

@@ -32,16 +32,17 @@ def _group(text: str) -> tuple[str, str]:
   return label, prefix
 
 
-def read(scores: Path, prefix: str) -> dict[str, dict]:
-  """{table: its heldout.json} for the tables in `scores` whose name starts with `prefix`."""
+def read(scores: Path, prefix: str, stem: str = "heldout") -> dict[str, dict]:
+  """{table: its heldout.json} for the tables in `scores` whose name starts with `prefix`
+  (`stem`: "validation" for the validation stream's reports)."""
   found = {}
-  for p in sorted(scores.glob(f"{prefix}*/heldout/heldout.json")):
+  for p in sorted(scores.glob(f"{prefix}*/{stem}/heldout.json")):
     try:
       found[p.parents[1].name] = json.loads(p.read_text())
     except (OSError, ValueError) as e:
       raise SystemExit(f"error: cannot read {p}: {e}") from None
   if not found:
-    raise SystemExit(f"error: no {prefix}*/heldout/heldout.json under {scores}")
+    raise SystemExit(f"error: no {prefix}*/{stem}/heldout.json under {scores}")
   return found
 
 
@@ -83,12 +84,15 @@ def main(argv=None) -> int:
   p.add_argument("scores", type=Path, help="an experiments/score_tables.py --out dir")
   p.add_argument("--group", type=_group, action="append", required=True,
                  metavar="LABEL=TABLE_PREFIX", help="tables whose names start with the prefix")
+  p.add_argument("--stream", choices=("test", "validation"), default="test",
+                 help="the reports of score_tables.py --stream (default test)")
   p.add_argument("--out", type=flags.out_path, required=True, help="the Markdown file to write")
   a = p.parse_args(argv)
   if a.out.exists() or a.out.is_symlink():
     raise SystemExit(f"error: --out {a.out} exists; choose a new file")
   outdir.check_appendable(a.out, "--out")
-  text = spread({label: read(a.scores, prefix) for label, prefix in a.group})
+  stem = "validation" if a.stream == "validation" else "heldout"
+  text = spread({label: read(a.scores, prefix, stem) for label, prefix in a.group})
   outdir.write_atomic(a.out, text)
   print(text + f"wrote {a.out}")
   return 0

@@ -124,6 +124,32 @@ def test_score_tables_scores_each_table_on_one_suite_and_reuses_what_it_scored(t
   assert sorted(p.name for p in out.rglob("*")) == before
 
 
+def test_score_tables_on_the_validation_stream_scores_stairs_apart_from_the_suite(
+    tmp_path, monkeypatch):
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import score_tables
+
+  from mjx_flipper.core import spec, task
+  from mjx_flipper.evaluation import heldout, heldout_report
+  from mjx_flipper.training import policy_files
+  q = np.zeros((spec.TINY.n_states, spec.N_ACTIONS), np.float32)
+  q[:, spec.action_of(40.0, 0.0)] = 1.0
+  policy_files.save_table(tmp_path / "pose40", q, task.EnvConfig(state=spec.TINY))
+  out = tmp_path / "scores"
+  monkeypatch.setattr(sys, "argv", ["score_tables.py", str(tmp_path / "pose40"), "--stream",
+                                    "validation", "--heldout-stairs", "1", "--heldout-families",
+                                    "kerbs", "--out", str(out)])
+  score_tables.main()
+  row, = csv.DictReader((out / "summary.tsv").open(), delimiter="\t")
+  assert row["validation_stairs"] == "2" and row["lidar_climbs"] == ""  # No LiDAR climb.
+  runs = heldout_report.read_runs(out / "pose40" / "validation" / "heldout_runs.csv")
+  got = [heldout.Row(*(r[k] for k in heldout.ROW_FIELDS)) for r in runs]
+  assert got == heldout.stairs(1, names=("kerbs",), stream=heldout.VALIDATION_STREAM)
+  assert not set(got) & set(heldout.stairs(10, names=("kerbs",)))  # None of the test suite's.
+  assert all(r["greedy"] == r["40/0"] for r in runs)
+  assert (out / "validation_baselines.csv").is_file() and not (out / "pose40" / "heldout").exists()
+
+
 def test_learning_study_trains_on_a_family_and_scores_on_its_suite(tmp_path):
   out = tmp_path / "study"
   _run("learning_study.py", "--episodes", "16", "--num-envs", "8", "--terrain", "drops",

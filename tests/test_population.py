@@ -74,6 +74,18 @@ def test_population_based_training_restarts_the_worst_from_the_best():
   assert pop.worst([0.5, 0.5, 0.5, 0.5]) == [3]  # Ties: the higher member counts as worse.
 
 
+def test_pbt_copies_the_best_members_visit_counts_with_its_table():
+  pop = population.Population(tabular.QLearning(tabular.QConfig(count_bonus=1.0)), 4)
+  state = pop.init(jax.random.PRNGKey(0), 2, spec.N_ACTIONS)
+  counts = np.arange(4 * 2 * spec.N_ACTIONS, dtype=np.float32).reshape(8, spec.N_ACTIONS)
+  state = state._replace(members=state.members._replace(counts=jnp.asarray(counts)))
+  got = np.asarray(pop.exploit(state, [0.5, 0.9, 0.1, 0.7]).members.counts).reshape(4, 2, -1)
+  want = counts.reshape(4, 2, -1)
+  np.testing.assert_array_equal(got[2], want[1])  # Member 2 restarts from member 1.
+  for k in (0, 1, 3):
+    np.testing.assert_array_equal(got[k], want[k])
+
+
 def test_the_validation_stream_shares_no_stair_with_the_test_suite_or_training():
   validation = heldout.stairs(20, 0, stream=heldout.VALIDATION_STREAM)
   test = heldout.stairs(heldout.TEST_ROWS_KEPT_APART, 0)

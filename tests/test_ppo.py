@@ -1,6 +1,7 @@
 """PPO beside the table: its advantages by hand, that it learns, that its export acts as it
 does, exact resume, what it refuses, and eval / drive / Gym running its policy file."""
 
+import argparse
 import json
 import shutil
 from pathlib import Path
@@ -16,7 +17,8 @@ from mjx_flipper import eval as eval_lib
 from mjx_flipper.agents import network, ppo
 from mjx_flipper.core import spec, task
 from mjx_flipper.evaluation import paper, policy
-from mjx_flipper.training import checkpoint, policy_files
+from mjx_flipper.io import errors
+from mjx_flipper.training import checkpoint, flags, policy_files
 
 N_ACT = spec.N_ACTIONS
 
@@ -64,9 +66,10 @@ def test_advantages_are_gae_along_each_envs_row_by_hand():
   assert valid.tolist() == [[True, True, True], [True, True, False]]
 
 
-def _bandit(updates=12, n=16, gyro_inputs=False):
+def _bandit(updates=12, n=16, gyro_inputs=False, **config):
   """PPO on a one-state bandit: action 7 pays 1, the others 0. Returns (agent, states)."""
-  agent = ppo.PPO(ppo.PPOConfig(horizon=4, learning_rate=3e-3, gyro_inputs=gyro_inputs))
+  agent = ppo.PPO(ppo.PPOConfig(horizon=4, learning_rate=3e-3, gyro_inputs=gyro_inputs,
+                                **config))
   st = agent.init(jax.random.PRNGKey(0), 1, N_ACT, n_envs=n)
   obs = _obs(n)
   learn = jax.jit(agent.learn)
@@ -92,6 +95,29 @@ def test_ppo_learns_the_paying_action_of_a_bandit():
   assert p7(history[0]) < 0.06  # Near uniform at the start (1/25).
   assert p7(history[-1]) > 0.5
   assert float(history[-1].norm_count) == 12 * 4 * 16  # Every closed transition seen once.
+
+
+def test_more_minibatches_than_transitions_take_one_transition_each():
+  # 4 envs x horizon 4 = 16 transitions per update; 64 minibatches asked: 16 steps of one.
+  agent, obs, history = _bandit(updates=4, n=4, minibatches=64, epochs=2)
+  x = ppo.features(obs, width=agent.config.n_features)
+  p7 = float(jnp.mean(jax.nn.softmax(agent._logits(history[-1], history[-1].actor, x))[:, 7]))
+  assert int(history[-1].updates) == 4
+  assert np.isfinite(p7) and p7 > 1 / N_ACT  # 128 single-transition steps moved it to 7.
+
+
+def test_the_update_size_flags_set_the_config_and_refuse_zero():
+  parser = argparse.ArgumentParser()
+  flags.add_variant_flags(parser)
+  args = parser.parse_args(["--algorithm", "ppo", "--epochs", "2", "--minibatches", "32"])
+  agent = flags.variant_config(args, task.EnvConfig())[1]
+  assert (agent.config.epochs, agent.config.minibatches) == (2, 32)
+  for bad in (["--minibatches", "0"], ["--epochs", "101"]):
+    with pytest.raises(SystemExit):
+      parser.parse_args(bad)
+  args = parser.parse_args(["--epochs", "2"])  # The table has no epochs.
+  with pytest.raises(errors.InputError, match="--epochs is not a setting"):
+    flags.variant_config(args, task.EnvConfig())
 
 
 @pytest.mark.parametrize("gyro_inputs", [False, True])

@@ -130,9 +130,9 @@ class Population:
   def exploit(self, state: PopulationState, shares) -> PopulationState:
     """Population-based training's step (Jaderberg et al. 2017) after a validation: the
     worst quarter of the members (`worst`; `shares` (size,) their validation success) take a
-    copy of the best member's table and its
-    T times 0.8 or 1.25 (alternately, so the copies explore both ways). Deterministic: a
-    resume redoes exactly this."""
+    copy of the best member's table (and its visit counts, under a count bonus) and its T times
+    0.8 or 1.25 (alternately, so the copies explore both ways). Deterministic: a resume redoes
+    exactly this."""
     best, worst = int(np.argmax(shares)), self.worst(shares)
     tables = np.array(self.tables(state))
     scale = np.array(state.temperature_scale)
@@ -140,4 +140,11 @@ class Population:
       tables[k] = tables[best]
       scale[k] = scale[best] * (0.8 if i % 2 == 0 else 1.25)
     state = self.with_tables(state, tables)
+    counts = getattr(state.members, "counts", None)
+    if counts is not None:  # A copied table brings its visits: its count bonus is the best's.
+      c = np.array(counts).reshape(self.size, -1, counts.shape[-1])
+      for k in worst:
+        c[k] = c[best]
+      state = state._replace(members=state.members._replace(
+          counts=jnp.asarray(c.reshape(counts.shape), counts.dtype)))
     return state._replace(temperature_scale=jnp.asarray(scale, jnp.float32))

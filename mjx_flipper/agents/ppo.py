@@ -231,7 +231,8 @@ class PPO:
     sd = jnp.sqrt(jnp.sum(((adv - mu) * m) ** 2) / jnp.maximum(jnp.sum(m), 1.0))
     data = (flat(b.obs), flat(b.action), flat(b.logp), (adv - mu) / (sd + 1e-8), flat(ret), m)
     total = m.shape[0]
-    size = total // c.minibatches
+    n_batches = min(c.minibatches, total)  # A probe's few worlds may hold fewer transitions.
+    size = total // n_batches
     opt = self._optimizer()
     key = jax.random.fold_in(state.key, state.updates)
 
@@ -243,7 +244,7 @@ class PPO:
       return (optax.apply_updates(params, updates), opt_state), None
 
     def epoch(carry, k):
-      idx = jax.random.permutation(k, total)[:size * c.minibatches].reshape(c.minibatches, size)
+      idx = jax.random.permutation(k, total)[:size * n_batches].reshape(n_batches, size)
       return jax.lax.scan(minibatch, carry, idx)[0], None
 
     (params, opt_state), _ = jax.lax.scan(epoch, ((state.actor, state.critic), state.opt),

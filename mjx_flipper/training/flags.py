@@ -248,6 +248,11 @@ def add_variant_flags(parser: argparse.ArgumentParser) -> None:
                  default=None, help="PPO: decisions per env between updates (default 16)")
   g.add_argument("--entropy-cost", type=share, default=None,
                  help="PPO: weight of the policy's entropy in its loss (default 0.01)")
+  g.add_argument("--epochs", type=at_most(100, "passes over each rollout"), default=None,
+                 help="PPO: passes over each rollout per update (default 4)")
+  g.add_argument("--minibatches", type=at_most(4096, "minibatches per pass"), default=None,
+                 help="PPO: gradient steps per pass over a rollout (default 4; at most one "
+                 "per transition)")
   g.add_argument("--gyro-inputs", action="store_const", const=True, default=None,
                  help="PPO: the IMU gyro's roll and pitch rates as two more network inputs")
   g.add_argument("--goal-bonus", type=finite, default=None,
@@ -262,7 +267,8 @@ VARIANT_FLAGS = {"alpha": ("agent", "alpha"), "temperature": ("agent", "temperat
                  "epsilon": ("agent", "epsilon"), "duplicates": ("agent", "duplicates"),
                  "count_bonus": ("agent", "count_bonus"),
                  "learning_rate": ("agent", "learning_rate"), "horizon": ("agent", "horizon"),
-                 "entropy_cost": ("agent", "entropy_cost"),
+                 "entropy_cost": ("agent", "entropy_cost"), "epochs": ("agent", "epochs"),
+                 "minibatches": ("agent", "minibatches"),
                  "gyro_inputs": ("agent", "gyro_inputs"),
                  "goal_bonus": ("reward", "goal_bonus")}
 
