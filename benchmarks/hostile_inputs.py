@@ -64,7 +64,8 @@ def cases() -> list[Case]:
       "--heldout-share", "--population", "--member-temperatures", "--validation-stairs",
       "--validate-every", "--validation-stream", "--alpha", "--temperature", "--alpha-end",
       "--temperature-end", "--anneal-episodes", "--epsilon", "--learning-rate", "--horizon",
-      "--entropy-cost", "--goal-bonus", "--num-processes", "--process-id", "--count-bonus"
+      "--entropy-cost", "--goal-bonus", "--num-processes", "--process-id", "--count-bonus",
+      "--epochs", "--minibatches"
   ]:
     for v in BAD_NUM:
       # Python reads Arabic-Indic digits as the number they are (12): right to accept.
@@ -543,6 +544,10 @@ def cases() -> list[Case]:
   # An on/off flag given a value, and a network-only flag given to a table.
   case("train --gyro-inputs=1", TRAIN + ["--algorithm", "ppo", "--gyro-inputs=1", "--out", "o"])
   case("train --gyro-inputs (table)", TRAIN + ["--gyro-inputs", "--out", "o"])
+  for flag, v in [("--epochs", "0"), ("--epochs", "101"), ("--minibatches", "0"),
+                  ("--minibatches", "4097"), ("--minibatches", "2.5")]:
+    case(f"train {flag} {v} (ppo)", TRAIN + ["--algorithm", "ppo", flag, v, "--out", "o"])
+  case("train --minibatches (table)", TRAIN + ["--minibatches", "8", "--out", "o"])
   CAP = [PY, str(ROOT / "benchmarks" / "capability_map.py"), "--out", "m"]
   for v in ["5", "0", "-1", "nan", "abc"]:
     case(f"capability_map --friction {v}", CAP + ["--friction", v])
