@@ -8,7 +8,8 @@ A case is handled when the command refuses it in one line (exit non-zero, no tra
 most two lines on stderr besides progress bars and argparse's usage) and changes nothing, or,
 where the input is fine after all (a symlink to an empty dir, digits Python reads as a
 number), when it runs or refuses without a traceback and changes nothing. Writes
-`OUT/cases.csv` (one row per case) and prints the share handled; ~15 minutes on 2 cores.
+`OUT/cases.csv` (one row per case) and prints the share handled; ~25 minutes on 2 cores
+(`--only fresh:`: the 468 cases of the second battery, 10 minutes).
 """
 
 from __future__ import annotations
@@ -551,6 +552,64 @@ def cases() -> list[Case]:
   CAP = [PY, str(ROOT / "benchmarks" / "capability_map.py"), "--out", "m"]
   for v in ["5", "0", "-1", "nan", "abc"]:
     case(f"capability_map --friction {v}", CAP + ["--friction", v])
+
+  # -- "fresh:": a second battery, written after every case above was handled, of inputs none
+  # of the code was fixed against: other spellings of no-number, other hand edits, scripts.
+  NOT_NUMBERS = ["+nan", "NaN", "Infinity", "-Infinity", "0b11", "1/2", "true", "None", "\u00bd",
+                 "4,5", "  "]
+  train_numeric = [
+      "--num-envs", "--episodes", "--steps", "--seed", "--threads", "--devices",
+      "--checkpoint-every", "--transfer-rate", "--heldout-every", "--heldout-stairs",
+      "--heldout-share", "--population", "--member-temperatures", "--validation-stairs",
+      "--validate-every", "--validation-stream", "--alpha", "--temperature", "--alpha-end",
+      "--temperature-end", "--anneal-episodes", "--epsilon", "--learning-rate", "--horizon",
+      "--entropy-cost", "--goal-bonus", "--num-processes", "--process-id", "--count-bonus",
+      "--epochs", "--minibatches"
+  ]
+  for flag in train_numeric:
+    for v in NOT_NUMBERS:
+      if flag == "--member-temperatures" and v == "4,5":
+        continue  # Two temperatures: a list, as the flag reads it.
+      ppo = ["--algorithm", "ppo"] if flag in ("--learning-rate", "--horizon", "--entropy-cost",
+                                               "--epochs", "--minibatches") else []
+      case(f"fresh: train {flag}={v!r}", TRAIN + ppo + [f"{flag}={v}", "--out", "o"])
+  for flag in ["--heldout-stairs", "--heldout-seed", "--tries", "--seeds"]:
+    for v in ["+nan", "Infinity", "0b11", "true", "9" * 40, "1/2"]:
+      case(f"fresh: eval {flag}={v!r}", EV + ["--envs", "heldout", f"{flag}={v}"])
+  for v in ["+nan", "Infinity", "0b11", "true", "9" * 40, "1/2"]:
+    case(f"fresh: drive --fps={v!r}",
+         DR + ["--terrain", "single-step", "--record", "v.mp4", f"--fps={v}"])
+    case(f"fresh: export --member={v!r}",
+         M("export") + ["--checkpoint", "run", "--out", "x.npz", f"--member={v}"])
+    for flag in ["--heldout-stairs", "--lidar-starts", "--second-stairs"]:
+      case(f"fresh: score_tables {flag}={v!r}", SCORE + [f"{flag}={v}"])
+  fresh_edits = [
+      (("env", "speed"), -1.0), (("env", "world", "robot", "friction"), 0.0), (("seed",), 1.5),
+      (("seed",), True), (("num_envs",), 0), (("num_envs",), True),
+      (("agent", "config", "temperature"), 0.0), (("agent", "config", "alpha"), 2.0),
+      (("agent", "config", "gamma"), 1.5), (("agent", "config", "epsilon"), -0.1),
+      (("env", "state", "rangefinders"), [99]), (("env", "reward", "goal_bonus"), float("inf")),
+      (("env", "schedule"), "sideways"), (("backend",), "gpu"), (("agent", "preset"), 5),
+      (("env", "world", "robot", "track_radius"), 0.0),
+      (("env", "state", "horizontal_edges"), "abc"), (("agent", "config", "anneal_episodes"), -5),
+      (("env", "control_dt"), None), (("env", "world", "n_boxes"), 2.5), (("agent", "config"), []),
+      (("env", "reward", "pitch_change_penalties"), [0.0, "x", -5.0, -10.0])
+  ]
+  for path, value in fresh_edits:
+    label = ".".join(path) + "=" + json.dumps(value)
+    case(f"fresh: train --resume config {label}",
+         M("train") + ["--resume", "run", "--no-progress"], setup=edit(path, value))
+    case(f"fresh: export config {label}",
+         M("export") + ["--checkpoint", "run", "--out", "x.npz"], setup=edit(path, value))
+    case(f"fresh: eval config {label}",
+         M("eval") + ["--checkpoint", "run", "--envs", "single-step", "--out", "e"],
+         setup=edit(path, value))
+  for v, ex in [("FORWARD 5s", "any"), ("forward 5s; fly", "refuse"), ("forward 5ss", "refuse"),
+                ("forward 0x5s", "refuse"), ("forward infs", "refuse"), ("left 1e-9s", "any"),
+                ("forward 5s left 1s", "refuse"), ("forward,5s", "refuse")]:
+    case(f"fresh: drive operator script {v!r}",
+         DR + ["--terrain", "single-step", "--script", v, "--record", "v.mp4"], expect=ex,
+         timeout=90)
 
   return found
 

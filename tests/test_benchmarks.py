@@ -211,7 +211,7 @@ def test_the_hostile_input_battery_tells_handled_from_mishandled(tmp_path):
 
 @pytest.mark.slow
 def test_the_hostile_input_battery_runs_a_selection(tmp_path):
-  res = _bench("hostile_inputs.py", "--out", str(tmp_path / "o"), "--only", "export --member")
+  res = _bench("hostile_inputs.py", "--out", str(tmp_path / "o"), "--only", "export --member '")
   assert res.returncode == 0, res.stderr[-2000:]
   rows = list(csv.DictReader((tmp_path / "o" / "cases.csv").open()))
   assert len(rows) == 5 and all(r["handled"] == "True" for r in rows), rows

@@ -318,6 +318,7 @@ def test_train_parses_each_run_field_as_config_json_is_read():
     (("heldout_stairs",), 10**9, "heldout_stairs"),
     (("population",), 2, "validation_stairs: missing"),  # A population's fields are not there.
     (("env", "world", "robot", "flipper_range_deg"), [90.0, -70.0], "low < high"),
+    (("agent", "preset"), 5, "agent.preset"), (("agent", "preset"), "genius", "agent.preset"),
 ])
 def test_every_reader_of_a_run_refuses_an_edited_config(copy, tmp_path, run_main, path, value,
                                                         words):

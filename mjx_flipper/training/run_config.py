@@ -89,6 +89,10 @@ def agent_from(d: dict):
   unknown = sorted(set(section) - {"name", "preset", "config"})
   if unknown:
     raise schema.SchemaError(f"agent.{unknown[0]}: unknown field")
+  preset = section.get("preset")
+  if preset is not None and (not isinstance(preset, str) or preset not in agents.PRESETS):
+    raise schema.SchemaError(f"agent.preset: must be one of {', '.join(agents.PRESETS)} or "
+                             f"null, got {preset!r}")
   config = schema.decode(agents.config_class(name), section.get("config", {}), "agent.config")
   size = d.get("population", 1)
   size = 1 if size is None else size
