@@ -114,7 +114,9 @@ def test_a_sigterm_during_a_checkpoint_save_resumes_bit_identically(tmp_path):
   from pathlib import Path
   (tmp_path / "sigterm_in_a_save.py").write_text(SIGTERM_IN_A_SAVE)
   straight, cut = tmp_path / "straight", tmp_path / "cut"
-  common = ("--episodes", "8", "--seed", "7", "--checkpoint-every", "1")
+  # The held-out probe too: its log must be cut back to the checkpoint as episodes.csv is.
+  common = ("--episodes", "8", "--seed", "7", "--checkpoint-every", "1", "--heldout-every", "2",
+            "--heldout-stairs", "1", "--heldout-share", "1")
   assert _run(*common, "--out", str(straight)).returncode == 0
   root = Path(__file__).resolve().parents[1]
   env = {**os.environ, "MJX_FLIPPER_PLUGINS": "sigterm_in_a_save",
@@ -131,6 +133,8 @@ def test_a_sigterm_during_a_checkpoint_save_resumes_bit_identically(tmp_path):
   np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
   assert [int(x) for x in a.counters] == [int(x) for x in b.counters]
   assert (straight / "episodes.csv").read_text() == (cut / "episodes.csv").read_text()
+  probe = lambda run: [r.rsplit(",", 1)[0] for r in (run / "heldout.csv").read_text().splitlines()]
+  assert len(probe(straight)) > 2 and probe(cut) == probe(straight)  # Wall times aside.
 
 
 @pytest.mark.parametrize("args, message", [
