@@ -7,7 +7,7 @@ Writes `checks.md` (flat-ground speed of every pose, creep with the belts stoppe
 contacts of a raised flipper's root, a block between the tracks) and `fine_map.csv` / `.md`:
 the highest single step each pose climbs at 1 cm resolution (every lower step climbed too),
 under each variant (start +-5 cm, yaw +-3 deg, half time step, 50 solver iterations, friction
-0.6 / 1.0). tests/test_physics.py asserts the claims on these functions.
+0.6 / 1.0). tests/physics/test_physics.py asserts the claims on these functions.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ and each solver variant timed (caps, tolerances, CG).
 their CUDA kernels for sm_90 into the per-user cache (as `python -m mjx_flipper.prebuild`
 does for training), so that a GPU call of the same variants only times them.
 Variants that change the physics (iterations, solver, no contact) are for profiling only; solver settings that training uses
-must also pass tests/test_robot.py.
+must also pass tests/physics/test_robot.py.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ conjugate-gradient solver, cheaper per iteration on a GPU, no Hessian to factor)
 is Newton at 50 and 50 and 1e-10. On a GPU a batch's step waits for its slowest world's solve
 (`profile_step.py --solver-iterations`), so a smaller cap is the lever on the solve's share;
 it is admissible only where its outcomes, and its neighbours', are the converged ones.
-tests/test_robot.py checks the robot's own cap on these pairs.
+tests/physics/test_robot.py checks the robot's own cap on these pairs.
 """
 
 from __future__ import annotations

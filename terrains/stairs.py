@@ -34,7 +34,7 @@ RANDOM_STEPS = 5
 
 # As the paper chose its step: one the 45/45 robot cannot climb. Physics v3 capability map
 # (benchmarks/RESULTS.md): 45/45 climbs 0.10 m and fails 0.15 m and above (0.22 and 0.24 m from
-# every start of tests/test_robot.py); raised front flippers (40/0) climb up to 0.30 m and the
+# every start of tests/physics/test_robot.py); raised front flippers (40/0) climb up to 0.30 m and the
 # scripted front-up / rear-push sequence up to 0.40 m.
 SINGLE_STEP_RISE = 0.22
 # A building stair (rise 0.16 m, tread 0.28 m: 29.7 deg), five steps.

@@ -5,7 +5,7 @@ the TRADR / NIFTi UGV (BlueBotics Absolem, ~35 kg): its figures come from CTU's 
 Gazebo model (osrf/subt, submitted_models/ctu_cras_norlab_absolem_sensor_config_1:
 urdf/nifti_robot.xacro and specifications.md), each named at its field in `RobotConfig`.
 
-Design choices (physics v3; measured on MuJoCo/MJX 3.17, see tests/test_robot.py and the
+Design choices (physics v3; measured on MuJoCo/MJX 3.17, see tests/physics/test_robot.py and the
 capability map in benchmarks/RESULTS.md):
   * Belts drive like belts: each straight run (main tracks, flippers) is ONE capsule whose
     surface moves along its axis (geom `surfacevel`, the mechanism of the paper's Webots Track
@@ -151,7 +151,7 @@ class RobotConfig:
   timestep: float = 0.005
   # Newton to convergence: the outcomes at 10 iterations equal those at 50 with tolerance
   # 1e-10 on 40 of 40 (stair, pose) pairs (also at 6 and 5; at 4: 37 of 40;
-  # benchmarks/solver_outcomes.py, tests/test_robot.py); a world's step takes 1.4 iterations
+  # benchmarks/solver_outcomes.py, tests/physics/test_robot.py); a world's step takes 1.4 iterations
   # on average, so the cap costs only where contacts change, except that a GPU batch waits
   # for its slowest world (8 of 32,768 on an H200: benchmarks/profile_step.py
   # --solver-iterations); a cap of 6 or 5 saves only 4-9 % there (benchmarks/RESULTS.md).

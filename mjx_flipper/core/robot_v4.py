@@ -5,7 +5,7 @@ the TRADR / NIFTi UGV (BlueBotics Absolem): its figures come from CTU's validate
 (osrf/subt, submitted_models/ctu_cras_norlab_absolem_sensor_config_1: urdf/nifti_robot.xacro
 and specifications.md), each named at its field in `RobotConfigV4` or in `PAYLOAD_PARTS`.
 
-Design choices (measured on MuJoCo/MJX 3.17: tests/test_physics.py, benchmarks/physics_v4.py and
+Design choices (measured on MuJoCo/MJX 3.17: tests/physics/test_physics.py, benchmarks/physics_v4.py and
 the capability map in benchmarks/RESULTS.md):
   * Belts drive like belts, with no extra dofs (10 in all: free base + 4 flipper hinges): a
     straight run is a capsule whose surface slides along its axis (geom `surfacevel`, the
@@ -139,7 +139,7 @@ class RobotConfigV4:
   timestep: float = 0.005
   # Newton to convergence: the outcomes at 10 iterations equal those at 50 with tolerance
   # 1e-10 on 40 of 40 (stair, pose) pairs (also at 6 and 5; at 4: 37 of 40;
-  # benchmarks/solver_outcomes.py, tests/test_robot.py); a world's step takes 1.4 iterations
+  # benchmarks/solver_outcomes.py, tests/physics/test_robot.py); a world's step takes 1.4 iterations
   # on average, so the cap costs only where contacts change, except that a GPU batch waits
   # for its slowest world (8 of 32,768 on an H200: benchmarks/profile_step.py
   # --solver-iterations); a cap of 6 or 5 saves only 4-9 % there (benchmarks/RESULTS.md).
@@ -150,7 +150,7 @@ class RobotConfigV4:
   # MJX-JAX's belt shim needs): MuJoCo's soft friction is a viscous regulariser, so a robot
   # with its belts stopped creeps downhill where rubber on concrete holds. Creep on a 30 deg
   # slope: 4.7 mm/s at 1, 0.87 at 10, 0.60 at 20, 0.42 at 50; the smallest of those with
-  # margin under 1 mm/s (benchmarks/RESULTS.md, tests/test_robot.py).
+  # margin under 1 mm/s (benchmarks/RESULTS.md, tests/physics/test_robot.py).
   impratio: float = 20.0
   # MuJoCo needs impratio >= 1; past 100 the friction rows dominate the solve.
   RANGES: typing.ClassVar[dict] = {**ROBOT_RANGES, "impratio": (1.0, 100.0, "MuJoCo's impratio")}

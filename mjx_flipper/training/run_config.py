@@ -187,7 +187,7 @@ def register_checks() -> None:
 
 
 # config.json's top level: each run field, read as the train flag of the same name parses it
-# (`flags`; `tests/test_saved_config.py` holds train's flags to these), so every command that
+# (`flags`; `tests/integration/test_saved_config.py` holds train's flags to these), so every command that
 # reads a run (resume, eval, export, drive, the Gym env) refuses what the flags would. A
 # tuple: the values it may take; None: a section decoded above, or a field set by the code.
 RUN_FIELDS = {

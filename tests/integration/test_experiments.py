@@ -11,7 +11,7 @@ import pytest
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(script, *args):

@@ -286,7 +286,7 @@ def test_a_network_exported_before_the_gyro_rates_still_runs():
   np.testing.assert_array_equal(network.features(obs, np, network.N_FEATURES_NO_RATES),
                                 full[:network.N_FEATURES_NO_RATES])
   np.testing.assert_allclose(full[network.N_FEATURES_NO_RATES:], np.asarray(obs.rates) / 90.0)
-  old = Path(__file__).parents[1] / "experiments/results/2026-12-24_ppo/cpu/tables/ppo_s0.npz"
+  old = Path(__file__).parents[2] / "experiments/results/2026-12-24_ppo/cpu/tables/ppo_s0.npz"
   pol = policy_files.load_policy(old)
   assert pol.kind == "network" and pol.mean.shape == (network.N_FEATURES_NO_RATES,)
   x = network.normalized(full[:network.N_FEATURES_NO_RATES], pol.mean, pol.var, np)

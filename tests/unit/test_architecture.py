@@ -4,7 +4,7 @@ terrains stand alone, nothing imports the train CLI."""
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("mjx_flipper", "terrains")
 
 
@@ -187,3 +187,28 @@ def test_importing_the_library_starts_no_jax_backend():
                        cwd=ROOT, timeout=300)
   assert res.returncode == 0, res.stderr[-1500:]
   assert res.stdout.strip().splitlines()[-1] == "[]", res.stdout
+
+
+# The suite by layer: unit tests run no physics (fast, no MuJoCo), physics tests step the robot
+# (C MuJoCo, MJX, their parity, sharded worlds), integration tests run whole commands and runs.
+TEST_LAYERS = ("unit", "physics", "integration")
+
+
+def test_tests_sit_by_layer_and_unit_tests_step_no_physics():
+  tests = ROOT / "tests"
+  loose = sorted(p.name for p in tests.glob("test_*.py"))
+  assert loose == [], f"put these in one of tests/{{{','.join(TEST_LAYERS)}}}/: {loose}"
+  assert {p.parent.name for p in tests.rglob("test_*.py")} <= set(TEST_LAYERS)
+  physics = {"mujoco", "mjx_flipper.physics", "mjx_flipper.training.cpu_backend",
+             "mjx_flipper.training.mjx_backend", "mjx_flipper.training.training_run"}
+  stepping = {}
+  for path in (tests / "unit").glob("test_*.py"):
+    for node in ast.walk(ast.parse(path.read_text())):
+      names = ([node.module or ""] if isinstance(node, ast.ImportFrom) else
+               [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+      names += [f"{node.module}.{a.name}" for a in getattr(node, "names", [])
+                if isinstance(node, ast.ImportFrom) and node.module]
+      hits = [n for n in names if any(n == p or n.startswith(p + ".") for p in physics)]
+      if hits:
+        stepping.setdefault(path.name, []).extend(hits)
+  assert stepping == {}, stepping

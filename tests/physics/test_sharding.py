@@ -15,7 +15,7 @@ from mjx_flipper.training import checkpoint
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CACHE = str(cache.cache_dir() / "jax")
 
 # Bit for bit on physics v3's robot: the plumbing (one global noise draw sliced per device,

@@ -118,7 +118,7 @@ def test_a_sigterm_during_a_checkpoint_save_resumes_bit_identically(tmp_path):
   common = ("--episodes", "8", "--seed", "7", "--checkpoint-every", "1", "--heldout-every", "2",
             "--heldout-stairs", "1", "--heldout-share", "1")
   assert _run(*common, "--out", str(straight)).returncode == 0
-  root = Path(__file__).resolve().parents[1]
+  root = Path(__file__).resolve().parents[2]
   env = {**os.environ, "MJX_FLIPPER_PLUGINS": "sigterm_in_a_save",
          "PYTHONPATH": os.pathsep.join([str(tmp_path), str(root)])}
   res = subprocess.run([sys.executable, "-m", "mjx_flipper.train", "--state-spec", "tiny",

@@ -313,7 +313,7 @@ def test_the_steep_study_plugin_is_the_deploy_mix_with_steep_stairs_at_one_in_el
   import importlib
   import sys
   from pathlib import Path
-  sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+  sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "experiments"))
   try:
     importlib.import_module("steep_stairs")
     assert families.members("mix-steep") == {**families.MIX, "steep": 0.1}

@@ -17,7 +17,7 @@ from mjx_flipper.evaluation import capability
 from mjx_flipper.physics import sim
 from terrains import stairs
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
 import physics_v4  # noqa: E402  (the measurements benchmarks/physics_v4.py records)
 
 V4 = robot_v4.RobotConfigV4()

@@ -11,7 +11,7 @@ import pytest
 
 from mjx_flipper import prebuild
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 TOY = '''
 import warp as wp

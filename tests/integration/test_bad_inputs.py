@@ -17,7 +17,7 @@ from terrains import cloud_io, scan
 
 pytestmark = pytest.mark.slow  # Every test here starts CLIs or long MJX runs.
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ("--backend", "cpu", "--num-envs", "2", "--steps", "10", "--state-spec", "tiny",
          "--no-progress")
 

@@ -9,7 +9,7 @@ import pytest
 
 from mjx_flipper.io import gl
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _python(code: str, tmp_path, **extra_env) -> subprocess.CompletedProcess:

@@ -1,5 +1,5 @@
 """The crawler (physics v4, the default robot) drives, turns and senses in C MuJoCo; its
-solver settings do not decide outcomes. What it climbs: tests/test_physics.py."""
+solver settings do not decide outcomes. What it climbs: tests/physics/test_physics.py."""
 
 from pathlib import Path
 
@@ -44,7 +44,7 @@ def test_outcomes_do_not_depend_on_solver_noise():
   # (benchmarks/solver_outcomes.py, which also tries other caps).
   import dataclasses
   import sys
-  sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+  sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
   import solver_outcomes
   pairs = solver_outcomes.forty_pairs()
   assert len(pairs) == 40

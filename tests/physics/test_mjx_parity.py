@@ -104,7 +104,7 @@ def test_mjx_and_c_mujoco_agree_on_outcomes_of_40_stair_pose_pairs(impl):
 
 
 # (kind, count, rise, tread, direction, seed, front, rear): gaps, ramps, rubble and blocks
-# where the pose decides (C MuJoCo: tests/test_families.py) and where it does not. Each C
+# where the pose decides (C MuJoCo: tests/physics/test_families.py) and where it does not. Each C
 # outcome holds with the rise +-2 cm, the start moved +-5 cm or turned +-3 deg (checked on
 # physics v4; a knife edge there would test noise, not MJX).
 KIND_PAIRS = [("ramp", 1, 0.45, 0.45 / np.tan(np.deg2rad(41)), "climb", 0, 0.0, 0.0),
