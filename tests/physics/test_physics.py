@@ -194,6 +194,19 @@ def test_45_deg_fails_the_lidar_stair_as_in_the_paper():
     assert not cs.reached_goal(cs.measurement())
 
 
+
+def test_the_poses_that_climb_a_17cm_stair_of_seven_steps_fail_the_lidar_stair():
+  # The LiDAR stair (0.19 m rises) lies past every fixed pose's limit on 7 steps of its tread:
+  # 40/0, 20/0 and 0/0 are the only poses that climb the same stair at 0.17 m, and none of
+  # the 25 climbs it (experiments/results/2026-12-24_lidar-poses/).
+  from mjx_flipper.evaluation import paper
+  lidar = paper.lidar_stair("climb")
+  easier = stairs.stairs(7, 0.17, 0.25)
+  for front, rear in ((40, 0), (20, 0), (0, 0)):
+    assert _passes(easier, front, rear), (front, rear)
+    assert not _passes(lidar, front, rear), (front, rear)
+
+
 BUILDING = [(r, t) for r in (0.14, 0.16, 0.18) for t in (0.26, 0.28, 0.30)]
 
 
