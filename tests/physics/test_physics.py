@@ -195,13 +195,14 @@ def test_45_deg_fails_the_lidar_stair_as_in_the_paper():
 
 
 
-def test_the_poses_that_climb_a_17cm_stair_of_seven_steps_fail_the_lidar_stair():
+def test_the_poses_that_climb_a_15cm_stair_of_seven_steps_fail_the_lidar_stair():
   # The LiDAR stair (0.19 m rises) lies past every fixed pose's limit on 7 steps of its tread:
-  # 40/0, 20/0 and 0/0 are the only poses that climb the same stair at 0.17 m, and none of
-  # the 25 climbs it (experiments/results/2026-12-24_lidar-poses/).
+  # none of the 25 climbs it, square or yawed 1 deg, at the robot's solve or a converged one,
+  # while these three climb the same stair at 0.15 m, also yawed (at 0.17 m they climb only
+  # square: a knife edge; experiments/results/2026-12-24_lidar-poses/).
   from mjx_flipper.evaluation import paper
   lidar = paper.lidar_stair("climb")
-  easier = stairs.stairs(7, 0.17, 0.25)
+  easier = stairs.stairs(7, 0.15, 0.25)
   for front, rear in ((40, 0), (20, 0), (0, 0)):
     assert _passes(easier, front, rear), (front, rear)
     assert not _passes(lidar, front, rear), (front, rear)
